@@ -1,0 +1,42 @@
+# Super-Mimic developer commands. `make run` and `make test` each set up what they need first.
+SHELL := /bin/bash
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+TASK ?= meal_prep
+STAMP := $(VENV)/.setup-stamp
+APT_PACKAGES := redis-server libusb-1.0-0 fonts-noto-color-emoji libegl1 libgl1 libgles2 libosmesa6 libegl-mesa0 libgl1-mesa-dri
+EDITABLES := -e shared -e services/coordinator -e services/planner -e services/videogen -e services/perception -e services/robot
+export MUJOCO_GL ?= egl
+
+.PHONY: setup run test lint bench bench-coordinator clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements.lock shared/pyproject.toml $(wildcard services/*/pyproject.toml)
+	@bash .ci/apt-setup $(APT_PACKAGES)
+	@test -x $(PY) || python3 -m venv $(VENV)
+	$(PIP) install -q --upgrade pip setuptools wheel
+	$(PIP) install -q --no-deps -r requirements.lock
+	$(PIP) install -q --no-deps $(EDITABLES)
+	$(PY) -c "import cv2, torch, mediapipe, robosuite, open3d, fastapi, redis; print('environment ok: torch', torch.__version__, 'cv2', cv2.__version__)"
+	@touch $(STAMP)
+
+run: setup
+	$(PY) -m supermimic.stack up --task $(TASK) --then '$(PY) -m sm_coordinator.demo_job --task $(TASK)'
+
+test: setup
+	$(PY) -m pytest
+
+lint: setup
+	$(VENV)/bin/ruff check shared services tests
+	$(VENV)/bin/mypy shared/supermimic --ignore-missing-imports
+
+bench: setup
+	$(PY) -m supermimic.bench $(BENCH_ARGS)
+
+bench-coordinator: setup
+	$(PY) -m sm_coordinator.bench
+
+clean:
+	rm -rf .run $(VENV)

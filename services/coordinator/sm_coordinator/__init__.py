@@ -1,0 +1,1 @@
+"""Super-Mimic coordinator service."""

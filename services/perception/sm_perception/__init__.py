@@ -1,0 +1,1 @@
+"""Super-Mimic perception service."""

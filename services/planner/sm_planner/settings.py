@@ -1,0 +1,40 @@
+"""Settings of the planner service, read from `PLANNER_*` environment variables."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from supermimic.settings import ServiceSettings, service_config
+
+
+class Settings(ServiceSettings):
+    model_config = service_config("PLANNER_")
+
+    port: int = 8001
+
+    # Keyframe selection (paper: mean windowed wrist speed below ε, thinned by a minimum gap).
+    keyframe_window: int = Field(default=4, ge=1, description="half window Δt, frames")
+    keyframe_epsilon: float = Field(
+        default=0.0035, gt=0, description="ε as a fraction of the image diagonal per frame at 30 fps"
+    )
+    keyframe_min_gap: int = Field(default=12, ge=1, description="minimum frames between keyframes")
+    keyframe_max_interp_gap: int = Field(default=6, ge=0, description="no-hand runs up to this long are interpolated")
+
+    max_instruction_chars: int = Field(default=500, ge=1, description="longer instructions get 422")
+
+    # Reference verifier / grasp choice.
+    verify_margin_m: float = Field(default=0.02, ge=0, description="tolerance around a destination's opening, m")
+    max_gripper_width: float = Field(default=0.085, gt=0, description="widest feasible grasp, m")
+
+    # Foundation backend: a VLM behind an OpenAI-compatible chat API (vLLM in production).
+    vlm_base_url: str | None = Field(default=None, description="e.g. http://vlm:8000/v1")
+    vlm_model: str = "Qwen/Qwen2.5-VL-72B-Instruct"
+    vlm_api_key: str | None = None
+    vlm_timeout_s: float = Field(default=120.0, gt=0)
+    vlm_max_images: int = Field(default=8, ge=1, description="images per request; keyframes are subsampled to fit")
+    vlm_max_repairs: int = Field(default=2, ge=0, description="re-asks with the validation error before failing")
+    vlm_max_tokens: int = Field(default=2048, ge=16)
+    vlm_json_schema: bool = Field(default=True, description="send response_format json_schema (vLLM supports it)")
+    vlm_image_max_side: int = Field(default=768, ge=64, description="images are downscaled to this longest side")
+    # Optional in-process VLM (transformers Qwen2.5-VL) instead of an HTTP server.
+    vlm_local_path: str | None = Field(default=None, description="local Qwen2.5-VL checkpoint folder")

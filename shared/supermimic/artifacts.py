@@ -1,0 +1,104 @@
+"""Artifact store: large payloads by URI. A local folder by default (``file://``), S3-compatible when configured."""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from urllib.parse import urlparse
+
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$")
+
+
+class ArtifactNameError(ValueError):
+    """An artifact name that could escape its folder (``..``, ``/``, ...)."""
+
+
+def check_name(name: str) -> str:
+    if not _NAME.match(name) or ".." in name:
+        raise ArtifactNameError(f"invalid artifact name {name!r}: use letters, digits, '.', '_' and '-' only")
+    return name
+
+
+class ArtifactStore:
+    """Stores bytes under ``<namespace>/<name>``. ``root`` is a folder path or an ``s3://bucket/prefix`` URI."""
+
+    def __init__(self, root: str, s3_endpoint: str | None = None):
+        self.root = root
+        self._s3 = None
+        if root.startswith("s3://"):
+            try:
+                import boto3  # optional: only needed for an S3-compatible store
+            except ImportError as exc:
+                raise RuntimeError("an s3:// artifact root needs boto3 (pip install 'supermimic-shared[s3]')") from exc
+            self._s3 = boto3.client("s3", endpoint_url=s3_endpoint)
+            parsed = urlparse(root)
+            self._bucket, self._prefix = parsed.netloc, parsed.path.strip("/")
+        else:
+            Path(root).mkdir(parents=True, exist_ok=True)
+
+    def _key(self, namespace: str, name: str) -> str:
+        check_name(namespace)
+        check_name(name)
+        return f"{namespace}/{name}"
+
+    def put(self, namespace: str, name: str, payload: bytes) -> str:
+        key = self._key(namespace, name)
+        if self._s3 is not None:
+            full = f"{self._prefix}/{key}" if self._prefix else key
+            self._s3.put_object(Bucket=self._bucket, Key=full, Body=payload)
+            return f"s3://{self._bucket}/{full}"
+        path = Path(self.root) / key
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_bytes(payload)
+        os.replace(tmp, path)  # atomic: a reader never sees half a file
+        return path.resolve().as_uri()
+
+    def get(self, namespace: str, name: str) -> bytes:
+        key = self._key(namespace, name)
+        if self._s3 is not None:
+            full = f"{self._prefix}/{key}" if self._prefix else key
+            return self._s3.get_object(Bucket=self._bucket, Key=full)["Body"].read()
+        return (Path(self.root) / key).read_bytes()
+
+    def exists(self, namespace: str, name: str) -> bool:
+        key = self._key(namespace, name)
+        if self._s3 is not None:
+            try:
+                self._s3.head_object(Bucket=self._bucket, Key=f"{self._prefix}/{key}" if self._prefix else key)
+                return True
+            except Exception:
+                return False
+        return (Path(self.root) / key).is_file()
+
+    def list(self, namespace: str) -> list[str]:
+        check_name(namespace)
+        if self._s3 is not None:
+            prefix = f"{self._prefix}/{namespace}/" if self._prefix else f"{namespace}/"
+            resp = self._s3.list_objects_v2(Bucket=self._bucket, Prefix=prefix)
+            return sorted(o["Key"][len(prefix):] for o in resp.get("Contents", []))
+        folder = Path(self.root) / namespace
+        return sorted(p.name for p in folder.iterdir() if p.is_file() and not p.name.endswith(".tmp")) if folder.is_dir() else []
+
+    def delete_namespace(self, namespace: str) -> None:
+        check_name(namespace)
+        if self._s3 is not None:
+            for name in self.list(namespace):
+                self._s3.delete_object(Bucket=self._bucket, Key=self._key(namespace, name))
+            return
+        folder = Path(self.root) / namespace
+        if folder.is_dir():
+            for p in folder.iterdir():
+                p.unlink(missing_ok=True)
+            folder.rmdir()
+
+
+def read_uri(uri: str) -> bytes:
+    """Bytes behind a ``file://`` URI (an S3 URI needs the store that wrote it)."""
+    parsed = urlparse(uri)
+    if parsed.scheme == "file":
+        from urllib.request import url2pathname
+
+        return Path(url2pathname(parsed.path)).read_bytes()
+    raise ValueError(f"cannot resolve artifact URI {uri!r} here: only file:// URIs are readable without a store")

@@ -1,0 +1,79 @@
+"""Coordinator job contracts: what a client sends and what it gets back."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import Field
+
+from .common import Ablation, Contract, Setting
+from .planner import Subtask
+
+JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelling", "cancelled"]
+Stage = Literal[
+    "hands", "keyframes", "abstract", "observe", "plan", "imagine", "track", "depth", "trajectory", "grasp",
+    "execute", "verify",
+]
+SubtaskStatus = Literal["pending", "running", "succeeded", "failed", "skipped"]
+
+
+class JobOptions(Contract):
+    max_attempts_per_subtask: int = Field(default=2, ge=1, le=10)
+    max_replans: int = Field(default=3, ge=0, le=20)
+    seed: int = 0
+    num_frames: int = Field(default=49, ge=2, le=241)
+    deadline_s: float = Field(default=1800.0, gt=0)
+
+
+class JobError(Contract):
+    code: str
+    message: str
+    stage: Stage | None = None
+    retryable: bool = False
+    service: str | None = None
+
+
+class JobProgress(Contract):
+    percent: float = 0.0
+    stage_percent: float = 0.0
+    message: str = ""
+
+
+class SubtaskRecord(Contract):
+    subtask: Subtask
+    status: SubtaskStatus = "pending"
+    attempts: int = 0
+    timings: dict[str, float] = Field(default_factory=dict, description="seconds per stage, last attempt")
+    reason: str | None = None
+
+
+class JobResult(Contract):
+    subtasks_succeeded: int
+    M: int = Field(description="subtasks in the plan")
+    task_succeeded: bool
+
+
+class JobPublic(Contract):
+    id: str
+    status: JobStatus
+    stage: Stage | None = None
+    setting: Setting
+    ablation: Ablation | None = None
+    instruction: str | None = None
+    progress: JobProgress = JobProgress()
+    subtasks: list[SubtaskRecord] = Field(default_factory=list)
+    attempts: int = 0
+    replans: int = 0
+    created_at: float
+    started_at: float | None = None
+    updated_at: float
+    completed_at: float | None = None
+    artifacts: dict[str, str] = Field(default_factory=dict, description="name -> URL")
+    error: JobError | None = None
+    result: JobResult | None = None
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
+class JobList(Contract):
+    items: list[JobPublic]
+    next_cursor: str | None = None

@@ -1,0 +1,117 @@
+"""Planner (Human Intent Translator) contracts: keyframes, baseline plan, subtasks, verification, grasp choice."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from .common import Ablation, Blob, Contract, Setting
+from .perception import AppearanceDescriptor, GraspCandidate, HandFrame, SceneObject, WristTrack
+from .robot import Observation
+
+
+class KeyframesRequest(Contract):
+    track: WristTrack
+    window: int | None = Field(default=None, ge=1, description="half window Δt in frames")
+    epsilon: float | None = Field(default=None, gt=0, description="speed threshold, fraction of the image diagonal")
+    min_gap: int | None = Field(default=None, ge=1, description="minimum frames between keyframes")
+
+
+class Keyframes(Contract):
+    """Keyframe indices by the paper's stationarity criterion, plus the speed curve they came from."""
+
+    indices: list[int]
+    speed: list[float] = Field(description="windowed mean wrist speed per frame, px/frame (NaN-free; -1 = no hand)")
+    epsilon_px: float
+
+
+class DemoFrame(Contract):
+    """A frame of the demonstration with its hand detection (used to mask the hand out)."""
+
+    index: int
+    image: Blob
+    hand: HandFrame | None = None
+
+
+class AbstractRequest(Contract):
+    frames: list[DemoFrame] = Field(min_length=1)
+    keyframe_indices: list[int] = Field(default_factory=list)
+    fps: float = 30.0
+    mode: Literal["keyframes", "raw"] = Field(
+        default="keyframes", description="'raw' for the no_parsing ablation: evenly sampled frames, no keyframes"
+    )
+    setting: Setting = "video"
+
+
+class ObjectDescriptor(Contract):
+    """An object or destination of the demonstration, described so it can be found in another scene."""
+
+    text: str
+    appearance: AppearanceDescriptor | None = None
+    is_receptacle: bool | None = None
+
+
+class PlanStep(Contract):
+    """One step of the baseline plan: what was moved where."""
+
+    action: Literal["pick_and_place"] = "pick_and_place"
+    object: ObjectDescriptor
+    destination: ObjectDescriptor
+    keyframe_refs: list[int] = Field(default_factory=list)
+
+
+class BaselinePlan(Contract):
+    steps: list[PlanStep]
+    source: str = Field(description="backend that produced it")
+
+
+class Subtask(Contract):
+    """τ_n = (desc, obj, loc, guide, precond). ``obj`` and ``loc`` are ids of scene objects."""
+
+    index: int = Field(ge=0, description="position in the plan")
+    step: int | None = Field(default=None, description="the baseline plan step it comes from")
+    desc: str
+    obj: str
+    loc: str
+    guide: str = Field(description="prompt for the image-to-video model")
+    precond: list[str] = Field(default_factory=list)
+
+
+class PlanRequest(Contract):
+    baseline: BaselinePlan | None
+    observation: Observation
+    objects: list[SceneObject]
+    instruction: str | None = Field(default=None, max_length=2000)
+    setting: Setting = "video"
+    ablation: Ablation | None = None
+    done_steps: list[int] = Field(default_factory=list, description="baseline steps already verified")
+
+
+class PlanResponse(Contract):
+    subtasks: list[Subtask]
+
+
+class VerifyRequest(Contract):
+    before: Observation
+    after: Observation
+    objects_before: list[SceneObject] = Field(default_factory=list)
+    objects_after: list[SceneObject]
+    subtask: Subtask
+
+
+class VerifyResult(Contract):
+    success: bool
+    reason: str
+    object_id_after: str | None = Field(default=None, description="the target as re-segmented after the motion")
+
+
+class SelectGraspRequest(Contract):
+    observation: Observation
+    candidates: list[GraspCandidate] = Field(min_length=1)
+    subtask: Subtask | None = None
+
+
+class SelectGraspResponse(Contract):
+    index: int
+    reason: str

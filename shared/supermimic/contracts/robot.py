@@ -1,0 +1,111 @@
+"""Robot contracts: what a real robot sees (observation) and does (execute), nothing more."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from .common import Blob, Box3D, CameraIntrinsics, Contract, Quat, Transform, Vec3
+
+
+class RobotState(Contract):
+    """Proprioception. Positions in the base frame, metres; joints in radians."""
+
+    joint_positions: list[float]
+    ee_position: Vec3 = Field(description="end-effector (grip point) position, base frame, m")
+    ee_quat: Quat = Field(description="end-effector orientation, base frame, (x, y, z, w)")
+    gripper_width: float = Field(description="finger opening, m")
+    holding: bool = Field(default=False, description="grasp detected from finger width and pad contact")
+    moving: bool = False
+    estopped: bool = False
+
+
+class Observation(Contract):
+    """One RGB-D frame with its calibration and the robot's state, exactly what a real setup provides.
+
+    ``rgb`` is a PNG (H x W x 3, uint8). ``depth`` is an NPZ holding ``depth`` as float32 metres along the camera z
+    axis, 0 where the sensor has no return. ``T_base_cam`` maps camera-frame points to the base frame.
+    """
+
+    rgb: Blob
+    depth: Blob
+    K: CameraIntrinsics
+    T_base_cam: Transform
+    robot_state: RobotState
+    timestamp: float = Field(description="seconds; simulation time in simulation, UNIX time on hardware")
+    seq: int = Field(default=0, description="monotonic observation counter")
+
+
+class GraspPose(Contract):
+    """A parallel-jaw grasp: the grip point (between the finger pads) and the gripper orientation, base frame."""
+
+    position: Vec3
+    quat: Quat
+    width: float = Field(ge=0.0, description="opening before closing, m")
+
+
+class ExecuteCommand(Contract):
+    """One pick-and-place: approach -> grasp -> lift -> follow waypoints -> release -> retreat.
+
+    ``waypoints`` are grip-point positions in the base frame (m), after the lift and ending at the release point.
+    ``command_id`` fences execution: the robot performs a given id at most once.
+    """
+
+    command_id: str = Field(min_length=1, max_length=200)
+    grasp: GraspPose
+    waypoints: list[Vec3] = Field(min_length=1)
+    approach_height: float = Field(default=0.10, ge=0.0, description="pre-grasp offset above the grasp, m")
+    lift_height: float = Field(default=0.12, ge=0.0, description="lift after closing, m")
+    release_width: float = Field(default=0.08, ge=0.0)
+    retreat_height: float = Field(default=0.10, ge=0.0)
+    max_speed: float | None = Field(default=None, gt=0, description="m/s; capped by the safety layer's limit")
+
+
+ExecuteStatus = Literal["completed", "grasp_failed", "contact_lost", "limit_hit", "stopped", "error"]
+
+
+class ExecuteResult(Contract):
+    command_id: str
+    status: ExecuteStatus
+    reached: bool = Field(description="every waypoint reached within tolerance")
+    grasp_detected: bool
+    contact_lost: bool = False
+    duplicate: bool = Field(default=False, description="this id was already executed; the robot did not move")
+    message: str = ""
+    duration_s: float = Field(default=0.0, description="wall time of the motion")
+    sim_time_s: float | None = None
+    final_state: RobotState | None = None
+
+
+class ResetRequest(Contract):
+    task: str
+    seed: int = 0
+    scene: Literal["robot", "demo"] = "robot"
+
+
+class SubtaskEvaluation(Contract):
+    index: int
+    object: str
+    destination: str
+    success: bool
+    detail: str = ""
+
+
+class Evaluation(Contract):
+    """Benchmark scorer's view. Served only when scoring is enabled; the pipeline never reads it."""
+
+    task: str
+    seed: int
+    subtasks: list[SubtaskEvaluation]
+
+
+class SafetyLimits(Contract):
+    """The limits the robot layer enforces on every command; planners read them to stay inside."""
+
+    workspace: Box3D = Field(description="grip point must stay inside, base frame")
+    min_height: float = Field(description="minimum grip-point height above the table, m")
+    table_z: float = Field(description="table surface height, base frame, m")
+    max_speed: float = Field(description="m/s")
+    max_acceleration: float = Field(description="m/s^2")
+    max_gripper_width: float = Field(description="m")

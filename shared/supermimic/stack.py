@@ -1,0 +1,193 @@
+"""Local stack launcher behind ``make run``: redis-server (AOF) and the five services as local processes.
+
+``python -m supermimic.stack up`` starts everything, waits for every ``/readyz``, prints where each service listens,
+and keeps running until Ctrl-C, when it stops every process it started (each runs in its own process group, so
+nothing is left behind). ``--then CMD`` runs a command once the stack is ready (``make run`` uses it to submit the
+demo job) and keeps the stack up afterwards.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import secrets
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass(frozen=True)
+class ServiceSpec:
+    name: str
+    module: str
+    port: int
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+
+SERVICES = (
+    ServiceSpec("robot", "sm_robot", 8004),
+    ServiceSpec("perception", "sm_perception", 8003),
+    ServiceSpec("videogen", "sm_videogen", 8002),
+    ServiceSpec("planner", "sm_planner", 8001),
+    ServiceSpec("coordinator", "sm_coordinator", 8000),
+)
+
+
+def ensure_api_key(env_file: Path) -> str:
+    """The local API key: read from the ignored ``.env``, generated on first use."""
+    if env_file.exists():
+        for line in env_file.read_text().splitlines():
+            if line.startswith("SUPERMIMIC_API_KEY="):
+                return line.split("=", 1)[1].strip()
+    key = "sm-" + secrets.token_urlsafe(24)
+    with env_file.open("a") as fh:
+        fh.write(f"SUPERMIMIC_API_KEY={key}\n")
+    env_file.chmod(0o600)
+    return key
+
+
+class Stack:
+    def __init__(self, run_dir: Path, redis_port: int, task: str, env_overrides: dict[str, str]):
+        self.run_dir, self.redis_port, self.task = run_dir, redis_port, task
+        self.env_overrides = env_overrides
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+        (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+
+    def _spawn(self, name: str, argv: list[str], env: dict[str, str]) -> None:
+        log = (self.run_dir / "logs" / f"{name}.log").open("ab")
+        proc = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, cwd=ROOT)
+        self.procs.append((name, proc))
+
+    def start(self, api_key: str) -> None:
+        redis = shutil.which("redis-server")
+        if redis is None:
+            raise SystemExit("redis-server is not installed: run `make setup` as root, or `apt-get install redis-server`")
+        redis_dir = self.run_dir / "redis"
+        redis_dir.mkdir(parents=True, exist_ok=True)
+        self._spawn(
+            "redis",
+            [redis, "--port", str(self.redis_port), "--bind", "127.0.0.1", "--dir", str(redis_dir),
+             "--appendonly", "yes", "--appendfsync", "everysec", "--protected-mode", "no"],
+            dict(os.environ),
+        )
+        env = dict(os.environ)
+        env.setdefault("MUJOCO_GL", "egl")
+        artifacts = str(self.run_dir / "artifacts")
+        env.update(
+            {
+                "PYTHONUNBUFFERED": "1",
+                "ROBOT_TASK": self.task,
+                "COORDINATOR_REDIS_URL": f"redis://127.0.0.1:{self.redis_port}/0",
+                "COORDINATOR_API_KEYS": api_key,
+                "COORDINATOR_ARTIFACT_ROOT": artifacts,
+                "VIDEOGEN_RESULTS_DIR": str(self.run_dir / "videogen"),
+                "ROBOT_FENCE_PATH": str(self.run_dir / "robot-fence.json"),
+            }
+        )
+        for spec in SERVICES:
+            env[f"COORDINATOR_{spec.name.upper()}_URL"] = spec.url
+        env.update(self.env_overrides)
+        for spec in SERVICES:
+            self._spawn(spec.name, [sys.executable, "-m", spec.module], env)
+
+    def wait_ready(self, timeout_s: float) -> dict[str, float]:
+        t0 = time.monotonic()
+        ready: dict[str, float] = {}
+        with httpx.Client(timeout=2.0) as client:
+            while len(ready) < len(SERVICES):
+                for spec in SERVICES:
+                    if spec.name in ready:
+                        continue
+                    try:
+                        if client.get(f"{spec.url}/readyz").status_code == 200:
+                            ready[spec.name] = time.monotonic() - t0
+                            print(f"  ready  {spec.name:<12} {spec.url}  ({ready[spec.name]:.1f} s)", flush=True)
+                    except httpx.HTTPError:
+                        pass
+                for name, proc in self.procs:
+                    if proc.poll() is not None:
+                        log = self.run_dir / "logs" / f"{name}.log"
+                        tail = log.read_text(errors="replace").splitlines()[-15:] if log.exists() else []
+                        raise SystemExit(f"{name} exited with code {proc.returncode}; last log lines:\n" + "\n".join(tail))
+                if time.monotonic() - t0 > timeout_s:
+                    missing = [s.name for s in SERVICES if s.name not in ready]
+                    raise SystemExit(f"not ready after {timeout_s:.0f} s: {', '.join(missing)} (see {self.run_dir}/logs)")
+                time.sleep(0.25)
+        return ready
+
+    def stop(self) -> None:
+        for name, proc in reversed(self.procs):
+            if proc.poll() is None:
+                try:
+                    os.killpg(proc.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + 10
+        for name, proc in reversed(self.procs):
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m supermimic.stack")
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    up = sub.add_parser("up", help="start redis and the five services, wait until ready")
+    up.add_argument("--task", default=os.environ.get("TASK", "meal_prep"))
+    up.add_argument("--redis-port", type=int, default=int(os.environ.get("REDIS_PORT", "6390")))
+    up.add_argument("--run-dir", type=Path, default=ROOT / ".run")
+    up.add_argument("--timeout", type=float, default=180.0)
+    up.add_argument("--then", default=None, help="shell command to run once everything is ready")
+    up.add_argument("--exit-after", action="store_true", help="stop the stack after --then finishes")
+    args = parser.parse_args(argv)
+
+    api_key = ensure_api_key(ROOT / ".env")
+    stack = Stack(args.run_dir, args.redis_port, args.task, {})
+
+    def _terminate(signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)
+    rc = 0
+    try:
+        t0 = time.monotonic()
+        print(f"starting redis (AOF, port {args.redis_port}) and 5 services on the reference backends ...", flush=True)
+        stack.start(api_key)
+        stack.wait_ready(args.timeout)
+        print(f"all services ready in {time.monotonic() - t0:.1f} s; logs in {args.run_dir}/logs", flush=True)
+        print(f"API key (stored in .env): export SUPERMIMIC_API_KEY={api_key}", flush=True)
+        print("  curl -H \"Authorization: Bearer $SUPERMIMIC_API_KEY\" http://127.0.0.1:8000/v1/jobs", flush=True)
+        if args.then:
+            env = dict(os.environ, SUPERMIMIC_API_KEY=api_key, SUPERMIMIC_URL="http://127.0.0.1:8000", TASK=args.task)
+            rc = subprocess.call(args.then, shell=True, env=env, cwd=ROOT)
+            if args.exit_after:
+                return rc
+        print("stack is running; press Ctrl-C to stop it", flush=True)
+        while True:
+            for name, proc in stack.procs:
+                if proc.poll() is not None:
+                    print(f"{name} exited with code {proc.returncode}; stopping the stack", flush=True)
+                    return 1
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        print("\nstopping ...", flush=True)
+        return rc
+    finally:
+        stack.stop()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
