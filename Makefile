@@ -23,7 +23,7 @@ $(STAMP): requirements.lock shared/pyproject.toml $(wildcard services/*/pyprojec
 	@touch $(STAMP)
 
 run: setup
-	$(PY) -m supermimic.stack up --task $(TASK) --then '$(PY) -m sm_coordinator.demo_job --task $(TASK)'
+	$(PY) -m supermimic.stack up --task $(TASK) --then '$(PY) -m supermimic.stack demo --task $(TASK)'
 
 test: setup
 	$(PY) -m pytest

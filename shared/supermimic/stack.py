@@ -30,9 +30,8 @@ class ServiceSpec:
     module: str
     port: int
 
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
+    def url(self, port_offset: int = 0) -> str:
+        return f"http://127.0.0.1:{self.port + port_offset}"
 
 
 SERVICES = (
@@ -58,9 +57,11 @@ def ensure_api_key(env_file: Path) -> str:
 
 
 class Stack:
-    def __init__(self, run_dir: Path, redis_port: int, task: str, env_overrides: dict[str, str]):
+    def __init__(
+        self, run_dir: Path, redis_port: int, task: str, env_overrides: dict[str, str], port_offset: int = 0
+    ):
         self.run_dir, self.redis_port, self.task = run_dir, redis_port, task
-        self.env_overrides = env_overrides
+        self.env_overrides, self.port_offset = env_overrides, port_offset
         self.procs: list[tuple[str, subprocess.Popen]] = []
         (run_dir / "logs").mkdir(parents=True, exist_ok=True)
 
@@ -96,10 +97,14 @@ class Stack:
             }
         )
         for spec in SERVICES:
-            env[f"COORDINATOR_{spec.name.upper()}_URL"] = spec.url
+            env[f"COORDINATOR_{spec.name.upper()}_URL"] = spec.url(self.port_offset)
+            env[f"{spec.name.upper()}_PORT"] = str(spec.port + self.port_offset)
         env.update(self.env_overrides)
         for spec in SERVICES:
             self._spawn(spec.name, [sys.executable, "-m", spec.module], env)
+
+    def url(self, service: str) -> str:
+        return next(s for s in SERVICES if s.name == service).url(self.port_offset)
 
     def wait_ready(self, timeout_s: float) -> dict[str, float]:
         t0 = time.monotonic()
@@ -109,10 +114,11 @@ class Stack:
                 for spec in SERVICES:
                     if spec.name in ready:
                         continue
+                    url = spec.url(self.port_offset)
                     try:
-                        if client.get(f"{spec.url}/readyz").status_code == 200:
+                        if client.get(f"{url}/readyz").status_code == 200:
                             ready[spec.name] = time.monotonic() - t0
-                            print(f"  ready  {spec.name:<12} {spec.url}  ({ready[spec.name]:.1f} s)", flush=True)
+                            print(f"  ready  {spec.name:<12} {url}  ({ready[spec.name]:.1f} s)", flush=True)
                     except httpx.HTTPError:
                         pass
                 for name, proc in self.procs:
@@ -127,14 +133,14 @@ class Stack:
         return ready
 
     def stop(self) -> None:
-        for name, proc in reversed(self.procs):
+        for _name, proc in reversed(self.procs):
             if proc.poll() is None:
                 try:
                     os.killpg(proc.pid, signal.SIGTERM)
                 except ProcessLookupError:
                     pass
         deadline = time.monotonic() + 10
-        for name, proc in reversed(self.procs):
+        for _name, proc in reversed(self.procs):
             try:
                 proc.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
@@ -142,9 +148,26 @@ class Stack:
                 proc.wait()
 
 
+def demo_job(task: str, seed: int, setting: str) -> int:
+    """Render a human demo of ``task`` in its analogous demo scene and submit it, following its progress."""
+    from sm_robot.demo.render import cached_demo
+
+    t0 = time.monotonic()
+    print(f"rendering a human demonstration of {task} (demo scene, seed {seed}) ...", flush=True)
+    info = cached_demo(task, seed, ROOT / ".cache" / "demos")
+    video = Path(getattr(info, "video_path", info))
+    print(f"  demo video: {video} ({time.monotonic() - t0:.1f} s)", flush=True)
+    cli = [sys.executable, "-m", "sm_coordinator.cli", "submit", str(video), "--setting", setting, "--watch"]
+    return subprocess.call(cli, cwd=ROOT)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m supermimic.stack")
     sub = parser.add_subparsers(dest="cmd", required=True)
+    demo = sub.add_parser("demo", help="render a human demo of a task and submit it to a running stack")
+    demo.add_argument("--task", default=os.environ.get("TASK", "meal_prep"))
+    demo.add_argument("--seed", type=int, default=3)
+    demo.add_argument("--setting", default="video")
     up = sub.add_parser("up", help="start redis and the five services, wait until ready")
     up.add_argument("--task", default=os.environ.get("TASK", "meal_prep"))
     up.add_argument("--redis-port", type=int, default=int(os.environ.get("REDIS_PORT", "6390")))
@@ -153,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     up.add_argument("--then", default=None, help="shell command to run once everything is ready")
     up.add_argument("--exit-after", action="store_true", help="stop the stack after --then finishes")
     args = parser.parse_args(argv)
+    if args.cmd == "demo":
+        return demo_job(args.task, args.seed, args.setting)
 
     api_key = ensure_api_key(ROOT / ".env")
     stack = Stack(args.run_dir, args.redis_port, args.task, {})

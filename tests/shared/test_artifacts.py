@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import pytest
-
 from supermimic.artifacts import ArtifactNameError, ArtifactStore, check_name, read_uri
 
 

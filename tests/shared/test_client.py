@@ -8,7 +8,6 @@ import time
 import httpx
 import pytest
 from pydantic import BaseModel
-
 from supermimic.client import IDEMPOTENCY_HEADER, ServiceClient, ServiceRejected, ServiceUnavailable
 
 

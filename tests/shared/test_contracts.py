@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from pydantic import ValidationError
-
 from supermimic import codec
 from supermimic.contracts import (
     Blob,

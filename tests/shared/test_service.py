@@ -8,7 +8,6 @@ import time
 import numpy as np
 from fastapi import APIRouter, Depends
 from fastapi.testclient import TestClient
-
 from supermimic import codec
 from supermimic.contracts import Subtask, Video
 from supermimic.service import BackendMissing, create_service_app, get_backend

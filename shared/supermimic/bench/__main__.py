@@ -1,0 +1,207 @@
+"""``make bench``: the paper's Table I (settings) and Table II (ablations) in simulation.
+
+    python -m supermimic.bench                      # full matrix: N=20 for the main rows, 10 for ablations
+    python -m supermimic.bench --quick              # CI-sized: 2 trials of Meal Prep, setting video
+    python -m supermimic.bench --task-file my.yaml  # any task defined in a file
+
+It starts its own stacks (``--lanes`` of them, on separate ports, each with its own simulator) with scoring enabled,
+unless ``--coordinator-url``/``--robot-url`` point at a running one. Writes ``results/<timestamp>/``: ``table.md``,
+``table.json``, ``per_subtask.png``, ``failure_causes.png`` and per-trial logs under ``trials/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import threading
+import time
+from collections import defaultdict
+from dataclasses import asdict
+from pathlib import Path
+
+from supermimic.bench.harness import VLM_SETTINGS, Lane, TrialSpec, run_trial
+from supermimic.bench.scoring import Trial, failure_causes, per_subtask_rate
+from supermimic.bench.tables import NEEDS_VLM, Cell, markdown_table, table_json
+from supermimic.stack import ROOT, Stack, ensure_api_key
+
+TASKS = ["meal_prep", "tidy_up", "irregular_traversal"]
+SETTINGS = ["video", "short_language", "video_constraints", "skill_generalization"]
+ABLATIONS = ["no_fdp", "no_path_guidance", "no_hit", "no_parsing"]
+
+
+def plan_matrix(args: argparse.Namespace, tasks: list[tuple[str, str]]) -> list[TrialSpec]:
+    specs: list[TrialSpec] = []
+    settings = ["video"] if args.quick else args.settings
+    ablations = [] if args.quick else args.ablations
+    for name, ref in tasks:
+        for setting in settings:
+            if setting in VLM_SETTINGS and not args.vlm:
+                continue
+            for i in range(args.n):
+                specs.append(TrialSpec(name, ref, setting, None, seed=1000 + i, demo_seed=5000 + i))
+        for ablation in ablations:
+            if ablation == "no_hit" and not args.vlm:
+                continue
+            for i in range(args.ablation_n):
+                specs.append(TrialSpec(name, ref, "video", ablation, seed=1000 + i, demo_seed=5000 + i))
+    return specs
+
+
+def write_plots(out: Path, groups: dict[tuple[str, str, str | None], list[Trial]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for (task, setting, ablation), trials in sorted(groups.items(), key=lambda kv: str(kv[0])):
+        rates = per_subtask_rate(trials)
+        ax.plot(range(1, len(rates) + 1), rates, marker="o", label=f"{task} / {ablation or setting}")
+    ax.set_xlabel("subtask k")
+    ax.set_ylabel("success %")
+    ax.set_ylim(-5, 105)
+    ax.set_title("Per-subtask success")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "per_subtask.png", dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    labels = [f"{t}\n{a or s}" for (t, s, a) in groups]
+    causes = ["planning", "prediction", "execution"]
+    bottom = [0] * len(groups)
+    for cause in causes:
+        counts = [failure_causes(tr)[cause] for tr in groups.values()]
+        ax.bar(labels, counts, bottom=bottom, label=f"{cause} failure")
+        bottom = [b + c for b, c in zip(bottom, counts)]
+    ax.set_ylabel("failed trials")
+    ax.set_title("Failure causes (paper's categories)")
+    ax.legend(fontsize=8)
+    ax.tick_params(axis="x", labelsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "failure_causes.png", dpi=120)
+    plt.close(fig)
+
+
+def build_tables(trials: list[Trial], tasks: list[str], args: argparse.Namespace) -> tuple[str, dict]:
+    groups: dict[tuple[str, str, str | None], list[Trial]] = defaultdict(list)
+    for t in trials:
+        groups[(t.task, t.setting, t.ablation)].append(t)
+    settings = ["video"] if args.quick else args.settings
+    main_rows: dict[str, dict[str, Cell]] = {}
+    for setting in settings:
+        label = f"Super-Mimic ({setting})"
+        main_rows[label] = {}
+        for task in tasks:
+            if setting in VLM_SETTINGS and not args.vlm:
+                main_rows[label][task] = Cell([], unavailable=NEEDS_VLM)
+            else:
+                main_rows[label][task] = Cell(groups.get((task, setting, None), []))
+    ablation_rows: dict[str, dict[str, Cell]] = {"full": {t: Cell(groups.get((t, "video", None), [])) for t in tasks}}
+    for ablation in ([] if args.quick else args.ablations):
+        ablation_rows[ablation] = {
+            t: Cell([], unavailable=NEEDS_VLM) if ablation == "no_hit" and not args.vlm
+            else Cell(groups.get((t, "video", ablation), []))
+            for t in tasks
+        }
+    md = [
+        markdown_table(f"Table I: settings (simulation, reference backends, N={args.n})", "method", main_rows, tasks),
+        "",
+        markdown_table(f"Table II: ablations (setting video, N={args.ablation_n})", "variant", ablation_rows, tasks),
+    ]
+    js = {"settings": table_json(main_rows, tasks), "ablations": table_json(ablation_rows, tasks)}
+    return "\n".join(md), js
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m supermimic.bench")
+    p.add_argument("--n", type=int, default=20, help="trials per main cell (the paper uses 20)")
+    p.add_argument("--ablation-n", type=int, default=10, help="trials per ablation cell")
+    p.add_argument("--tasks", default=",".join(TASKS))
+    p.add_argument("--task-file", action="append", default=[], help="a task defined in a YAML/JSON file")
+    p.add_argument("--settings", default=",".join(SETTINGS))
+    p.add_argument("--ablations", default=",".join(ABLATIONS))
+    p.add_argument("--quick", action="store_true", help="2 trials of Meal Prep, setting video")
+    p.add_argument("--vlm", action="store_true", help="a VLM is configured: run the language settings too")
+    p.add_argument("--lanes", type=int, default=1, help="parallel stacks, each with its own simulator")
+    p.add_argument("--coordinator-url", default=None)
+    p.add_argument("--robot-url", default=None)
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args(argv)
+    args.settings = [s for s in args.settings.split(",") if s]
+    args.ablations = [a for a in args.ablations.split(",") if a]
+    if args.quick:
+        args.n, args.tasks = min(args.n, 2), "meal_prep"
+    tasks = [(t, t) for t in args.tasks.split(",") if t] + [(Path(f).stem, str(Path(f).resolve())) for f in args.task_file]
+
+    out = args.out or ROOT / "results" / time.strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    specs = plan_matrix(args, tasks)
+    print(f"{len(specs)} trials on {args.lanes} lane(s); results in {out}", flush=True)
+
+    stacks: list[Stack] = []
+    lanes: list[Lane] = []
+    api_key = ensure_api_key(ROOT / ".env")
+    t_start = time.monotonic()
+    try:
+        if args.coordinator_url and args.robot_url:
+            lanes.append(Lane(args.coordinator_url, args.robot_url, os.environ.get("SUPERMIMIC_API_KEY", api_key)))
+        else:
+            for i in range(args.lanes):
+                stack = Stack(ROOT / ".run" / f"bench-{i}", 6400 + i, tasks[0][1], {"ROBOT_SCORING": "true"}, port_offset=100 * (i + 1))
+                stack.start(api_key)
+                stacks.append(stack)
+            for stack in stacks:
+                stack.wait_ready(300)
+                lanes.append(Lane(stack.url("coordinator"), stack.url("robot"), api_key))
+        work: queue.Queue[TrialSpec] = queue.Queue()
+        for s in specs:
+            work.put(s)
+        trials: list[Trial] = []
+        lock = threading.Lock()
+
+        def worker(lane: Lane) -> None:
+            while True:
+                try:
+                    spec = work.get_nowait()
+                except queue.Empty:
+                    return
+                try:
+                    trial = run_trial(lane, spec, ROOT / ".cache" / "demos", out / "trials")
+                except Exception as exc:  # a broken trial is recorded, never silently dropped
+                    trial = Trial(spec.task, spec.setting, spec.ablation, spec.seed, [False], "error", None, repr(exc)[:200])
+                with lock:
+                    trials.append(trial)
+                    n_ok = sum(trial.subtask_success)
+                    print(f"[{len(trials)}/{len(specs)}] {spec.task} {spec.ablation or spec.setting} seed={spec.seed}: "
+                          f"{n_ok}/{trial.M} subtasks, {trial.job_status}, {trial.wall_s:.1f} s", flush=True)
+
+        threads = [threading.Thread(target=worker, args=(lane,)) for lane in lanes]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        for stack in stacks:
+            stack.stop()
+
+    wall = time.monotonic() - t_start
+    md, js = build_tables(trials, [t for t, _ in tasks], args)
+    per_trial = [t.wall_s for t in trials] or [0.0]
+    md += f"\n\nWall time: {wall / 60:.1f} min for {len(trials)} trials ({sum(per_trial) / len(per_trial):.1f} s per trial, {len(lanes)} lane(s)).\n"
+    js["wall_s"], js["trials"] = wall, [asdict(t) for t in trials]
+    (out / "table.md").write_text(md)
+    (out / "table.json").write_text(json.dumps(js, indent=1))
+    groups: dict[tuple[str, str, str | None], list[Trial]] = defaultdict(list)
+    for t in trials:
+        groups[(t.task, t.setting, t.ablation)].append(t)
+    if groups:
+        write_plots(out, groups)
+    print(md, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,102 @@
+"""Runs benchmark trials against a running stack through its public APIs.
+
+Each trial: reset the simulator with the trial seed, render the demo of the analogous scene from a different seed
+(cached per seed), submit the job to the coordinator, wait for it, then score every subtask with the simulator's
+evaluation endpoint. Only this scorer reads that endpoint; the pipeline never does.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import httpx
+
+from supermimic.bench.scoring import Trial
+
+TERMINAL = {"succeeded", "failed", "cancelled"}
+VLM_SETTINGS = {"short_language", "video_constraints", "skill_generalization"}
+
+# What a user of each setting would say, per task (used only for the settings that take language).
+INSTRUCTIONS = {
+    "short_language": "Do the same task as in the demonstration: put each object where it belongs.",
+    "video_constraints": "Do as in the video, but put everything into the first container instead.",
+    "skill_generalization": "Apply the skill shown in the video to the objects on this table.",
+}
+
+
+@dataclass
+class Lane:
+    """One independent stack: a coordinator and the robot (simulator) it drives."""
+
+    coordinator_url: str
+    robot_url: str
+    api_key: str
+
+
+@dataclass
+class TrialSpec:
+    task: str
+    task_ref: str  # name of a built-in task, or a path to a task file the robot service can read
+    setting: str
+    ablation: str | None
+    seed: int
+    demo_seed: int
+
+
+def demo_for(task_ref: str, demo_seed: int, cache_dir: Path) -> Path:
+    from sm_robot.demo.render import cached_demo
+
+    info = cached_demo(task_ref, demo_seed, cache_dir)
+    return Path(getattr(info, "video_path", info))
+
+
+def run_trial(lane: Lane, spec: TrialSpec, demo_cache: Path, log_dir: Path, timeout_s: float = 900.0) -> Trial:
+    headers = {"Authorization": f"Bearer {lane.api_key}"}
+    t0 = time.monotonic()
+    with httpx.Client(timeout=60.0) as http:
+        r = http.post(f"{lane.robot_url}/v1/reset", json={"task": spec.task_ref, "seed": spec.seed, "scene": "robot"})
+        r.raise_for_status()
+        files = {}
+        if spec.setting != "short_language" and spec.ablation != "no_hit":
+            video = demo_for(spec.task_ref, spec.demo_seed, demo_cache)
+            files["video"] = (video.name, video.read_bytes(), "video/mp4")
+        data = {"setting": spec.setting, "options": json.dumps({"seed": spec.seed})}
+        if spec.ablation:
+            data["ablation"] = spec.ablation
+        instruction = INSTRUCTIONS.get(spec.setting) or (INSTRUCTIONS["short_language"] if spec.ablation == "no_hit" else None)
+        if instruction:
+            data["instruction"] = instruction
+        r = http.post(f"{lane.coordinator_url}/v1/jobs", headers=headers, data=data, files=files or None)
+        if r.status_code >= 400:
+            body = r.json() if r.headers.get("content-type", "").startswith("application/json") else {}
+            evaluation = http.get(f"{lane.robot_url}/v1/sim/evaluation").json()
+            return Trial(spec.task, spec.setting, spec.ablation, spec.seed,
+                         [False] * len(evaluation["subtasks"]), "rejected", "plan", body.get("code"), time.monotonic() - t0)
+        job = r.json()
+        while job["status"] not in TERMINAL:
+            if time.monotonic() - t0 > timeout_s:
+                http.post(f"{lane.coordinator_url}/v1/jobs/{job['id']}:cancel", headers=headers)
+                break
+            time.sleep(1.0)
+            job = http.get(f"{lane.coordinator_url}/v1/jobs/{job['id']}", headers=headers).json()
+        evaluation = http.get(f"{lane.robot_url}/v1/sim/evaluation").json()
+    verdicts = [bool(s["success"]) for s in evaluation["subtasks"]]
+    err = job.get("error") or {}
+    stage = err.get("stage")
+    if stage is None and not all(verdicts):
+        failed = [s for s in job.get("subtasks", []) if s.get("status") != "succeeded"]
+        reason = (failed[0].get("reason") or "") if failed else ""
+        stage = "verify" if "verif" in reason else ("plan" if not job.get("subtasks") else "execute")
+    stage_s: dict[str, float] = {}
+    for rec in job.get("subtasks", []):
+        for k, v in (rec.get("timings") or {}).items():
+            stage_s[k] = stage_s.get(k, 0.0) + float(v)
+    trial = Trial(spec.task, spec.setting, spec.ablation, spec.seed, verdicts, job["status"], stage, err.get("code"),
+                  time.monotonic() - t0, stage_s)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    name = f"{spec.task}-{spec.setting}-{spec.ablation or 'full'}-{spec.seed}.json"
+    (log_dir / name).write_text(json.dumps({"trial": asdict(trial), "job": job, "evaluation": evaluation}, indent=1))
+    return trial

@@ -1,0 +1,89 @@
+"""The paper's success metrics and failure-cause categories.
+
+TSR = (1/N) Σ_i S_i, where S_i = 1 when every subtask of trial i succeeded.
+SSR = (1/N) Σ_i n_i / M, where n_i is the number of subtasks of trial i that succeeded and M the task's subtask count.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Literal
+
+FailureCause = Literal["planning", "prediction", "execution"]
+
+# The paper groups failures into planning (HIT), prediction (FDP) and execution (Action Executor).
+STAGE_CAUSE: dict[str, FailureCause] = {
+    "hands": "planning",
+    "keyframes": "planning",
+    "abstract": "planning",
+    "observe": "execution",
+    "plan": "planning",
+    "imagine": "prediction",
+    "track": "prediction",
+    "depth": "prediction",
+    "trajectory": "prediction",
+    "grasp": "execution",
+    "execute": "execution",
+    "verify": "execution",
+}
+
+
+@dataclass
+class Trial:
+    """One benchmark trial: the scorer's per-subtask verdicts (from the simulator) and the job's outcome."""
+
+    task: str
+    setting: str
+    ablation: str | None
+    seed: int
+    subtask_success: list[bool]
+    job_status: str = "succeeded"
+    failure_stage: str | None = None
+    failure_code: str | None = None
+    wall_s: float = 0.0
+    stage_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def M(self) -> int:
+        return len(self.subtask_success)
+
+    @property
+    def succeeded(self) -> bool:
+        return self.M > 0 and all(self.subtask_success)
+
+    @property
+    def failure_cause(self) -> FailureCause | None:
+        if self.succeeded:
+            return None
+        if self.failure_stage is not None:
+            return STAGE_CAUSE.get(self.failure_stage, "execution")
+        return "execution"
+
+
+def tsr(trials: list[Trial]) -> float:
+    """Task success rate, percent."""
+    if not trials:
+        raise ValueError("TSR of no trials is undefined")
+    return 100.0 * sum(t.succeeded for t in trials) / len(trials)
+
+
+def ssr(trials: list[Trial]) -> float:
+    """Subtask success rate, percent: the mean over trials of n_i / M."""
+    if not trials:
+        raise ValueError("SSR of no trials is undefined")
+    if any(t.M == 0 for t in trials):
+        raise ValueError("every trial needs M >= 1 subtasks")
+    return 100.0 * sum(sum(t.subtask_success) / t.M for t in trials) / len(trials)
+
+
+def per_subtask_rate(trials: list[Trial]) -> list[float]:
+    """Success percent of subtask k over the trials, for k = 0..M-1."""
+    if not trials:
+        return []
+    m = max(t.M for t in trials)
+    return [100.0 * sum(t.subtask_success[k] for t in trials if k < t.M) / len(trials) for k in range(m)]
+
+
+def failure_causes(trials: list[Trial]) -> Counter:
+    return Counter(c for t in trials if (c := t.failure_cause) is not None)
