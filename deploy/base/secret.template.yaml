@@ -1,0 +1,13 @@
+# TEMPLATE, not part of any kustomization: the coordinator's API keys never live in git. Create the Secret with
+#   kubectl -n supermimic create secret generic supermimic-api-keys \
+#     --from-literal=COORDINATOR_API_KEYS="$(openssl rand -hex 24)"
+# or fill a copy of this file outside the repository and apply it. The coordinator does not start without it.
+apiVersion: v1
+kind: Secret
+metadata:
+  name: supermimic-api-keys
+  namespace: supermimic
+type: Opaque
+stringData:
+  # Comma-separated API keys that clients present to the coordinator.
+  COORDINATOR_API_KEYS: ""

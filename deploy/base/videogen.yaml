@@ -1,0 +1,80 @@
+# videogen: FDP generation: the imagined future video of one subtask.
+apiVersion: v1
+kind: Service
+metadata:
+  name: videogen
+  labels:
+    app.kubernetes.io/name: videogen
+spec:
+  selector:
+    app.kubernetes.io/name: videogen
+  ports:
+    - name: http
+      port: 8002
+      targetPort: http
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: videogen
+  labels:
+    app.kubernetes.io/name: videogen
+spec:
+  # No replicas field: 1 by default; the gpu overlay hands the count to KEDA.
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: videogen
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: videogen
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "8002"
+        prometheus.io/path: /metrics
+    spec:
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
+        fsGroup: 10001
+      containers:
+        - name: videogen
+          image: supermimic/videogen:latest
+          ports:
+            - name: http
+              containerPort: 8002
+          env:
+            - name: VIDEOGEN_HOST
+              value: 0.0.0.0
+            - name: VIDEOGEN_PORT
+              value: "8002"
+          envFrom:
+            - configMapRef:
+                name: supermimic-config
+          # /readyz is 503 until the backend is loaded and warm; the startup probe holds liveness off until then.
+          startupProbe:
+            httpGet: {path: /readyz, port: http}
+            periodSeconds: 5
+            failureThreshold: 60
+          readinessProbe:
+            httpGet: {path: /readyz, port: http}
+            periodSeconds: 10
+            failureThreshold: 3
+          livenessProbe:
+            httpGet: {path: /healthz, port: http}
+            periodSeconds: 20
+            timeoutSeconds: 5
+            failureThreshold: 3
+          resources:
+            requests: {cpu: "500m", memory: 1Gi}
+            limits: {memory: 8Gi}
+          securityContext:
+            allowPrivilegeEscalation: false
+          volumeMounts:
+            - name: artifacts
+              mountPath: /artifacts
+      volumes:
+        - name: artifacts
+          persistentVolumeClaim:
+            claimName: supermimic-artifacts

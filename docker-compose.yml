@@ -1,0 +1,282 @@
+# Super-Mimic on one host: five services, redis and (GPU stack) a vLLM server. Usage: docs/deploy.md.
+#
+# Profiles. Compose always starts services that have no `profiles` key and has no "default profile", so:
+# - The CPU stack (reference backends, simulated robot, no weights) carries no profile. `docker compose up` starts it,
+#   and so does `docker compose --profile cpu up` (`cpu` names this default stack; no service needs enabling).
+# - The GPU stack is the `gpu` profile: the same services with a `-gpu` suffix on the foundation backends, with GPU
+#   device reservations, plus `vlm` (the stock vLLM OpenAI server with Qwen2.5-VL-72B-Instruct AWQ) for the planner.
+#   `docker compose --profile gpu up coordinator-gpu` starts exactly that stack (the named service and what it depends
+#   on). Plain `--profile gpu up` also keeps the CPU stack running beside it; the two never share a job queue, since
+#   the GPU coordinator uses redis database 1.
+# Both stacks share redis (AOF on), the artifacts volume and, on the GPU side, the read-only models folder.
+name: supermimic
+
+x-image-build:
+  coordinator: &build-coordinator {context: ., dockerfile: docker/coordinator.Dockerfile}
+  planner: &build-planner {context: ., dockerfile: docker/planner.Dockerfile}
+  videogen: &build-videogen {context: ., dockerfile: docker/videogen.Dockerfile}
+  perception: &build-perception {context: ., dockerfile: docker/perception.Dockerfile}
+  robot: &build-robot {context: ., dockerfile: docker/robot.Dockerfile}
+
+# The test of each healthcheck is set per service: it names the service's own port and /readyz.
+x-health: &health
+  interval: 10s
+  timeout: 5s
+  retries: 6
+  start_period: 60s
+
+# Foundation models load from disk for minutes before /readyz turns 200.
+x-health-gpu: &health-gpu
+  interval: 30s
+  timeout: 10s
+  retries: 5
+  start_period: 20m
+
+x-service: &service
+  restart: unless-stopped
+  volumes:
+    - artifacts:/artifacts
+
+x-gpu-service: &gpu-service
+  restart: unless-stopped
+  volumes:
+    - artifacts:/artifacts
+    - ${SM_MODELS_DIR:-./models}:/models:ro
+  shm_size: 8gb
+
+x-coordinator-env: &coordinator-env
+  COORDINATOR_HOST: 0.0.0.0
+  COORDINATOR_PORT: "8000"
+  COORDINATOR_ARTIFACT_ROOT: /artifacts
+  # Passed through from the host only when set there (never a default secret): a comma-separated list of keys.
+  COORDINATOR_API_KEYS:
+
+services:
+  redis:
+    image: redis:7.4-alpine
+    # AOF: job records, event streams and the work queue survive a restart.
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec"]
+    restart: unless-stopped
+    volumes:
+      - redis-data:/data
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 5s
+      timeout: 3s
+      retries: 10
+
+  # ---------------------------------------------------------------- CPU stack (no profile: the default)
+  coordinator:
+    <<: *service
+    build: *build-coordinator
+    image: supermimic/coordinator:${SM_TAG:-dev}
+    environment:
+      <<: *coordinator-env
+      COORDINATOR_REDIS_URL: redis://redis:6379/0
+      COORDINATOR_PLANNER_URL: http://planner:8001
+      COORDINATOR_VIDEOGEN_URL: http://videogen:8002
+      COORDINATOR_PERCEPTION_URL: http://perception:8003
+      COORDINATOR_ROBOT_URL: http://robot:8004
+    ports:
+      - "${SM_COORDINATOR_PORT:-8000}:8000"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "/opt/supermimic/docker/healthcheck.py", "http://127.0.0.1:8000/readyz"]
+    depends_on:
+      redis: {condition: service_healthy}
+      planner: {condition: service_healthy}
+      videogen: {condition: service_healthy}
+      perception: {condition: service_healthy}
+      robot: {condition: service_healthy}
+
+  planner:
+    <<: *service
+    build: *build-planner
+    image: supermimic/planner:${SM_TAG:-dev}
+    environment:
+      PLANNER_BACKEND: reference
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "/opt/supermimic/docker/healthcheck.py", "http://127.0.0.1:8001/readyz"]
+
+  videogen:
+    <<: *service
+    build: *build-videogen
+    image: supermimic/videogen:${SM_TAG:-dev}
+    environment:
+      VIDEOGEN_BACKEND: reference
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "/opt/supermimic/docker/healthcheck.py", "http://127.0.0.1:8002/readyz"]
+
+  perception:
+    <<: *service
+    build: *build-perception
+    image: supermimic/perception:${SM_TAG:-dev}
+    environment:
+      PERCEPTION_BACKEND: reference
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "/opt/supermimic/docker/healthcheck.py", "http://127.0.0.1:8003/readyz"]
+
+  robot:
+    <<: *service
+    # The fence store of executed command ids outlives the container: a motion is never sent twice.
+    volumes:
+      - artifacts:/artifacts
+      - robot-state:/var/lib/supermimic/robot
+    build: *build-robot
+    image: supermimic/robot:${SM_TAG:-dev}
+    environment:
+      ROBOT_BACKEND: sim
+      MUJOCO_GL: egl
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "/opt/supermimic/docker/healthcheck.py", "http://127.0.0.1:8004/readyz"]
+
+  # ---------------------------------------------------------------- GPU stack (profile gpu)
+  # GPU layout: vlm on ${SM_VLM_GPU:-0}; videogen and perception share ${SM_VIDEOGEN_GPU:-1}/${SM_PERCEPTION_GPU:-1}.
+  # On a single 80 GB GPU set all three to 0 and serve a smaller VLM (SM_VLM_MODEL) instead of the 72B one.
+  coordinator-gpu:
+    <<: *service
+    profiles: [gpu]
+    build: *build-coordinator
+    image: supermimic/coordinator:${SM_TAG:-dev}
+    environment:
+      <<: *coordinator-env
+      COORDINATOR_REDIS_URL: redis://redis:6379/1
+      COORDINATOR_PLANNER_URL: http://planner-gpu:8001
+      COORDINATOR_VIDEOGEN_URL: http://videogen-gpu:8002
+      COORDINATOR_PERCEPTION_URL: http://perception-gpu:8003
+      COORDINATOR_ROBOT_URL: http://robot-gpu:8004
+    ports:
+      - "${SM_GPU_COORDINATOR_PORT:-8100}:8000"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "/opt/supermimic/docker/healthcheck.py", "http://127.0.0.1:8000/readyz"]
+    depends_on:
+      redis: {condition: service_healthy}
+      planner-gpu: {condition: service_healthy}
+      videogen-gpu: {condition: service_healthy}
+      perception-gpu: {condition: service_healthy}
+      robot-gpu: {condition: service_healthy}
+
+  planner-gpu:
+    <<: *service
+    profiles: [gpu]
+    build: *build-planner
+    image: supermimic/planner:${SM_TAG:-dev}
+    environment:
+      PLANNER_BACKEND: foundation
+      PLANNER_VLM_BASE_URL: http://vlm:8000/v1
+      PLANNER_VLM_MODEL: ${SM_VLM_SERVED_NAME:-Qwen/Qwen2.5-VL-72B-Instruct}
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "/opt/supermimic/docker/healthcheck.py", "http://127.0.0.1:8001/readyz"]
+    depends_on:
+      vlm: {condition: service_healthy}
+
+  videogen-gpu:
+    <<: *gpu-service
+    profiles: [gpu]
+    build: *build-videogen
+    image: supermimic/videogen:${SM_TAG:-dev}
+    environment:
+      VIDEOGEN_BACKEND: foundation
+      VIDEOGEN_WAN_PATH: /models/${SM_WAN_DIR:-Wan2.2-TI2V-5B-Diffusers}
+      VIDEOGEN_LIGHTNING_LORA_PATH: /models/${SM_LIGHTNING_LORA:-Wan2.2-Lightning/Wan2.2-TI2V-5B-4steps-lora.safetensors}
+      VIDEOGEN_DEVICE: cuda
+    healthcheck:
+      <<: *health-gpu
+      test: ["CMD", "python", "/opt/supermimic/docker/healthcheck.py", "http://127.0.0.1:8002/readyz"]
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              device_ids: ["${SM_VIDEOGEN_GPU:-1}"]
+              capabilities: [gpu]
+
+  perception-gpu:
+    <<: *gpu-service
+    profiles: [gpu]
+    build: *build-perception
+    image: supermimic/perception:${SM_TAG:-dev}
+    environment:
+      PERCEPTION_BACKEND: foundation
+      # MediaPipe hands run on the CPU in both families.
+      PERCEPTION_HANDS_BACKEND: reference
+      PERCEPTION_GDINO_PATH: /models/${SM_GDINO_DIR:-grounding-dino-base}
+      PERCEPTION_SAM2_PATH: /models/${SM_SAM2_DIR:-sam2.1-hiera-large}
+      PERCEPTION_DEPTH_PATH: /models/${SM_DEPTH_DIR:-Depth-Anything-V2-Large-hf}
+      PERCEPTION_DEVICE: cuda
+    healthcheck:
+      <<: *health-gpu
+      test: ["CMD", "python", "/opt/supermimic/docker/healthcheck.py", "http://127.0.0.1:8003/readyz"]
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              device_ids: ["${SM_PERCEPTION_GPU:-1}"]
+              capabilities: [gpu]
+
+  # The robot service needs no GPU; the GPU stack gets its own so the two stacks never drive one scene.
+  robot-gpu:
+    <<: *service
+    profiles: [gpu]
+    # The fence store of executed command ids outlives the container: a motion is never sent twice.
+    volumes:
+      - artifacts:/artifacts
+      - robot-gpu-state:/var/lib/supermimic/robot
+    build: *build-robot
+    image: supermimic/robot:${SM_TAG:-dev}
+    environment:
+      ROBOT_BACKEND: ${SM_ROBOT_BACKEND:-sim}
+      MUJOCO_GL: egl
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "/opt/supermimic/docker/healthcheck.py", "http://127.0.0.1:8004/readyz"]
+
+  # The stock vLLM OpenAI-compatible server. AWQ 4-bit weights (~41 GB) leave room for the KV cache on one 80 GB GPU.
+  vlm:
+    profiles: [gpu]
+    image: vllm/vllm-openai:${SM_VLLM_TAG:-v0.10.1.1}
+    restart: unless-stopped
+    command:
+      - --model
+      - /models/${SM_VLM_MODEL:-Qwen2.5-VL-72B-Instruct-AWQ}
+      - --served-model-name
+      - ${SM_VLM_SERVED_NAME:-Qwen/Qwen2.5-VL-72B-Instruct}
+      - --max-model-len
+      - "32768"
+      - --gpu-memory-utilization
+      - "0.92"
+      - --limit-mm-per-prompt
+      - '{"image": 8}'
+      - --port
+      - "8000"
+    environment:
+      HF_HUB_OFFLINE: "1"
+    volumes:
+      - ${SM_MODELS_DIR:-./models}:/models:ro
+    ipc: host
+    healthcheck:
+      test: ["CMD", "python3", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/health', timeout=5)"]
+      interval: 30s
+      timeout: 10s
+      retries: 5
+      start_period: 30m
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              device_ids: ["${SM_VLM_GPU:-0}"]
+              capabilities: [gpu]
+
+volumes:
+  redis-data:
+  artifacts:
+  robot-state:
+  robot-gpu-state:

@@ -1,0 +1,43 @@
+# syntax=docker/dockerfile:1.7
+# Planner (HIT): keyframes, baseline plan, subtask planning, verification, grasp choice. CPU only; its
+# foundation backend calls an OpenAI-compatible VLM server (vLLM) over HTTP, so it needs no GPU itself.
+# Build from the repository root: docker build -f docker/planner.Dockerfile .
+FROM python:3.11-slim-bookworm
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+
+# libusb-1.0-0: open3d-cpu's library links it, and shared geometry may import open3d.
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends libusb-1.0-0 libglib2.0-0 \
+    && rm -rf /var/lib/apt/lists/*
+
+RUN groupadd --gid 10001 supermimic \
+    && useradd --uid 10001 --gid 10001 --no-create-home --shell /usr/sbin/nologin supermimic
+
+WORKDIR /opt/supermimic
+# requirements.lock (the development venv's exact versions) constrains every install, so an image runs what the
+# tests ran; docker/constraints.txt holds the pins that must never move.
+COPY requirements.lock ./
+COPY docker/constraints.txt docker/healthcheck.py docker/fix-cv2.sh docker/
+# torch from the CPU index: the PyPI wheel is the CUDA build and brings gigabytes of CUDA libraries.
+RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0
+
+COPY shared shared
+COPY services/planner services/planner
+# Editable installs keep package data (prompts, task files) next to the code, read from /opt/supermimic.
+RUN pip install -c requirements.lock -c docker/constraints.txt -e ./shared -e "./services/planner[foundation]" \
+    && sh docker/fix-cv2.sh
+
+ENV PLANNER_HOST=0.0.0.0 \
+    PLANNER_PORT=8001
+# Relative paths in settings (the robot's fence store, ...) resolve under a folder the service may write.
+RUN mkdir -p /artifacts /var/lib/supermimic && chown supermimic:supermimic /artifacts /var/lib/supermimic
+WORKDIR /var/lib/supermimic
+USER supermimic
+EXPOSE 8001
+HEALTHCHECK --interval=10s --timeout=5s --start-period=30s --retries=6 \
+    CMD ["python", "/opt/supermimic/docker/healthcheck.py", "http://127.0.0.1:8001/readyz"]
+CMD ["python", "-m", "sm_planner"]
