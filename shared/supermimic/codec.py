@@ -30,7 +30,9 @@ class CodecError(ValueError):
 # ---------------------------------------------------------------- images
 
 
-def encode_png(image: np.ndarray) -> bytes:
+def encode_png(image: np.ndarray, compression: int = 1) -> bytes:
+    """Lossless PNG. Compression level 1 of 9: frames of an imagined video are encoded on the hot path, and level 1
+    is several times faster than OpenCV's default 3 for a few percent more bytes."""
     import cv2
 
     arr = np.ascontiguousarray(image)
@@ -38,7 +40,7 @@ def encode_png(image: np.ndarray) -> bytes:
         arr = arr.astype(np.uint8) * 255
     if arr.ndim == 3 and arr.shape[2] == 3:
         arr = arr[:, :, ::-1]  # OpenCV writes BGR
-    ok, buf = cv2.imencode(".png", arr)
+    ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, compression])
     if not ok:
         raise CodecError("PNG encoding failed")
     return buf.tobytes()

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
 from supermimic.settings import ServiceSettings, service_config
 
 
@@ -9,3 +13,31 @@ class Settings(ServiceSettings):
     model_config = service_config("VIDEOGEN_")
 
     port: int = 8002
+
+    # --- the generation resource
+    concurrency: int = Field(default=1, ge=1, description="generations running at once per process (1 on a GPU)")
+    queue_size: int = Field(default=4, ge=0, description="generations waiting behind the running ones; beyond: 429")
+    retry_after_s: int = Field(default=10, ge=1, description="Retry-After sent with a 429")
+    max_records: int = Field(default=64, ge=1, description="finished generations kept (LRU); older ones are deleted")
+    results_dir: Path = Field(default=Path("/tmp/supermimic-videogen"), description="where finished videos are kept")
+    mp4_crf: int = Field(default=18, ge=0, le=51)
+
+    # --- foundation backend: Wan2.2 image-to-video through diffusers
+    wan_path: Path | None = Field(default=None, description="local diffusers folder of Wan2.2 TI2V-5B or I2V-A14B")
+    lightning_lora_path: Path | None = Field(
+        default=None, description="Lightning 4-step LoRA (.safetensors); for A14B the high-noise one"
+    )
+    lightning_lora_2_path: Path | None = Field(
+        default=None, description="A14B only: the low-noise Lightning LoRA, loaded into transformer_2"
+    )
+    num_inference_steps: int = Field(default=4, ge=1, le=100, description="Lightning prescribes 4")
+    scheduler_shift: float = Field(default=5.0, gt=0, description="flow-matching shift Lightning prescribes")
+    guidance_scale: float = Field(default=1.0, ge=1.0, description="1.0: no classifier-free guidance (Lightning)")
+    dtype: Literal["bf16", "fp16", "fp32"] = "bf16"
+    vae_fp32: bool = Field(default=True, description="keep the Wan VAE in float32, as Wan recommends")
+    device: str = "cuda"
+    cpu_offload: bool = Field(default=True, description="diffusers model CPU offload (needs an accelerator)")
+    vae_tiling: bool = True
+    max_sequence_length: int = Field(default=512, ge=8, description="text tokens given to the UMT5 encoder")
+    warmup_size: int = Field(default=256, ge=16, description="side of the square warm-up generation, px")
+    warmup_frames: int = Field(default=5, ge=1)

@@ -1,0 +1,74 @@
+"""HTTP routes of the videogen service: thin translations onto ``GenerationManager``."""
+
+from __future__ import annotations
+
+import threading
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, Header, Query, Request, Response
+from fastapi.responses import FileResponse, JSONResponse
+from supermimic.codec import MP4, PNG_FRAMES
+from supermimic.contracts.videogen import Generation, GenerationRequest
+from supermimic.service import error_response, get_backend
+
+from sm_videogen.generations import GenerationManager, QueueFull
+
+router = APIRouter(prefix="/v1", tags=["videogen"])
+_manager_lock = threading.Lock()
+
+
+def get_manager(request: Request) -> GenerationManager:
+    """The process's manager, made on first use once the backend is ready (503 before)."""
+    backend = get_backend(request)
+    with _manager_lock:
+        manager = getattr(request.app.state, "generations", None)
+        if manager is None:
+            manager = GenerationManager(backend, request.app.state.settings)
+            request.app.state.generations = manager
+    return manager
+
+
+ManagerDep = Annotated[GenerationManager, Depends(get_manager)]
+
+
+def _location(gid: str) -> str:
+    return f"/v1/generations/{gid}"
+
+
+@router.post("/generations", status_code=202, response_model=Generation, responses={429: {}, 409: {}, 400: {}})
+def create_generation(
+    body: GenerationRequest,
+    response: Response,
+    manager: ManagerDep,
+    idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key", max_length=200)] = None,
+) -> Generation | JSONResponse:
+    """202 with a new generation, or 200 with the existing one for a repeated request (same key or same content)."""
+    try:
+        generation, created = manager.submit(body, idempotency_key)
+    except QueueFull as exc:
+        answer = error_response(429, "queue_full", str(exc), {"active": exc.active})
+        answer.headers["Retry-After"] = str(exc.retry_after_s)
+        return answer
+    response.status_code = 202 if created else 200
+    response.headers["Location"] = _location(generation.id)
+    return generation
+
+
+@router.get("/generations/{generation_id}", response_model=Generation)
+def read_generation(generation_id: str, manager: ManagerDep) -> Generation:
+    return manager.get(generation_id)
+
+
+@router.get("/generations/{generation_id}/video", responses={200: {"content": {MP4: {}, PNG_FRAMES: {}}}})
+def read_video(
+    generation_id: str, manager: ManagerDep, format: Annotated[Literal["mp4", "frames"], Query()] = "mp4"
+) -> FileResponse:
+    """The MP4 (H.264), or with ``?format=frames`` the lossless PNG-frame archive."""
+    path = manager.result_path(generation_id, format)
+    media_type = PNG_FRAMES if format == "frames" else MP4
+    return FileResponse(path, media_type=media_type, filename=f"{generation_id}{'.zip' if format == 'frames' else '.mp4'}")
+
+
+@router.post("/generations/{generation_id}:cancel", response_model=Generation)
+def cancel_generation(generation_id: str, manager: ManagerDep) -> Generation:
+    return manager.cancel(generation_id)
