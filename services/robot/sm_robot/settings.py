@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pydantic import Field
 from supermimic.settings import ServiceSettings, service_config
 
 
@@ -9,3 +10,23 @@ class Settings(ServiceSettings):
     model_config = service_config("ROBOT_")
 
     port: int = 8004
+    backend: str = Field(default="sim", description="'sim' (robosuite/MuJoCo) or 'xarm' (UFACTORY xArm7 hardware)")
+    task: str = Field(default="meal_prep", description="bundled task name or path to a task YAML (sim)")
+    seed: int = 0
+    scene: str = "robot"
+    scoring: bool = Field(default=False, description="serve GET /v1/sim/evaluation (benchmark scorer only)")
+    gl: str = Field(default="auto", description="MuJoCo offscreen GL: auto (egl, else osmesa), egl or osmesa")
+    width: int = 640
+    height: int = 480
+    fence_path: str = Field(default="var/robot/fence.sqlite", description="persistent store of seen command ids")
+    # Safety limits, base frame, metres. The grip point must stay inside the box.
+    workspace_min: list[float] = [0.10, -0.50, -0.12]
+    workspace_max: list[float] = [0.75, 0.50, 0.45]
+    min_height: float = Field(default=0.02, description="grip point above the table surface, m")
+    max_speed: float = Field(default=0.5, description="m/s")
+    max_acceleration: float = Field(default=2.5, description="m/s^2")
+    max_gripper_width: float = 0.086
+    # xArm7 hardware
+    xarm_ip: str = "192.168.1.185"
+    camera: str = Field(default="orbbec", description="'orbbec' or 'realsense' (xarm backend)")
+    calibration_path: str = Field(default="", description="YAML with K and T_base_cam for the real camera")

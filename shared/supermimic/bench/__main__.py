@@ -179,10 +179,10 @@ def main(argv: list[str] | None = None) -> int:
                           f"{n_ok}/{trial.M} subtasks, {trial.job_status}, {trial.wall_s:.1f} s", flush=True)
 
         threads = [threading.Thread(target=worker, args=(lane,)) for lane in lanes]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
     finally:
         for stack in stacks:
             stack.stop()

@@ -1,0 +1,74 @@
+"""Thin routes: HTTP in, calls on the safety-wrapped `Robot` out."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Request
+from supermimic.contracts import (
+    Evaluation,
+    ExecuteCommand,
+    ExecuteResult,
+    Observation,
+    ResetRequest,
+    RobotState,
+    SafetyLimits,
+)
+from supermimic.service import ServiceError, get_backend
+
+from sm_robot.backends import RobotService
+from sm_robot.robot import SafetyLayer
+
+router = APIRouter(prefix="/v1", tags=["robot"])
+
+
+def get_robot(request: Request) -> SafetyLayer:
+    service: RobotService = get_backend(request)
+    assert service.robot is not None
+    return service.robot
+
+
+RobotDep = Annotated[SafetyLayer, Depends(get_robot)]
+
+
+@router.get("/observation", response_model=Observation)
+async def observation(robot: RobotDep) -> Observation:
+    return await asyncio.to_thread(robot.observe)
+
+
+@router.post("/execute", response_model=ExecuteResult)
+async def execute(command: ExecuteCommand, robot: RobotDep) -> ExecuteResult:
+    return await asyncio.to_thread(robot.execute, command)
+
+
+@router.post("/stop", response_model=RobotState)
+async def stop(robot: RobotDep) -> RobotState:
+    robot.stop()
+    return robot.state()
+
+
+@router.get("/state", response_model=RobotState)
+async def state(robot: RobotDep) -> RobotState:
+    return robot.state()
+
+
+@router.get("/limits", response_model=SafetyLimits)
+async def limits(robot: RobotDep) -> SafetyLimits:
+    return robot.limits()
+
+
+@router.post("/reset", response_model=RobotState)
+async def reset(body: ResetRequest, robot: RobotDep) -> RobotState:
+    await asyncio.to_thread(robot.reset, body.task, body.seed, body.scene)
+    return robot.state()
+
+
+@router.get("/sim/evaluation", response_model=Evaluation)
+async def evaluation(request: Request, robot: RobotDep) -> Evaluation:
+    if not request.app.state.settings.scoring:
+        raise ServiceError(404, "not_found", "scoring is disabled (start the service with ROBOT_SCORING=true)")
+    evaluate = getattr(robot.inner, "evaluation", None)
+    if evaluate is None:
+        raise ServiceError(404, "not_found", "evaluation exists only in simulation")
+    return await asyncio.to_thread(evaluate)

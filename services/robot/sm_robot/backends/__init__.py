@@ -1,0 +1,50 @@
+"""Robot backends: `sim` (robosuite/MuJoCo, `backends.sim`) and `xarm` (hardware, `backends.xarm`), each a `Robot`
+wrapped by `SafetyLayer`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from supermimic.contracts import Box3D, SafetyLimits
+
+from sm_robot.robot import CommandFence, Robot, SafetyLayer
+from sm_robot.settings import Settings
+
+
+def safety_limits(settings: Settings, table_z: float) -> SafetyLimits:
+    return SafetyLimits(workspace=Box3D(frame="base", min=settings.workspace_min, max=settings.workspace_max),
+                        min_height=settings.min_height, table_z=table_z, max_speed=settings.max_speed,
+                        max_acceleration=settings.max_acceleration, max_gripper_width=settings.max_gripper_width)
+
+
+class RobotService:
+    """What the app holds: the safety-wrapped robot, built in ``load()`` (the sim build takes seconds)."""
+
+    def __init__(self, settings: Settings):
+        if settings.backend not in ("sim", "xarm"):
+            raise ValueError(f"ROBOT_BACKEND must be 'sim' or 'xarm', got {settings.backend!r}")
+        self.settings = settings
+        self.name = settings.backend
+        self.robot: SafetyLayer | None = None
+
+    def load(self) -> None:
+        s = self.settings
+        inner: Robot
+        if s.backend == "sim":
+            from sm_robot.backends.sim import SimRobot
+
+            inner = SimRobot(s.task, s.seed, s.scene, s.width, s.height, s.gl)
+        else:
+            from sm_robot.backends.xarm import XArmRobot
+
+            inner = XArmRobot.from_settings(s)
+        self.robot = SafetyLayer(inner, safety_limits(s, inner.table_z), CommandFence(Path(s.fence_path)))
+
+    def warmup(self) -> None:
+        assert self.robot is not None
+        self.robot.observe()
+
+    def close(self) -> None:
+        if self.robot is not None:
+            self.robot.stop()
+            self.robot.fence.close()

@@ -1,0 +1,177 @@
+"""The one robot interface, and the safety layer every backend sits behind.
+
+``Robot`` is what the routes call. ``SafetyLayer`` wraps any backend: it checks every command against the
+workspace box, the minimum height above the table, the speed limit and the joint limits, refuses (never clips) a
+waypoint outside them, and fences command ids in a small persistent store so a command runs at most once, across
+restarts too.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+from abc import ABC, abstractmethod
+from pathlib import Path
+
+import numpy as np
+from supermimic.contracts import ExecuteCommand, ExecuteResult, Observation, RobotState, SafetyLimits
+from supermimic.service import ServiceError
+
+
+class Robot(ABC):
+    """A robot body. Every method is safe to call at any time; ``execute`` may block for the motion's duration."""
+
+    @abstractmethod
+    def observe(self) -> Observation: ...
+
+    @abstractmethod
+    def execute(self, command: ExecuteCommand) -> ExecuteResult:
+        """Run one pick-and-place (approach, grasp, lift, waypoints, release, retreat) and report what happened."""
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Halt any motion at once; a running ``execute`` returns with status ``stopped``."""
+
+    @abstractmethod
+    def state(self) -> RobotState: ...
+
+    @abstractmethod
+    def limits(self) -> SafetyLimits: ...
+
+    def reset(self, task: str, seed: int, scene: str = "robot") -> None:
+        """Re-lay the scene (simulation only)."""
+        raise ServiceError(409, "reset_unsupported", "reset is only available in simulation")
+
+    def joint_limits(self) -> np.ndarray | None:
+        """(n, 2) joint ranges in radians, or None when unknown."""
+        return None
+
+
+class WaypointOutOfLimits(ServiceError):
+    def __init__(self, index: int | str, limit: str, value, bound):
+        super().__init__(422, "waypoint_out_of_limits", f"waypoint {index} violates {limit}: {value} (limit {bound})",
+                         {"waypoint": index, "limit": limit, "value": value, "bound": bound})
+
+
+class CommandFence:
+    """Seen command ids and their results, in sqlite so a restarted service still refuses to repeat a motion."""
+
+    def __init__(self, path: str | Path):
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("CREATE TABLE IF NOT EXISTS fence (id TEXT PRIMARY KEY, result TEXT)")
+        self._lock = threading.Lock()
+
+    def get(self, command_id: str) -> ExecuteResult | None:
+        with self._lock:
+            row = self._db.execute("SELECT result FROM fence WHERE id = ?", (command_id,)).fetchone()
+        if row is None:
+            return None
+        return ExecuteResult.model_validate(json.loads(row[0])) if row[0] else None
+
+    def claim(self, command_id: str) -> bool:
+        """Record the id before moving; False when it was already claimed (by this or an earlier process)."""
+        with self._lock:
+            try:
+                self._db.execute("INSERT INTO fence (id, result) VALUES (?, '')", (command_id,))
+                return True
+            except sqlite3.IntegrityError:
+                return False
+
+    def record(self, result: ExecuteResult) -> None:
+        with self._lock:
+            self._db.execute("UPDATE fence SET result = ? WHERE id = ?", (result.model_dump_json(), result.command_id))
+
+    def close(self) -> None:
+        self._db.close()
+
+
+class SafetyLayer(Robot):
+    """Wraps a backend; no caller reaches the backend's motion except through these checks."""
+
+    def __init__(self, inner: Robot, limits: SafetyLimits, fence: CommandFence, joint_margin: float = 0.02):
+        self.inner, self._limits, self.fence, self.joint_margin = inner, limits, fence, joint_margin
+        self._exec_lock = threading.Lock()
+        inner.safety = self  # backends read joint checks and the acceleration limit from here
+
+    # -- checks
+
+    def check_point(self, index: int | str, p) -> None:
+        lim = self._limits
+        p = [float(v) for v in p]
+        lo, hi = lim.workspace.min, lim.workspace.max
+        for axis, name in enumerate("xyz"):
+            if p[axis] < lo[axis]:
+                raise WaypointOutOfLimits(index, f"workspace.min.{name}", p, lo[axis])
+            if p[axis] > hi[axis]:
+                raise WaypointOutOfLimits(index, f"workspace.max.{name}", p, hi[axis])
+        if p[2] < lim.table_z + lim.min_height:
+            raise WaypointOutOfLimits(index, "min_height", p, lim.table_z + lim.min_height)
+
+    def check_command(self, cmd: ExecuteCommand) -> None:
+        g = cmd.grasp
+        self.check_point("grasp", g.position)
+        if np.linalg.norm(g.quat) < 1e-6:
+            raise ServiceError(422, "invalid_grasp", "grasp quaternion has zero norm", {"field": "grasp.quat"})
+        if g.width > self._limits.max_gripper_width + 1e-9:
+            raise WaypointOutOfLimits("grasp", "max_gripper_width", g.width, self._limits.max_gripper_width)
+        pre = list(np.asarray(g.position) + [0, 0, cmd.approach_height])
+        self.check_point("approach", pre)
+        self.check_point("lift", list(np.asarray(g.position) + [0, 0, cmd.lift_height]))
+        for i, w in enumerate(cmd.waypoints):
+            self.check_point(i, w)
+        if cmd.max_speed is not None and cmd.max_speed > self._limits.max_speed:
+            raise WaypointOutOfLimits("command", "max_speed", cmd.max_speed, self._limits.max_speed)
+
+    def joint_violation(self, q) -> str | None:
+        rng = self.inner.joint_limits()
+        if rng is None:
+            return None
+        q = np.asarray(q)
+        for j, (lo, hi) in enumerate(rng[: len(q)]):
+            if lo < hi and not (lo + self.joint_margin <= q[j] <= hi - self.joint_margin):
+                return f"joint {j} at {q[j]:.3f} rad outside [{lo:.3f}, {hi:.3f}] minus margin {self.joint_margin}"
+        return None
+
+    # -- Robot
+
+    def execute(self, command: ExecuteCommand) -> ExecuteResult:
+        seen = self.fence.get(command.command_id)
+        if seen is not None:
+            return seen.model_copy(update={"duplicate": True})
+        self.check_command(command)
+        if not self._exec_lock.acquire(blocking=False):
+            raise ServiceError(409, "busy", "another command is executing", {"command_id": command.command_id})
+        try:
+            if not self.fence.claim(command.command_id):
+                seen = self.fence.get(command.command_id)
+                if seen is None:
+                    raise ServiceError(409, "in_progress", "this command id is executing or was interrupted",
+                                       {"command_id": command.command_id})
+                return seen.model_copy(update={"duplicate": True})
+            speed = min(command.max_speed or self._limits.max_speed, self._limits.max_speed)
+            result = self.inner.execute(command.model_copy(update={"max_speed": speed}))
+            self.fence.record(result)
+            return result
+        finally:
+            self._exec_lock.release()
+
+    def observe(self) -> Observation:
+        return self.inner.observe()
+
+    def stop(self) -> None:
+        self.inner.stop()
+
+    def state(self) -> RobotState:
+        return self.inner.state()
+
+    def limits(self) -> SafetyLimits:
+        return self._limits
+
+    def reset(self, task: str, seed: int, scene: str = "robot") -> None:
+        self.inner.reset(task, seed, scene)
+
+    def joint_limits(self) -> np.ndarray | None:
+        return self.inner.joint_limits()

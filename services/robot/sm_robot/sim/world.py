@@ -1,0 +1,609 @@
+"""SimWorld: the simulated xArm7 tabletop, as a library other modules (service, demo renderer, tests) build on.
+
+API (base frame = robot base, metres; quaternions (x, y, z, w)):
+
+    world = SimWorld(task_spec_or_name, seed=0, scene="robot" | "demo", width=640, height=480, gl="auto")
+    rgb, depth = world.render_rgbd()        # uint8 HxWx3, float32 HxW metres along the optical axis (0 = no return)
+    world.camera.K                          # CameraIntrinsics (OpenCV: u right, v down, pixel centres at +0.5)
+    world.camera.T_base_cam                 # 4x4 ndarray, maps camera-frame points to the base frame
+    world.object_names, world.receptacle_names
+    world.object_pose(name)                 # (pos[3], quat[4]) of an object or receptacle
+    world.set_object_pose(name, pos, quat)  # kinematic placement (zero velocity), e.g. for the demo renderer
+    world.settle(seconds)                   # run physics with the arm holding still
+    world.receptacle_volume(name)           # Box3D of the opening volume used by the success predicate
+    world.table_z                           # table surface height in the base frame
+    world.hide_robot(True)                  # robot not rendered and not colliding; scene="demo" does this
+    world.segmentation()                    # {name: bool HxW mask}: TESTS AND THE SCORER ONLY, never the pipeline
+    world.evaluate()                        # [SubtaskEvaluation]: per-subtask success predicate, scorer only
+    world.robot_state()                     # RobotState
+    world.pick_and_place(...)               # approach -> grasp -> lift -> waypoints -> release -> retreat (OSC)
+
+Images come straight from ``mujoco.Renderer`` (top row first), so K applies without flipping. ``scene="demo"``
+uses the task's demo table colour and a different seed offset, and hides the robot (the demo shows a human hand).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from sm_robot.sim.gl import select_gl
+from sm_robot.tasks.spec import TaskSpec, footprint_radius, load_task
+from supermimic.contracts import Box3D, CameraIntrinsics, RobotState, SubtaskEvaluation
+
+# Camera across the table from the robot, looking down at the workspace (like an Orbbec Femto Bolt on a tripod).
+CAMERA_EYE_BASE = np.array([1.10, 0.0, 0.62])  # relative to the base origin; z relative to the table surface
+CAMERA_TARGET_BASE = np.array([0.40, 0.0, 0.0])
+CAMERA_FOVY_DEG = 52.0
+HOME_POS = np.array([0.22, 0.0, 0.38])  # grip point, base frame xy, z above the table: behind the workspace in view
+TOP_DOWN = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])  # grip frame z points down
+HIDDEN_GROUP = 5  # geom group not drawn when the robot is hidden
+DT = 0.05  # control period, s (robosuite control_freq 20 Hz)
+OSC_STEP = 0.05  # OSC delta action of 1.0 in metres (BASIC config output_max)
+OSC_ROT_STEP = 0.5  # rad
+
+
+def quat_to_mat(q) -> np.ndarray:
+    x, y, z, w = (float(v) for v in q)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if n < 1e-9:
+        raise ValueError("quaternion has zero norm")
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def mat_to_quat(r: np.ndarray) -> np.ndarray:
+    """(x, y, z, w) of a rotation matrix (Shepperd's method)."""
+    m = np.asarray(r, dtype=float)
+    t = np.trace(m)
+    if t > 0:
+        s = math.sqrt(t + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.asarray(q)
+    return q / np.linalg.norm(q)
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)])
+
+
+def top_down_quat(yaw: float = 0.0) -> np.ndarray:
+    """Grasp orientation for a top-down grasp whose fingers close along the base-frame direction (cos yaw, sin yaw)
+    rotated by 90 degrees from yaw=0 (see ``SimWorld.finger_axis``)."""
+    rz = quat_to_mat(yaw_quat(yaw))
+    return mat_to_quat(rz @ TOP_DOWN)
+
+
+def rotation_error(r_target: np.ndarray, r_current: np.ndarray) -> np.ndarray:
+    """Axis-angle vector (base frame) rotating the current orientation onto the target."""
+    r = r_target @ r_current.T
+    angle = math.acos(max(-1.0, min(1.0, (np.trace(r) - 1) / 2)))
+    if angle < 1e-6:
+        return np.zeros(3)
+    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    norm = np.linalg.norm(axis)
+    if norm < 1e-9:  # 180 degrees: take the axis from the symmetric part
+        w, v = np.linalg.eigh((r + np.eye(3)) / 2)
+        axis = v[:, np.argmax(w)]
+        norm = 1.0
+    return axis / norm * angle
+
+
+@dataclass
+class SimCamera:
+    K: CameraIntrinsics
+    T_base_cam: np.ndarray  # 4x4, camera (OpenCV axes) -> base
+
+
+@dataclass
+class MotionReport:
+    """What one pick-and-place did; the service turns it into an ExecuteResult."""
+
+    status: str = "completed"  # completed | grasp_failed | contact_lost | limit_hit | stopped
+    reached: bool = True
+    grasp_detected: bool = False
+    contact_lost: bool = False
+    message: str = ""
+    sim_time_s: float = 0.0
+    log: list[str] = field(default_factory=list)
+
+
+class MotionAborted(Exception):
+    def __init__(self, status: str, message: str):
+        super().__init__(message)
+        self.status, self.message = status, message
+
+
+def sample_layout(task: TaskSpec, seed: int) -> dict[str, tuple[float, float, float]]:
+    """Seeded non-overlapping layout: {name: (x, y, yaw)} in the base frame, receptacles first."""
+    rng = np.random.default_rng(seed)
+    lay = task.layout
+    placed: dict[str, tuple[float, float, float]] = {}
+    rects: list[tuple[float, float, float, float]] = []  # receptacle (cx, cy, half x, half y) with walls
+    for rec in task.receptacles:
+        j = lay.receptacle_jitter
+        cx, cy = rec.anchor[0] + rng.uniform(-j, j), rec.anchor[1] + rng.uniform(-j, j)
+        placed[rec.name] = (cx, cy, 0.0)
+        rects.append((cx, cy, rec.size[0] / 2 + 0.01, rec.size[1] / 2 + 0.01))
+    for _attempt in range(100):  # restart the objects when an early choice leaves no room for a later one
+        objects = _place_objects(task, rng, rects)
+        if objects is not None:
+            return {**placed, **objects}
+    raise ValueError(f"task {task.name!r} seed {seed}: no free placement for every object")
+
+
+def _place_objects(task: TaskSpec, rng: np.random.Generator, rects) -> dict[str, tuple[float, float, float]] | None:
+    lay = task.layout
+    placed: dict[str, tuple[float, float, float]] = {}
+    circles: list[tuple[float, float, float]] = []
+    for obj in task.objects:
+        r = footprint_radius(obj)
+        for _ in range(500):
+            x, y = rng.uniform(*lay.region_x), rng.uniform(*lay.region_y)
+            if math.hypot(x, y) > lay.reach:
+                continue
+            if any(math.hypot(x - cx, y - cy) < r + cr + lay.min_gap for cx, cy, cr in circles):
+                continue
+            if any(abs(x - cx) < hx + r + lay.min_gap and abs(y - cy) < hy + r + lay.min_gap for cx, cy, hx, hy in rects):
+                continue
+            break
+        else:
+            return None
+        circles.append((x, y, r))
+        placed[obj.name] = (x, y, float(rng.uniform(-math.pi, math.pi)) if lay.yaw else 0.0)
+    return placed
+
+
+class SimWorld:
+    """One task's simulated scene. Not thread-safe: one caller at a time (the service holds a lock)."""
+
+    def __init__(self, task: TaskSpec | str | Path, seed: int = 0, scene: str = "robot", width: int = 640,
+                 height: int = 480, gl: str = "auto"):
+        if scene not in ("robot", "demo"):
+            raise ValueError(f"scene must be 'robot' or 'demo', got {scene!r}")
+        self.gl_backend = select_gl(gl)
+        import mujoco
+        from sm_robot.sim import env as envmod
+
+        self._mj = mujoco
+        self.task = task if isinstance(task, TaskSpec) else load_task(task)
+        self.scene, self.width, self.height = scene, width, height
+        table_rgba = (self.task.demo_scene if scene == "demo" else self.task.robot_scene).table_rgba
+        self._base_world = np.array([-0.16 - envmod.TABLE_FULL_SIZE[0] / 2, 0.0, 0.912])  # checked after build
+        table_rel = envmod.TABLE_TOP_Z - self._base_world[2]
+        eye = self._base_world + CAMERA_EYE_BASE + np.array([0, 0, table_rel])
+        target = self._base_world + CAMERA_TARGET_BASE + np.array([0, 0, table_rel])
+        fwd = (target - eye) / np.linalg.norm(target - eye)
+        right = np.cross(fwd, [0, 0, 1.0])
+        right /= np.linalg.norm(right)
+        up = np.cross(right, fwd)
+        r_mj = np.stack([right, up, -fwd], axis=1)  # MuJoCo camera looks along -z with +y up
+        q = mat_to_quat(r_mj)
+        cam = dict(pos=eye, quat_wxyz=[q[3], q[0], q[1], q[2]], fovy=CAMERA_FOVY_DEG)
+        self.env = envmod.TabletopEnv(self.task, table_rgba, cam)
+        self.env.reset()
+        self.sim = self.env.sim
+        self.model, self.data = self.sim.model._model, self.sim.data._data
+        self.robot = self.env.robots[0]
+        m = self.model
+        base_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, self.robot.robot_model.root_body)
+        self._T_world_base = np.eye(4)
+        self._T_world_base[:3, :3] = self.data.xmat[base_id].reshape(3, 3)
+        self._T_world_base[:3, 3] = self.data.xpos[base_id]
+        self._T_base_world = np.linalg.inv(self._T_world_base)
+        self.table_z = float(envmod.TABLE_TOP_Z - self._T_world_base[2, 3])
+        self._grip_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "gripper0_right_grip_site")
+        self._cam_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, envmod.CAMERA_NAME)
+        self._arm_qpos = np.array(self.robot._ref_joint_pos_indexes)
+        self._arm_qvel = np.array(self.robot._ref_joint_vel_indexes)
+        jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in self.robot.robot_joints]
+        self.joint_limits = np.array([m.jnt_range[j] for j in jids])
+        self._pad_geoms = [
+            [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"gripper0_right_{side}_finger_pad_{i}") for i in (1, 2)]
+            for side in ("left", "right")
+        ]
+        # Geom ownership: robot (incl. mount and gripper), each object, each receptacle.
+        self._robot_geoms = self._subtree_geoms(self.robot.robot_model.root_body)
+        self._object_geoms = {n: self._subtree_geoms(o.root_body) for n, o in self.env.sim_objects.items()}
+        self._rec_geoms = {r.name: self._subtree_geoms(r.name) for r in self.task.receptacles}
+        self._obj_body = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, o.root_body)
+                          for n, o in self.env.sim_objects.items()}
+        self._obj_joint = {n: o.joints[0] for n, o in self.env.sim_objects.items()}
+        self._obj_bottom = {n: self._bottom_below_origin(n) for n in self.env.sim_objects}
+        self._rec_body = {r.name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, r.name) for r in self.task.receptacles}
+        self._robot_geom_saved = (m.geom_group[self._robot_geoms].copy(), m.geom_contype[self._robot_geoms].copy(),
+                                  m.geom_conaffinity[self._robot_geoms].copy())
+        self._renderer = mujoco.Renderer(m, height, width)
+        self._vopt = mujoco.MjvOption()
+        self._vopt.sitegroup[:] = 0  # robosuite's grip-site guide cylinder would show up in RGB and depth
+        self.robot_hidden = False
+        self.stop_event = threading.Event()
+        self._grip_cmd = -1.0
+        self._integral = np.zeros(3)
+        self.camera = self._make_camera()
+        self.reset(seed)
+        if scene == "demo":
+            self.hide_robot(True)
+
+    # ------------------------------------------------------------ scene
+
+    def _subtree_geoms(self, root_body: str) -> np.ndarray:
+        m = self._mj
+        root = m.mj_name2id(self.model, m.mjtObj.mjOBJ_BODY, root_body)
+        out = []
+        for g in range(self.model.ngeom):
+            b = int(self.model.geom_bodyid[g])
+            while b not in (0, root):
+                b = int(self.model.body_parentid[b])
+            if b == root:
+                out.append(g)
+        return np.array(out, dtype=int)
+
+    def _bottom_below_origin(self, name: str) -> float:
+        """Height of an upright object's origin above its lowest collision point, from the geoms' bounding boxes."""
+        self.set_object_pose(name, [0.3, 0.0, 0.5], (0, 0, 0, 1))
+        body_z = float(self.data.xpos[self._obj_body[name]][2])
+        lows = []
+        for g in self._object_geoms[name]:
+            if not (self.model.geom_contype[g] or self.model.geom_conaffinity[g]):
+                continue
+            rot = self.data.geom_xmat[g].reshape(3, 3)
+            centre, half = self.model.geom_aabb[g][:3], self.model.geom_aabb[g][3:]
+            lows.append(float(self.data.geom_xpos[g][2] + (rot @ centre)[2] - (np.abs(rot) @ half)[2]))
+        low = min(lows)
+        return body_z - low
+
+    @property
+    def object_names(self) -> list[str]:
+        return [o.name for o in self.task.objects]
+
+    @property
+    def receptacle_names(self) -> list[str]:
+        return [r.name for r in self.task.receptacles]
+
+    def reset(self, seed: int) -> None:
+        """Lay the scene out for ``seed`` (the scene's seed offset is added), home the arm and let things settle."""
+        self.seed = seed
+        self.sim_time0 = float(self.data.time)
+        layout = sample_layout(self.task, self.task.scene_seed(seed, self.scene))
+        for rec in self.task.receptacles:
+            x, y, _ = layout[rec.name]
+            # floor top 6 mm above the table so the two surfaces never z-fight
+            self.model.body_pos[self._rec_body[rec.name]] = self._to_world([x, y, self.table_z + 0.006])
+        for name in self.object_names:
+            x, y, yaw = layout[name]
+            self.set_object_pose(name, [x, y, self.table_z + self._obj_bottom[name] + 0.002], yaw_quat(yaw))
+        self.stop_event.clear()
+        self._grip_cmd = -1.0
+        self.home(settle_only=self.robot_hidden)
+        self.settle(0.3)
+
+    def hide_robot(self, hidden: bool = True) -> None:
+        """Hide the robot from renders and from collisions (demo scene), or restore it."""
+        m, g = self.model, self._robot_geoms
+        group, contype, conaff = self._robot_geom_saved
+        m.geom_group[g] = HIDDEN_GROUP if hidden else group
+        m.geom_contype[g] = 0 if hidden else contype
+        m.geom_conaffinity[g] = 0 if hidden else conaff
+        self._vopt.geomgroup[HIDDEN_GROUP] = 0
+        self.robot_hidden = hidden
+
+    def _to_world(self, p) -> np.ndarray:
+        return self._T_world_base[:3, :3] @ np.asarray(p, dtype=float) + self._T_world_base[:3, 3]
+
+    def _to_base(self, p) -> np.ndarray:
+        return self._T_base_world[:3, :3] @ np.asarray(p, dtype=float) + self._T_base_world[:3, 3]
+
+    def object_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Position and (x, y, z, w) quaternion of an object or receptacle in the base frame."""
+        if name in self._obj_body:
+            b = self._obj_body[name]
+        elif name in self._rec_body:
+            b = self._rec_body[name]
+        else:
+            raise KeyError(f"no object or receptacle named {name!r}")
+        r = self._T_base_world[:3, :3] @ self.data.xmat[b].reshape(3, 3)
+        return self._to_base(self.data.xpos[b]), mat_to_quat(r)
+
+    def set_object_pose(self, name: str, pos, quat=(0.0, 0.0, 0.0, 1.0)) -> None:
+        """Place an object kinematically (base frame), with zero velocity."""
+        if name not in self._obj_joint:
+            raise KeyError(f"no object named {name!r}")
+        r = self._T_world_base[:3, :3] @ quat_to_mat(quat)
+        q = mat_to_quat(r)
+        self.sim.data.set_joint_qpos(self._obj_joint[name], np.concatenate([self._to_world(pos), [q[3], q[0], q[1], q[2]]]))
+        self.sim.data.set_joint_qvel(self._obj_joint[name], np.zeros(6))
+        self._mj.mj_forward(self.model, self.data)
+
+    def object_speed(self, name: str) -> float:
+        return float(np.linalg.norm(self.sim.data.get_joint_qvel(self._obj_joint[name])[:3]))
+
+    def receptacle_volume(self, name: str, margin_xy: float | None = None, margin_z: float | None = None) -> Box3D:
+        rec = self.task.receptacle(name)
+        s = self.task.success
+        mxy = s.volume_margin_xy if margin_xy is None else margin_xy
+        mz = s.volume_margin_z if margin_z is None else margin_z
+        c, _ = self.object_pose(name)
+        half = np.array([rec.size[0] / 2 + mxy, rec.size[1] / 2 + mxy])
+        return Box3D(frame="base", min=[c[0] - half[0], c[1] - half[1], c[2] - 0.01],
+                     max=[c[0] + half[0], c[1] + half[1], c[2] + rec.size[2] + mz])
+
+    # ------------------------------------------------------------ camera
+
+    def _make_camera(self) -> SimCamera:
+        fovy = math.radians(float(self.model.cam_fovy[self._cam_id]))
+        fy = (self.height / 2) / math.tan(fovy / 2)
+        k = CameraIntrinsics(fx=fy, fy=fy, cx=self.width / 2, cy=self.height / 2, width=self.width, height=self.height)
+        self._mj.mj_forward(self.model, self.data)
+        r_mj = self.data.cam_xmat[self._cam_id].reshape(3, 3)
+        t_world_cam = np.eye(4)
+        t_world_cam[:3, :3] = r_mj @ np.diag([1.0, -1.0, -1.0])  # OpenCV axes: x right, y down, z forward
+        t_world_cam[:3, 3] = self.data.cam_xpos[self._cam_id]
+        return SimCamera(K=k, T_base_cam=self._T_base_world @ t_world_cam)
+
+    def _update_scene(self) -> None:
+        self._renderer.update_scene(self.data, camera=self._cam_id, scene_option=self._vopt)
+
+    def render_rgb(self) -> np.ndarray:
+        self._update_scene()
+        return self._renderer.render().copy()
+
+    def render_depth(self) -> np.ndarray:
+        self._renderer.enable_depth_rendering()
+        try:
+            self._update_scene()
+            depth = self._renderer.render().astype(np.float32)
+        finally:
+            self._renderer.disable_depth_rendering()
+        depth[depth >= 0.99 * float(self.model.stat.extent * self.model.vis.map.zfar)] = 0.0  # no return
+        return depth
+
+    def render_rgbd(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.render_rgb(), self.render_depth()
+
+    def segmentation(self) -> dict[str, np.ndarray]:
+        """Instance masks of objects and receptacles (and 'robot'). For tests and the scorer ONLY."""
+        self._renderer.enable_segmentation_rendering()
+        try:
+            self._update_scene()
+            seg = self._renderer.render()
+        finally:
+            self._renderer.disable_segmentation_rendering()
+        ids, types = seg[..., 0], seg[..., 1]
+        geom_ids = np.where(types == int(self._mj.mjtObj.mjOBJ_GEOM), ids, -1)
+        owners = {**self._object_geoms, **self._rec_geoms}
+        if not self.robot_hidden:
+            owners["robot"] = self._robot_geoms
+        return {n: np.isin(geom_ids, g) for n, g in owners.items()}
+
+    # ------------------------------------------------------------ scoring
+
+    def in_destination(self, obj: str, dest: str) -> tuple[bool, str]:
+        pos, _ = self.object_pose(obj)
+        box = self.receptacle_volume(dest)
+        inside = box.contains(pos)
+        speed = self.object_speed(obj)
+        at_rest = speed <= self.task.success.rest_speed
+        detail = f"{obj} at {np.round(pos, 3).tolist()}, {'inside' if inside else 'outside'} {dest}, speed {speed:.3f} m/s"
+        return inside and at_rest, detail
+
+    def evaluate(self) -> list[SubtaskEvaluation]:
+        """Each subtask's success predicate on the current state. For the scorer ONLY."""
+        out = []
+        for i, step in enumerate(self.task.sequence):
+            ok, detail = self.in_destination(step.object, step.destination)
+            out.append(SubtaskEvaluation(index=i, object=step.object, destination=step.destination, success=ok,
+                                         detail=detail))
+        return out
+
+    # ------------------------------------------------------------ robot state
+
+    def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Grip point position and rotation matrix in the base frame."""
+        p = self._to_base(self.data.site_xpos[self._grip_site])
+        r = self._T_base_world[:3, :3] @ self.data.site_xmat[self._grip_site].reshape(3, 3)
+        return p, r
+
+    def joint_positions(self) -> np.ndarray:
+        return self.data.qpos[self._arm_qpos].copy()
+
+    def finger_width(self) -> float:
+        """Distance between the two finger pads' inner faces, m (pad centres minus pad thickness)."""
+        left = self.data.geom_xpos[self._pad_geoms[0]].mean(axis=0)
+        right = self.data.geom_xpos[self._pad_geoms[1]].mean(axis=0)
+        return float(max(0.0, np.linalg.norm(left - right) - self._pad_thickness()))
+
+    def _pad_thickness(self) -> float:
+        return float(self.model.geom_size[self._pad_geoms[0][0]][1] * 2 if self.model.geom_size.shape[1] > 1 else 0.0)
+
+    def finger_axis(self) -> np.ndarray:
+        left = self.data.geom_xpos[self._pad_geoms[0]].mean(axis=0)
+        right = self.data.geom_xpos[self._pad_geoms[1]].mean(axis=0)
+        d = self._T_base_world[:3, :3] @ (left - right)
+        return d / max(np.linalg.norm(d), 1e-9)
+
+    def pad_contacts(self) -> tuple[set[str], set[str]]:
+        """Objects touched by the left and by the right finger pads (the real pad geoms, not robosuite's names)."""
+        left, right = set(self._pad_geoms[0]), set(self._pad_geoms[1])
+        owner = {int(g): n for n, gs in self._object_geoms.items() for g in gs}
+        touch_l, touch_r = set(), set()
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            for a, b in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
+                if a in left and b in owner:
+                    touch_l.add(owner[b])
+                if a in right and b in owner:
+                    touch_r.add(owner[b])
+        return touch_l, touch_r
+
+    def held_object(self) -> str | None:
+        touch_l, touch_r = self.pad_contacts()
+        both = touch_l & touch_r
+        return next(iter(both)) if both and self.finger_width() > 0.004 else None
+
+    def robot_state(self, moving: bool = False, estopped: bool = False) -> RobotState:
+        p, r = self.ee_pose()
+        return RobotState(joint_positions=self.joint_positions().tolist(), ee_position=p.tolist(),
+                          ee_quat=mat_to_quat(r).tolist(), gripper_width=self.finger_width(),
+                          holding=self.held_object() is not None, moving=moving, estopped=estopped)
+
+    @property
+    def sim_time(self) -> float:
+        return float(self.data.time)
+
+    # ------------------------------------------------------------ control
+
+    def _control_step(self, target_p: np.ndarray, target_r: np.ndarray, ki: float = 0.6) -> None:
+        p, r = self.ee_pose()
+        err = target_p - p
+        # Integral term: OSC sags 5-8 mm under a held object's weight.
+        self._integral = np.clip(self._integral + err * DT, -0.02, 0.02)
+        delta = err + ki * self._integral / DT * 0.05
+        action = np.zeros(7)
+        action[:3] = np.clip(delta / OSC_STEP, -1, 1)
+        action[3:6] = np.clip(rotation_error(target_r, r) / OSC_ROT_STEP, -1, 1)
+        action[6] = self._grip_cmd
+        self.env.step(action)
+
+    def _check(self, monitor: Callable[[SimWorld], str | None] | None) -> None:
+        if self.stop_event.is_set():
+            raise MotionAborted("stopped", "stop requested")
+        if monitor is not None:
+            reason = monitor(self)
+            if reason:
+                raise MotionAborted("limit_hit", reason)
+
+    def hold(self, steps: int, target_p=None, target_r=None, monitor=None) -> None:
+        p, r = self.ee_pose()
+        tp = p if target_p is None else target_p
+        tr = r if target_r is None else target_r
+        for _ in range(steps):
+            self._check(monitor)
+            self._control_step(tp, tr)
+
+    def move_to(self, goal, rot: np.ndarray, speed: float, accel: float, tol: float = 0.004, monitor=None,
+                settle_steps: int = 40) -> bool:
+        """Move the grip point on a straight line with a trapezoidal speed profile; True when within ``tol``."""
+        goal = np.asarray(goal, dtype=float)
+        start, r0 = self.ee_pose()
+        dist = float(np.linalg.norm(goal - start))
+        direction = (goal - start) / dist if dist > 1e-9 else np.zeros(3)
+        s, v = 0.0, 0.0
+        while s < dist:
+            v = min(speed, v + accel * DT, math.sqrt(max(0.0, 2 * accel * (dist - s))) + accel * DT)
+            s = min(dist, s + v * DT)
+            frac = s / dist if dist > 0 else 1.0
+            self._check(monitor)
+            self._control_step(start + direction * s, _slerp_mat(r0, rot, frac))
+        for _ in range(settle_steps):
+            if np.linalg.norm(self.ee_pose()[0] - goal) < tol:
+                return True
+            self._check(monitor)
+            self._control_step(goal, rot)
+        return bool(np.linalg.norm(self.ee_pose()[0] - goal) < tol)
+
+    def set_gripper(self, close: bool, steps: int = 12, monitor=None) -> None:
+        self._grip_cmd = 1.0 if close else -1.0
+        self.hold(steps, monitor=monitor)
+
+    def home(self, settle_only: bool = False) -> None:
+        """Drive the grip point to the home pose (out of the camera's view of the workspace)."""
+        if settle_only:
+            return
+        self._integral[:] = 0
+        goal = HOME_POS + np.array([0, 0, self.table_z])
+        self.move_to(goal, TOP_DOWN, speed=0.6, accel=2.5, tol=0.03, settle_steps=5)
+
+    def settle(self, seconds: float) -> None:
+        steps = max(1, int(round(seconds / DT)))
+        if self.robot_hidden:
+            for _ in range(steps * 25):
+                self.sim.step()
+            return
+        self.hold(steps)
+
+    def pick_and_place(self, grasp_pos, grasp_quat, waypoints, approach_height: float = 0.10, lift_height: float = 0.12,
+                       retreat_height: float = 0.10, speed: float = 0.4, accel: float = 2.0,
+                       monitor: Callable[[SimWorld], str | None] | None = None) -> MotionReport:
+        """approach -> grasp -> lift -> follow waypoints -> release -> retreat -> home, with OSC; the fingers close on
+        the object through contact. ``monitor(world)`` runs every control step and returns a limit violation or None.
+        """
+        rep = MotionReport()
+        t0 = self.sim_time
+        g = np.asarray(grasp_pos, dtype=float)
+        rot = quat_to_mat(grasp_quat)
+        approach_dir = rot[:, 2]  # grip frame z points from the gripper into the object
+        held: str | None = None
+        try:
+            self._grip_cmd = -1.0
+            self._integral[:] = 0
+            pre = g - approach_dir * approach_height
+            self.move_to(pre, rot, speed, accel, tol=0.015, monitor=monitor, settle_steps=8)
+            rep.reached &= self.move_to(g, rot, min(speed, 0.2), accel, tol=0.008, monitor=monitor, settle_steps=15)
+            self.set_gripper(True, steps=14, monitor=monitor)
+            held = self.held_object()
+            rep.grasp_detected = held is not None
+            lift = g + np.array([0, 0, lift_height])
+            self.move_to(lift, rot, speed, accel, tol=0.02, monitor=monitor, settle_steps=5)
+            if self.held_object() is None:
+                raise MotionAborted("grasp_failed", "no object between the finger pads after closing and lifting")
+            for i, w in enumerate(waypoints):
+                ok = self.move_to(np.asarray(w, dtype=float), rot, speed, accel, tol=0.01, monitor=monitor,
+                                  settle_steps=5 if i < len(waypoints) - 1 else 25)
+                rep.reached &= ok
+                if self.held_object() is None:
+                    rep.contact_lost = True
+                    raise MotionAborted("contact_lost", f"object slipped out of the gripper before waypoint {i}")
+            self.set_gripper(False, steps=10, monitor=monitor)
+            p, _ = self.ee_pose()
+            self.move_to(p + np.array([0, 0, retreat_height]), rot, speed, accel, tol=0.02, monitor=monitor,
+                         settle_steps=5)
+            self.home()
+        except MotionAborted as exc:
+            rep.status, rep.message = exc.status, exc.message
+            if exc.status in ("grasp_failed", "contact_lost"):
+                self._grip_cmd = -1.0
+                try:
+                    p, _ = self.ee_pose()
+                    self.move_to(p + np.array([0, 0, 0.05]), rot, speed, accel, tol=0.02, settle_steps=5)
+                    self.home()
+                except MotionAborted:
+                    pass
+            elif exc.status == "stopped":
+                self.stop_event.clear()
+                self._freeze()
+        rep.sim_time_s = self.sim_time - t0
+        return rep
+
+    def _freeze(self) -> None:
+        """Hold where the arm is now (after a stop)."""
+        for _ in range(3):
+            self._control_step(*self.ee_pose())
+
+
+def _slerp_mat(r0: np.ndarray, r1: np.ndarray, t: float) -> np.ndarray:
+    aa = rotation_error(r1, r0) * t
+    angle = float(np.linalg.norm(aa))
+    if angle < 1e-9:
+        return r0 if t < 1 else r1
+    k = aa / angle
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    rot = np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * kx @ kx
+    return rot @ r0

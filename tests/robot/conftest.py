@@ -1,0 +1,30 @@
+"""Robot-area fixtures: one simulated world and one service app per session (building a world takes seconds)."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def world():
+    from sm_robot.sim.world import SimWorld
+
+    return SimWorld("meal_prep", seed=1)
+
+
+@pytest.fixture(scope="session")
+def client(tmp_path_factory):
+    import time
+
+    from fastapi.testclient import TestClient
+    from sm_robot.app import create_app
+    from sm_robot.settings import Settings
+
+    settings = Settings(task="irregular_traversal", seed=0, scoring=True, max_upload_mb=1.0,
+                        fence_path=str(tmp_path_factory.mktemp("fence") / "fence.sqlite"))
+    with TestClient(create_app(settings)) as c:
+        deadline = time.monotonic() + 120
+        while c.get("/readyz").status_code != 200:
+            assert time.monotonic() < deadline, c.get("/readyz").json()
+            time.sleep(0.2)
+        yield c

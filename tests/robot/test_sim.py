@@ -1,0 +1,44 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sm_robot.sim.scripted import scripted_command
+
+pytestmark = pytest.mark.slow
+
+
+def test_back_projected_table_is_a_plane_at_the_table_height(world):
+    rgb, depth = world.render_rgbd()
+    assert rgb.shape == (480, 640, 3) and rgb.dtype == np.uint8 and depth.dtype == np.float32
+    masks = world.segmentation()
+    occupied = np.any(np.stack(list(masks.values())), axis=0)
+    k, t = world.camera.K, world.camera.T_base_cam
+    v, u = np.mgrid[0:k.height, 0:k.width]
+    z = depth
+    x = (u + 0.5 - k.cx) / k.fx * z
+    y = (v + 0.5 - k.cy) / k.fy * z
+    pts = np.stack([x, y, z], -1).reshape(-1, 3) @ t[:3, :3].T + t[:3, 3]
+    pts = pts.reshape(k.height, k.width, 3)
+    table = (~occupied) & (depth > 0) & (pts[..., 0] > 0.25) & (pts[..., 0] < 0.7) & (np.abs(pts[..., 1]) < 0.35)
+    assert table.sum() > 20000
+    err = np.abs(pts[..., 2][table] - world.table_z)
+    assert np.median(err) < 0.001 and np.percentile(err, 99) < 0.003
+
+
+def test_every_object_and_receptacle_is_in_view(world):
+    masks = world.segmentation()
+    for name in world.object_names + world.receptacle_names:
+        assert masks[name].sum() > 200, name
+
+
+def test_scripted_pick_and_place_from_true_poses_succeeds(world):
+    step = world.task.sequence[0]
+    world.reset(1)
+    assert not world.in_destination(step.object, step.destination)[0]
+    cmd = scripted_command(world, step.object, step.destination)
+    rep = world.pick_and_place(cmd.grasp.position, cmd.grasp.quat, cmd.waypoints)
+    world.settle(0.5)
+    assert rep.status == "completed" and rep.grasp_detected
+    ok, detail = world.in_destination(step.object, step.destination)
+    assert ok, detail
+    assert world.evaluate()[0].success
