@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pydantic import Field
 from supermimic.settings import ServiceSettings, service_config
 
 
@@ -9,3 +10,40 @@ class Settings(ServiceSettings):
     model_config = service_config("COORDINATOR_")
 
     port: int = 8000
+    # Public API authentication: comma-separated Bearer keys; several may be live at once so one can be rotated.
+    api_keys: str = Field(default="", description="comma-separated Bearer API keys; empty refuses every /v1 call")
+    # `service_token` (inherited) is the token sent to the other services as X-Service-Token, not one checked here.
+
+    redis_url: str = "redis://127.0.0.1:6379/0"
+    key_prefix: str = Field(default="sm", description="namespace of every Redis key")
+    artifact_root: str = Field(default="artifacts", description="folder or s3://bucket/prefix")
+    s3_endpoint: str | None = None
+
+    perception_url: str = "http://127.0.0.1:8003"
+    planner_url: str = "http://127.0.0.1:8001"
+    videogen_url: str = "http://127.0.0.1:8002"
+    robot_url: str = "http://127.0.0.1:8004"
+
+    workers: int = Field(default=2, ge=0, description="worker coroutines inside the API process (0: API only)")
+    lease_s: float = Field(default=30.0, gt=0, description="a job's lease; a dead worker's job is reclaimed after it")
+    max_deliveries: int = Field(default=3, ge=1, description="deliveries before a job goes to the dead-letter list")
+    block_ms: int = Field(default=1000, ge=1, description="how long an idle worker blocks on the queue")
+    retention_s: float = Field(default=7 * 24 * 3600.0, gt=0, description="finished jobs and artifacts expire after")
+    events_maxlen: int = Field(default=10000, ge=100, description="cap of each job's event stream (approximate)")
+
+    trajectory_fn: str = Field(
+        default="supermimic.geometry:trajectory_from_imagination", description="the one trajectory boundary, module:function"
+    )
+    service_timeout_s: float = Field(default=120.0, gt=0, description="per HTTP call to another service")
+    service_retry_budget_s: float = Field(default=60.0, gt=0, description="how long a down service is retried")
+    generation_poll_s: float = Field(default=0.5, gt=0)
+    retry_after_s: int = Field(default=2, ge=1, description="poll hint on a running job")
+
+    max_video_s: float = Field(default=600.0, gt=0, description="longest demo accepted, seconds")
+    min_video_s: float = Field(default=0.0, ge=0)
+    max_video_frames: int = Field(default=20000, ge=2)
+    demo_max_frames: int = Field(default=16, ge=1, description="frames sent to the planner's abstraction")
+    demo_context: int = Field(default=1, ge=0, description="frames either side of a keyframe sent with it")
+
+    def keys(self) -> set[str]:
+        return {k.strip() for k in self.api_keys.split(",") if k.strip()}

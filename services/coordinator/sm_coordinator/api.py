@@ -1,0 +1,268 @@
+"""The public job API under /v1. Routes translate HTTP into calls on the job store and nothing more."""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import json
+import mimetypes
+import secrets
+import time
+import uuid
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, File, Form, Header, Query, Request, UploadFile
+from fastapi.responses import JSONResponse, Response, StreamingResponse
+from pydantic import ValidationError
+from supermimic import codec
+from supermimic.artifacts import ArtifactNameError, ArtifactStore, check_name
+from supermimic.contracts import JobList, JobOptions, JobPublic
+from supermimic.service import ServiceError
+
+from .settings import Settings
+from .store import TERMINAL, IdempotencyConflict, JobStore
+
+SETTINGS = ("short_language", "video", "video_constraints", "skill_generalization")
+ABLATIONS = ("no_fdp", "no_path_guidance", "no_hit", "no_parsing")
+
+
+# ---------------------------------------------------------------- dependencies
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.coordinator_settings
+
+
+def get_store(request: Request) -> JobStore:
+    return request.app.state.store
+
+
+def get_artifacts(request: Request) -> ArtifactStore:
+    return request.app.state.artifacts
+
+
+def require_key(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
+    """Bearer API key from settings; several keys may be valid at once (rotation)."""
+    keys = request.app.state.coordinator_settings.keys()
+    scheme, _, token = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer" or not any(secrets.compare_digest(token.strip(), k) for k in keys):
+        raise ServiceError(401, "unauthorized", "missing or invalid API key: send 'Authorization: Bearer <key>'")
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+StoreDep = Annotated[JobStore, Depends(get_store)]
+ArtifactsDep = Annotated[ArtifactStore, Depends(get_artifacts)]
+
+router = APIRouter(prefix="/v1", dependencies=[Depends(require_key)], tags=["jobs"])
+
+
+# ---------------------------------------------------------------- submit
+
+
+@router.post("/jobs", status_code=202, response_model=JobPublic)
+async def submit_job(
+    request: Request,
+    settings: SettingsDep,
+    store: StoreDep,
+    artifacts: ArtifactsDep,
+    setting: Annotated[str, Form()] = "video",
+    video: Annotated[UploadFile | None, File()] = None,
+    instruction: Annotated[str | None, Form(max_length=2000)] = None,
+    ablation: Annotated[str | None, Form()] = None,
+    options: Annotated[str | None, Form()] = None,
+    idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key", max_length=200)] = None,
+) -> JSONResponse:
+    payload = await video.read() if video is not None else None
+    instruction = instruction.strip() or None if instruction else None
+    ablation = ablation or None
+    opts = check_submission(settings, setting, payload, instruction, ablation, options)
+    if payload is not None:
+        await asyncio.to_thread(check_video, settings, payload)
+    body_hash = hashlib.sha256(json.dumps(
+        [setting, instruction, ablation, opts.model_dump(mode="json"),
+         hashlib.sha256(payload).hexdigest() if payload is not None else None]).encode()).hexdigest()
+
+    now = time.time()
+    job = JobPublic(id=uuid.uuid4().hex, status="queued", setting=setting, ablation=ablation,  # type: ignore[arg-type]
+                    instruction=instruction, created_at=now, updated_at=now, options=opts.model_dump(mode="json"))
+    if payload is not None:
+        # Stored before the job is enqueued so a worker always finds it.
+        await asyncio.to_thread(artifacts.put, job.id, "demo.mp4", payload)
+        job.artifacts["demo.mp4"] = f"/v1/jobs/{job.id}/artifacts/demo.mp4"
+    new_id = job.id
+    try:
+        job, created = await store.create(job, idempotency_key, body_hash)
+    except IdempotencyConflict as exc:
+        await asyncio.to_thread(artifacts.delete_namespace, new_id)
+        raise ServiceError(409, "idempotency_conflict", "this Idempotency-Key was used with a different request",
+                           {"job_id": exc.job_id}) from exc
+    if not created:
+        await asyncio.to_thread(artifacts.delete_namespace, new_id)
+    return _job_response(job, settings, status=202, location=True)
+
+
+def check_submission(settings: Settings, setting: str, payload: bytes | None, instruction: str | None,
+                     ablation: str | None, options: str | None) -> JobOptions:
+    """Is the request consistent? Setting, ablation and options; the video itself is checked by ``check_video``."""
+    if setting not in SETTINGS:
+        raise ServiceError(422, "invalid_setting", f"setting must be one of {', '.join(SETTINGS)}", {"setting": setting})
+    if ablation is not None and ablation not in ABLATIONS:
+        raise ServiceError(422, "invalid_ablation", f"ablation must be one of {', '.join(ABLATIONS)}",
+                           {"ablation": ablation})
+    needs_video = setting != "short_language" and ablation != "no_hit"
+    if needs_video and payload is None:
+        raise ServiceError(422, "video_required", f"setting {setting!r} needs a demo video (field 'video')")
+    if setting in ("short_language", "video_constraints", "skill_generalization") and not instruction:
+        raise ServiceError(422, "instruction_required", f"setting {setting!r} needs an instruction")
+    if ablation == "no_hit" and not instruction:
+        raise ServiceError(422, "instruction_required", "ablation 'no_hit' replaces the video by an instruction")
+    try:
+        return JobOptions.model_validate_json(options) if options else JobOptions()
+    except ValidationError as exc:
+        errors = [{"loc": ".".join(map(str, e["loc"])), "msg": e["msg"]} for e in exc.errors()]
+        first = errors[0] if errors else {"loc": "", "msg": "invalid"}
+        raise ServiceError(422, "invalid_options", f"options.{first['loc']}: {first['msg']}", {"errors": errors}) from exc
+
+
+def check_video(settings: Settings, payload: bytes) -> None:
+    """The demo must decode, have 2+ frames and a duration within the limits (size is the upload limit, 413)."""
+    if not payload:
+        raise ServiceError(400, "invalid_video", "video is empty (0 bytes)")
+    try:
+        frames, fps = codec.decode_video(payload, max_frames=settings.max_video_frames + 1)
+    except codec.CodecError as exc:
+        raise ServiceError(400, "invalid_video", f"video could not be decoded: {exc}") from exc
+    n = len(frames)
+    if n < 2:
+        raise ServiceError(400, "invalid_video", f"video has {n} frame(s); at least 2 are needed", {"frames": n})
+    if n > settings.max_video_frames:
+        raise ServiceError(400, "video_too_long", f"video has more than {settings.max_video_frames} frames")
+    duration = n / fps if fps > 0 else 0.0
+    if duration > settings.max_video_s or duration < settings.min_video_s:
+        raise ServiceError(400, "invalid_duration", f"video lasts {duration:.1f} s; allowed "
+                           f"{settings.min_video_s}-{settings.max_video_s} s", {"duration_s": duration})
+
+
+# ---------------------------------------------------------------- read
+
+
+@router.get("/jobs", response_model=JobList)
+async def list_jobs(
+    settings: SettingsDep,
+    store: StoreDep,
+    status: Annotated[str | None, Query()] = None,
+    cursor: Annotated[str | None, Query()] = None,
+    limit: Annotated[int, Query(ge=1, le=200)] = 20,
+) -> JobList:
+    if status is not None and status not in ("queued", "running", "succeeded", "failed", "cancelling", "cancelled"):
+        raise ServiceError(422, "invalid_status", f"unknown status {status!r}")
+    if cursor is not None and not cursor.isdigit():
+        raise ServiceError(422, "invalid_cursor", "cursor must come from a previous page's next_cursor")
+    jobs, nxt = await store.list(status, int(cursor or 0), limit)
+    return JobList(items=jobs, next_cursor=str(nxt) if nxt is not None else None)
+
+
+@router.get("/jobs/{job_id}", response_model=JobPublic)
+async def get_job(job_id: str, settings: SettingsDep, store: StoreDep) -> JSONResponse:
+    return _job_response(await _job(store, job_id), settings)
+
+
+@router.post("/jobs/{job_id}:cancel", status_code=202, response_model=JobPublic)
+async def cancel_job(job_id: str, settings: SettingsDep, store: StoreDep) -> JSONResponse:
+    """Cooperative: a queued job ends at once; a running one stops at the next stage boundary."""
+    job = await _job(store, job_id)
+    if job.status in TERMINAL:
+        raise ServiceError(409, "job_finished", f"job is already {job.status}", {"status": job.status})
+    await store.request_cancel(job_id)
+
+    def mutate(j: JobPublic) -> None:
+        if j.status == "queued":
+            j.status, j.completed_at = "cancelled", time.time()
+        elif j.status == "running":
+            j.status = "cancelling"
+
+    job = await store.update(job_id, mutate)
+    await store.publish(job_id, "job_finished" if job.status == "cancelled" else "job", {"status": job.status})
+    return _job_response(job, settings, status=202)
+
+
+@router.get("/jobs/{job_id}/events")
+async def job_events(
+    job_id: str,
+    store: StoreDep,
+    last_event_id: Annotated[str | None, Header(alias="Last-Event-ID")] = None,
+    heartbeat_s: Annotated[float, Query(gt=0, le=60)] = 15.0,
+) -> StreamingResponse:
+    """Server-Sent Events from the job's stream; ``Last-Event-ID`` resumes after the event it names."""
+    await _job(store, job_id)
+    after = last_event_id or "0-0"
+    if not _stream_id(after):
+        raise ServiceError(400, "invalid_last_event_id", "Last-Event-ID must be an id this stream sent")
+
+    async def stream():
+        cursor, last_beat = after, time.monotonic()
+        yield "retry: 1000\n\n"
+        while True:
+            rows = await store.events(job_id, cursor, block_ms=1000)
+            for eid, fields in rows:
+                cursor = eid
+                data = {"seq": int(fields["seq"]), "type": fields["type"], **json.loads(fields["data"])}
+                yield f"id: {eid}\nevent: {fields['type']}\ndata: {json.dumps(data)}\n\n"
+                if fields["type"] == "job_finished" and data.get("status") in TERMINAL:
+                    return
+            if not rows:
+                job = await store.get(job_id)
+                if job is None:
+                    return
+                if job.status in TERMINAL and not await store.events(job_id, cursor):
+                    return
+                if time.monotonic() - last_beat > heartbeat_s:
+                    last_beat = time.monotonic()
+                    yield ": keep-alive\n\n"
+
+    return StreamingResponse(stream(), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+@router.get("/jobs/{job_id}/artifacts")
+async def list_artifacts(job_id: str, store: StoreDep) -> dict[str, Any]:
+    job = await _job(store, job_id)
+    return {"job_id": job_id, "artifacts": job.artifacts}
+
+
+@router.get("/jobs/{job_id}/artifacts/{name:path}")
+async def get_artifact(job_id: str, name: str, store: StoreDep, artifacts: ArtifactsDep) -> Response:
+    try:
+        check_name(name)
+    except ArtifactNameError as exc:
+        raise ServiceError(400, "invalid_artifact_name", str(exc), {"name": name}) from exc
+    await _job(store, job_id)
+    if not await asyncio.to_thread(artifacts.exists, job_id, name):
+        raise ServiceError(404, "artifact_not_found", f"job {job_id} has no artifact {name!r}")
+    payload = await asyncio.to_thread(artifacts.get, job_id, name)
+    media = mimetypes.guess_type(name)[0] or "application/octet-stream"
+    return Response(payload, media_type=media)
+
+
+# ---------------------------------------------------------------- helpers
+
+
+async def _job(store: JobStore, job_id: str) -> JobPublic:
+    job = await store.get(job_id) if job_id.isalnum() else None
+    if job is None:
+        raise ServiceError(404, "job_not_found", f"no job {job_id!r}")
+    return job
+
+
+def _job_response(job: JobPublic, settings: Settings, status: int = 200, location: bool = False) -> JSONResponse:
+    headers = {}
+    if job.status not in TERMINAL:
+        headers["Retry-After"] = str(settings.retry_after_s)
+    if location:
+        headers["Location"] = f"/v1/jobs/{job.id}"
+    return JSONResponse(job.model_dump(mode="json"), status_code=status, headers=headers)
+
+
+def _stream_id(value: str) -> bool:
+    ms, _, seq = value.partition("-")
+    return ms.isdigit() and (seq.isdigit() or seq == "")

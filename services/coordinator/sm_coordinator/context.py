@@ -1,0 +1,184 @@
+"""What one running job needs: its record, checkpoints, artifacts, events and calls to the other services.
+
+``JobContext.stage`` is the checkpoint boundary: a stage whose output is checkpointed is not run again when a
+reclaimed job replays its loop, so the loop itself can stay a plain, deterministic function of those outputs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any, TypeVar
+
+from pydantic import BaseModel
+from supermimic.artifacts import ArtifactStore
+from supermimic.client import ServiceClient, ServiceRejected, ServiceUnavailable
+from supermimic.contracts import JobError, JobOptions, JobPublic, Stage
+
+from .settings import Settings
+from .store import JobStore
+
+M = TypeVar("M", bound=BaseModel)
+SERVICES = ("perception", "planner", "videogen", "robot")
+INLINE_CHECKPOINT_BYTES = 32 * 1024  # larger stage outputs (observations, depth) go to the artifact store
+
+
+class JobFailed(Exception):
+    """Ends the job as ``failed`` with this structured error."""
+
+    def __init__(self, error: JobError):
+        super().__init__(error.message)
+        self.error = error
+
+
+class JobCancelled(Exception):
+    """A cancel was asked; the job stops at this stage boundary."""
+
+
+class ServiceClients:
+    """One ``ServiceClient`` per service, shared by every job of a worker process."""
+
+    def __init__(self, settings: Settings):
+        self.settings = settings
+        self.clients = {
+            name: ServiceClient(
+                name, getattr(settings, f"{name}_url"), timeout_s=settings.service_timeout_s, retries=2,
+                backoff_s=0.1, max_backoff_s=1.0, token=settings.service_token,
+            )
+            for name in SERVICES
+        }
+
+    async def aclose(self) -> None:
+        await asyncio.gather(*(c.aclose() for c in self.clients.values()))
+
+
+class JobContext:
+    def __init__(self, job: JobPublic, store: JobStore, artifacts: ArtifactStore, clients: ServiceClients,
+                 settings: Settings):
+        self.job, self.store, self.artifacts, self.clients, self.settings = job, store, artifacts, clients, settings
+        self.options = JobOptions.model_validate(job.options)
+        started = job.started_at or time.time()
+        # The deadline is wall-clock so it survives a reclaim by another process.
+        self.deadline_wall = started + self.options.deadline_s
+        self.stage_name: Stage | None = None
+
+    @property
+    def id(self) -> str:
+        return self.job.id
+
+    def remaining_s(self) -> float:
+        return self.deadline_wall - time.time()
+
+    # ------------------------------------------------------------ records and events
+
+    async def update(self, mutate: Callable[[JobPublic], Any], event: tuple[str, dict[str, Any]] | None = None) -> None:
+        self.job = await self.store.update(self.id, mutate, event)
+
+    async def check_cancel(self) -> None:
+        if await self.store.cancel_requested(self.id):
+            raise JobCancelled()
+
+    async def progress(self, percent: float | None = None, stage_percent: float = 0.0, message: str = "") -> None:
+        def mutate(j: JobPublic) -> None:
+            if percent is not None:
+                j.progress.percent = round(max(j.progress.percent, min(100.0, percent)), 2)
+            j.progress.stage_percent = round(stage_percent, 2)
+            j.progress.message = message
+
+        await self.update(mutate, ("progress", {
+            "stage": self.stage_name, "percent": round(max(self.job.progress.percent, percent or 0.0), 2),
+            "stage_percent": round(stage_percent, 2), "message": message,
+        }))
+
+    # ------------------------------------------------------------ checkpointed stages
+
+    async def stage(self, key: str, stage: Stage, model: type[M], run: Callable[[], Awaitable[M]],
+                    timings: dict[str, float] | None = None) -> M:
+        """Run ``run`` once per job: its output is checkpointed under ``key`` and replayed from there."""
+        cached, cancel = await self.store.checkpoint_and_cancel(self.id, key)
+        if cached is not None:
+            return model.model_validate_json(self._load(cached))
+        if cancel:
+            raise JobCancelled()
+        self.stage_name = stage
+        await self.update(lambda j: setattr(j, "stage", stage), ("stage_started", {"stage": stage, "key": key}))
+        t0 = time.perf_counter()
+        result = await run()
+        elapsed = time.perf_counter() - t0
+        payload = result.model_dump_json()
+        if len(payload) > INLINE_CHECKPOINT_BYTES:
+            name = f"ckpt-{key}.json"
+            await asyncio.to_thread(self.artifacts.put, self.id, name, payload.encode())
+            stored = json.dumps({"artifact": name})
+        else:
+            stored = json.dumps({"inline": payload})
+        if timings is not None:
+            timings[stage] = round(timings.get(stage, 0.0) + elapsed, 4)
+        await self.store.save_checkpoint_and_publish(
+            self.id, key, stored, "stage_finished", {"stage": stage, "key": key, "seconds": round(elapsed, 4)})
+        return result
+
+    def _load(self, stored: str) -> str:
+        doc = json.loads(stored)
+        if "inline" in doc:
+            return doc["inline"]
+        return self.artifacts.get(self.id, doc["artifact"]).decode()
+
+    # ------------------------------------------------------------ artifacts
+
+    async def put_artifact(self, name: str, payload: bytes) -> None:
+        await self.put_artifacts({name: payload})
+
+    async def put_artifacts(self, items: dict[str, bytes]) -> None:
+        """Store files, then link them from the job record in one update."""
+
+        def write() -> None:
+            for name, payload in items.items():
+                self.artifacts.put(self.id, name, payload)
+
+        await asyncio.to_thread(write)
+        urls = {name: f"/v1/jobs/{self.id}/artifacts/{name}" for name in items}
+        if any(self.job.artifacts.get(n) != u for n, u in urls.items()):
+            await self.update(lambda j: j.artifacts.update(urls), ("artifact", {"names": sorted(urls), "urls": urls}))
+
+    # ------------------------------------------------------------ service calls
+
+    async def call(self, service: str, method: str, path: str, body: BaseModel | None, model: type[M],
+                   key: str | None = None, timeout_s: float | None = None) -> M:
+        """One service call, parsed into ``model``; ``key`` makes its Idempotency-Key stable across retries."""
+        client = self.clients.clients[service]
+        idem = f"{self.id}:{key}" if key else None
+        return await self._within_budget(service, lambda deadline: client.call(
+            method, path, body, model, deadline=deadline, timeout_s=timeout_s, idempotency_key=idem))
+
+    async def raw(self, service: str, method: str, path: str, params: dict[str, Any] | None = None) -> tuple[bytes, str]:
+        """A call whose answer is bytes (a video): (body, content type)."""
+        client = self.clients.clients[service]
+        resp = await self._within_budget(service, lambda deadline: client.request(
+            method, path, params=params, deadline=deadline))
+        return resp.content, resp.headers.get("content-type", "")
+
+    async def _within_budget(self, service: str, send: Callable[[float], Awaitable[Any]]) -> Any:
+        """Down or timing out: retried with backoff within the retry budget and the job's deadline, then the job
+        fails naming the service and the stage (retryable). A 4xx fails the stage with the service's message.
+        """
+        budget_end = time.monotonic() + min(self.settings.service_retry_budget_s, max(0.0, self.remaining_s()))
+        delay = 0.1
+        while True:
+            try:
+                return await send(budget_end)
+            except ServiceUnavailable as exc:
+                if time.monotonic() + delay >= budget_end:
+                    raise JobFailed(JobError(
+                        code="service_unavailable", message=f"{service} is unavailable: {exc.call}: {exc.message}",
+                        stage=self.stage_name, retryable=True, service=service,
+                    )) from exc
+                await asyncio.sleep(delay)
+                delay = min(2.0, delay * 2)
+            except ServiceRejected as exc:
+                raise JobFailed(JobError(
+                    code=exc.code or "service_rejected", message=f"{service} {exc.call}: {exc.message}",
+                    stage=self.stage_name, retryable=False, service=service,
+                )) from exc

@@ -1,0 +1,463 @@
+"""The paper's loop (DESIGN.md, "One job, as data flows"): watch the demo, then plan–imagine–execute–verify.
+
+Every stage is one function that calls one service through ``JobContext.stage``, so its output is checkpointed and a
+reclaimed job replays from the checkpoints instead of calling the services again. The loop's state (verified steps,
+attempts, replans) is a pure function of those outputs, so a replay takes the same path up to where it stopped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import importlib
+import io
+import json
+
+import numpy as np
+from pydantic import BaseModel
+from supermimic import codec
+from supermimic.contracts import (
+    AbstractRequest,
+    BaselinePlan,
+    Blob,
+    DemoFrame,
+    DepthRequest,
+    DepthVideo,
+    ExecuteCommand,
+    ExecuteResult,
+    Generation,
+    GenerationHints,
+    GenerationRequest,
+    GraspCandidate,
+    GraspsRequest,
+    GraspsResponse,
+    HandsRequest,
+    JobError,
+    JobPublic,
+    JobResult,
+    Keyframes,
+    KeyframesRequest,
+    ObjectsRequest,
+    ObjectsResponse,
+    Observation,
+    PlanRequest,
+    PlanResponse,
+    SafetyLimits,
+    SceneObject,
+    SelectGraspRequest,
+    SelectGraspResponse,
+    Subtask,
+    SubtaskRecord,
+    Track2D,
+    TrackRequest,
+    VerifyRequest,
+    VerifyResult,
+    Video,
+    WristTrack,
+)
+
+from .context import JobCancelled, JobContext, JobFailed
+
+DEMO_SHARE = 10.0  # percent of the progress bar the demo parsing takes; the subtasks share the rest
+
+
+class ImaginedVideo(BaseModel):
+    """Checkpoint of the imagine stage: where the lossless frames are stored, not the frames themselves."""
+
+    artifact: str
+    fps: float
+    generation_id: str
+
+
+class TrajectoryOutcome(BaseModel):
+    command: ExecuteCommand | None = None
+    error_code: str | None = None
+    message: str = ""
+
+
+class Attempt(BaseModel):
+    """How one attempt at a subtask ended."""
+
+    success: bool
+    reason: str
+    executed: bool = False
+
+
+# ================================================================ the job
+
+
+async def run_job(ctx: JobContext) -> JobResult:
+    """Watch -> loop { observe -> objects -> plan -> first subtask: imagine ... verify } -> SSR/TSR counts."""
+    opts, ablation = ctx.options, ctx.job.ablation
+    baseline = await watch_demo(ctx)
+    limits = await ctx.stage("limits", "observe", SafetyLimits, lambda: ctx.call("robot", "GET", "/v1/limits", None, SafetyLimits))
+
+    verified: list[int] = []
+    abandoned: list[int] = []
+    attempts: dict[int, int] = {}
+    replans = 0
+    M: int | None = None
+    before, objects = None, None
+    for it in range(1000):
+        if before is None:
+            before = await observe(ctx, f"it{it}-obs")
+            objects = await segment(ctx, f"it{it}-obj", before)
+        plan = await plan_subtasks(ctx, f"it{it}", baseline, before, objects, verified + abandoned)
+        if M is None:
+            M = len(baseline.steps) if baseline is not None else len(plan.subtasks)
+            await _init_records(ctx, plan.subtasks, M)
+        if not plan.subtasks or len(verified) + len(abandoned) >= M:
+            break
+        sub = plan.subtasks[0]  # scene-object ids change between segmentations: always the fresh plan's first
+        step = sub.step if sub.step is not None else len(verified) + len(abandoned)
+        attempts[step] = attempts.get(step, 0) + 1
+        attempt = attempts[step]
+        await _record_subtask(ctx, step, sub, status="running", attempts=attempt)
+
+        timings: dict[str, float] = {}
+        outcome, after, objects_after = await attempt_subtask(
+            ctx, f"s{step}a{attempt}", sub, step, attempt, before, objects, limits, timings, ablation)
+        if outcome.success:
+            verified.append(step)
+        elif attempt >= opts.max_attempts_per_subtask:
+            abandoned.append(step)
+        done = len(verified) + len(abandoned)
+        status = "succeeded" if outcome.success else ("failed" if step in abandoned else "pending")
+        await _record_subtask(ctx, step, sub, status=status, attempts=attempt, timings=timings, reason=outcome.reason)
+        await ctx.progress(DEMO_SHARE + (100 - DEMO_SHARE) * done / max(M, 1), 100.0, f"subtask {step}: {outcome.reason}")
+        if not outcome.success:
+            replans += 1
+            await ctx.update(lambda j, r=replans: setattr(j, "replans", r))
+            if replans > opts.max_replans:
+                break
+        if after is not None:
+            before, objects = after, objects_after  # plan again from the new observation
+    M = M or 0
+    await _close_records(ctx)
+    return JobResult(subtasks_succeeded=len(verified), M=M, task_succeeded=M > 0 and len(verified) == M)
+
+
+async def attempt_subtask(ctx: JobContext, p: str, sub: Subtask, step: int, attempt: int, before: Observation,
+                          objects: list[SceneObject], limits: SafetyLimits, timings: dict[str, float],
+                          ablation: str | None) -> tuple[Attempt, Observation | None, list[SceneObject] | None]:
+    """One attempt at τ: imagine -> track -> depth -> grasp -> trajectory -> execute -> observe -> verify."""
+    obj, loc = _find(objects, sub.obj), _find(objects, sub.loc)
+    if obj is None or loc is None:
+        missing = sub.obj if obj is None else sub.loc
+        return Attempt(success=False, reason=f"planning failure: scene object {missing!r} not found"), None, None
+    video = track = depth = None
+    depth_indices: list[int] | None = None
+    if ablation != "no_fdp":
+        video = await imagine(ctx, p, before, sub, obj, loc, timings)
+        track = await track_object(ctx, p, video, obj, timings)
+        depth_video = await estimate_depth(ctx, p, video, before, track, timings)
+        depth, depth_indices = _decode_depth(depth_video)
+    grasp = await choose_grasp(ctx, p, before, obj, sub, timings)
+    if grasp is None:
+        return Attempt(success=False, reason="execution failure: no grasp candidate"), None, None
+    command_id = f"{ctx.id}:{step}:{attempt}"  # fences execution: the robot runs an id at most once
+    first = _first_frame(ctx, video) if video is not None else None
+    plan = await trajectory(ctx, p, track, depth, depth_indices, before, objects, sub, grasp, limits, command_id,
+                            ablation, timings, first)
+    if plan.command is None:
+        return Attempt(success=False, reason=f"prediction failure: {plan.error_code}: {plan.message}"), None, None
+    result = await execute(ctx, p, plan.command, timings)
+    after = await observe(ctx, f"{p}-after", timings)
+    objects_after = await segment(ctx, f"{p}-after-obj", after, timings)
+    verdict = await verify(ctx, p, before, after, objects, objects_after, sub, timings)
+    reason = verdict.reason if verdict.success else f"execution failure: {result.status}: {verdict.reason}"
+    return Attempt(success=verdict.success, reason=reason, executed=True), after, objects_after
+
+
+# ================================================================ 1. watch (HIT)
+
+
+async def watch_demo(ctx: JobContext) -> BaselinePlan | None:
+    """hands -> keyframes -> abstract. ``no_hit`` and ``short_language`` skip the demo; ``no_parsing`` sends raw frames."""
+    if ctx.job.setting == "short_language" or ctx.job.ablation == "no_hit" or "demo.mp4" not in ctx.job.artifacts:
+        return None
+    payload = await asyncio.to_thread(ctx.artifacts.get, ctx.id, "demo.mp4")
+    frames, fps = await asyncio.to_thread(codec.decode_video, payload, ctx.settings.max_video_frames)
+    video = Video(blob=Blob.from_bytes(payload, "video/mp4"), fps=fps)
+    await ctx.progress(1.0, 0.0, "tracking the demonstrator's hand")
+    hands = await ctx.stage("hands", "hands", WristTrack, lambda: ctx.call(
+        "perception", "POST", "/v1/hands", HandsRequest(video=video), WristTrack, key="hands"))
+    if ctx.job.ablation == "no_parsing":
+        indices = np.linspace(0, len(frames) - 1, min(len(frames), ctx.settings.demo_max_frames)).round().astype(int)
+        request = AbstractRequest(frames=_demo_frames(frames, hands, sorted(set(indices.tolist()))), fps=fps,
+                                  mode="raw", setting=ctx.job.setting)
+    else:
+        keyframes = await ctx.stage("keyframes", "keyframes", Keyframes, lambda: ctx.call(
+            "planner", "POST", "/v1/keyframes", KeyframesRequest(track=hands), Keyframes, key="keyframes"))
+        await ctx.put_artifact("keyframes.png", await asyncio.to_thread(_montage, frames, keyframes.indices))
+        c = ctx.settings.demo_context
+        around = sorted({i + d for i in keyframes.indices for d in range(-c, c + 1) if 0 <= i + d < len(frames)})
+        request = AbstractRequest(frames=_demo_frames(frames, hands, around), keyframe_indices=keyframes.indices,
+                                  fps=fps, mode="keyframes", setting=ctx.job.setting)
+    baseline = await ctx.stage("abstract", "abstract", BaselinePlan, lambda: ctx.call(
+        "planner", "POST", "/v1/abstract", request, BaselinePlan, key="abstract"))
+    await ctx.progress(DEMO_SHARE, 100.0, f"baseline plan: {len(baseline.steps)} steps")
+    return baseline
+
+
+# ================================================================ 2. observe, objects, plan
+
+
+async def observe(ctx: JobContext, key: str, timings: dict[str, float] | None = None) -> Observation:
+    obs = await ctx.stage(key, "observe", Observation, lambda: ctx.call(
+        "robot", "GET", "/v1/observation", None, Observation), timings)
+    name = f"{key}.png"
+    if name not in ctx.job.artifacts:
+        await ctx.put_artifact(name, codec.blob_bytes(obs.rgb))
+    return obs
+
+
+async def segment(ctx: JobContext, key: str, obs: Observation, timings: dict[str, float] | None = None) -> list[SceneObject]:
+    resp = await ctx.stage(key, "observe", ObjectsResponse, lambda: ctx.call(
+        "perception", "POST", "/v1/objects", ObjectsRequest(observation=obs), ObjectsResponse, key=key), timings)
+    return resp.objects
+
+
+async def plan_subtasks(ctx: JobContext, p: str, baseline: BaselinePlan | None, obs: Observation,
+                        objects: list[SceneObject], done_steps: list[int]) -> PlanResponse:
+    request = PlanRequest(baseline=baseline, observation=obs, objects=objects, instruction=ctx.job.instruction,
+                          setting=ctx.job.setting, ablation=ctx.job.ablation, done_steps=sorted(done_steps))
+    return await ctx.stage(f"{p}-plan", "plan", PlanResponse, lambda: ctx.call(
+        "planner", "POST", "/v1/plan", request, PlanResponse, key=f"{p}-plan"))
+
+
+# ================================================================ 3. one subtask (FDP, then the executor)
+
+
+async def imagine(ctx: JobContext, p: str, obs: Observation, sub: Subtask, obj: SceneObject, loc: SceneObject,
+                  timings: dict[str, float]) -> ImaginedVideo:
+    """V_future = G(O_rgb, guide): POST a generation, poll it, fetch its frames losslessly."""
+
+    async def run() -> ImaginedVideo:
+        depth = codec.blob_depth(obs.depth)
+        request = GenerationRequest(
+            image=obs.rgb, prompt=sub.guide or sub.desc, num_frames=ctx.options.num_frames,
+            height=obs.K.height, width=obs.K.width, seed=ctx.options.seed + int(p.rsplit("a", 1)[-1]),
+            hints=GenerationHints(
+                object_mask=obj.mask, object_box=obj.box, destination_box=loc.box,
+                object_depth=_mask_depth(depth, obj), destination_depth=_mask_depth(depth, loc),
+                K=obs.K, T_base_cam=obs.T_base_cam,
+            ),
+        )
+        gen = await ctx.call("videogen", "POST", "/v1/generations", request, Generation, key=f"{p}-gen")
+        gen = await _await_generation(ctx, gen)
+        body, media = await ctx.raw("videogen", "GET", f"/v1/generations/{gen.id}/video", {"format": "frames"})
+        if "json" in media:  # a Video message rather than raw bytes
+            body = codec.blob_bytes(Video.model_validate_json(body).blob)
+        name = f"{p}-imagined-frames.zip"
+        await ctx.put_artifact(name, body)
+        return ImaginedVideo(artifact=name, fps=gen.fps, generation_id=gen.id)
+
+    return await ctx.stage(f"{p}-imagine", "imagine", ImaginedVideo, run, timings)
+
+
+async def _await_generation(ctx: JobContext, gen: Generation) -> Generation:
+    while gen.status in ("queued", "running"):
+        if await ctx.store.cancel_requested(ctx.id):
+            # Ask the generator to stop at its next denoising step; the job stops at this boundary either way.
+            try:
+                await ctx.clients.clients["videogen"].request("POST", f"/v1/generations/{gen.id}:cancel", retries=0,
+                                                              timeout_s=5.0)
+            except Exception:  # best effort: the job is cancelled regardless
+                pass
+            raise JobCancelled()
+        total = gen.progress.total or 0
+        await ctx.progress(None, 100.0 * gen.progress.step / total if total else 0.0,
+                           f"imagining: step {gen.progress.step}/{total}")
+        await asyncio.sleep(ctx.settings.generation_poll_s)
+        gen = await ctx.call("videogen", "GET", f"/v1/generations/{gen.id}", None, Generation)
+    if gen.status != "succeeded":
+        raise JobFailed(JobError(code=f"generation_{gen.status}", message=f"videogen: {gen.error or gen.status}",
+                                 stage="imagine", service="videogen"))
+    return gen
+
+
+def _imagined(ctx: JobContext, video: ImaginedVideo) -> Video:
+    return Video(blob=Blob.from_bytes(ctx.artifacts.get(ctx.id, video.artifact), codec.PNG_FRAMES), fps=video.fps)
+
+
+async def track_object(ctx: JobContext, p: str, video: ImaginedVideo, obj: SceneObject,
+                       timings: dict[str, float]) -> Track2D:
+    async def run() -> Track2D:
+        request = TrackRequest(video=_imagined(ctx, video), mask=obj.mask, box=obj.box)
+        track = await ctx.call("perception", "POST", "/v1/track", request, Track2D, key=f"{p}-track")
+        await ctx.put_artifact(f"{p}-track.json", track.model_dump_json().encode())
+        return track
+
+    return await ctx.stage(f"{p}-track", "track", Track2D, run, timings)
+
+
+async def estimate_depth(ctx: JobContext, p: str, video: ImaginedVideo, obs: Observation, track: Track2D,
+                         timings: dict[str, float]) -> DepthVideo:
+    request_video = _imagined(ctx, video)
+    return await ctx.stage(f"{p}-depth", "depth", DepthVideo, lambda: ctx.call(
+        "perception", "POST", "/v1/depth",
+        DepthRequest(video=request_video, K=obs.K, reference_depth=obs.depth, track=track), DepthVideo,
+        key=f"{p}-depth"), timings)
+
+
+async def choose_grasp(ctx: JobContext, p: str, obs: Observation, obj: SceneObject, sub: Subtask,
+                       timings: dict[str, float]) -> GraspCandidate | None:
+    grasps = await ctx.stage(f"{p}-grasps", "grasp", GraspsResponse, lambda: ctx.call(
+        "perception", "POST", "/v1/grasps", GraspsRequest(observation=obs, mask=obj.mask), GraspsResponse,
+        key=f"{p}-grasps"), timings)
+    if not grasps.candidates:
+        return None
+    choice = await ctx.stage(f"{p}-select", "grasp", SelectGraspResponse, lambda: ctx.call(
+        "planner", "POST", "/v1/select-grasp",
+        SelectGraspRequest(observation=obs, candidates=grasps.candidates, subtask=sub), SelectGraspResponse,
+        key=f"{p}-select"), timings)
+    if not 0 <= choice.index < len(grasps.candidates):
+        raise JobFailed(JobError(code="bad_grasp_choice", message=f"planner chose grasp {choice.index} of "
+                                 f"{len(grasps.candidates)}", stage="grasp", service="planner"))
+    return grasps.candidates[choice.index]
+
+
+async def trajectory(ctx: JobContext, p: str, track: Track2D | None, depth: np.ndarray | None,
+                     depth_indices: list[int] | None, obs: Observation, objects: list[SceneObject], sub: Subtask,
+                     grasp: GraspCandidate, limits: SafetyLimits, command_id: str, ablation: str | None,
+                     timings: dict[str, float], video_first_frame: np.ndarray | None = None) -> TrajectoryOutcome:
+    """RDP -> lift to 3D -> base frame -> refine, behind the geometry module's one function."""
+
+    async def run() -> TrajectoryOutcome:
+        # The first import pulls in scipy and OpenCV: off the event loop, which keeps renewing the lease.
+        trajectory_from_imagination, overlay_png = await asyncio.to_thread(_geometry, ctx.settings.trajectory_fn)
+        try:
+            plan = await asyncio.to_thread(
+                trajectory_from_imagination, track, depth, depth_indices, obs, objects, sub, grasp,
+                command_id=command_id, limits=limits, ablation=ablation,
+            )
+        except Exception as exc:
+            if type(exc).__name__ != "TrajectoryError":
+                raise
+            # track_lost, depth_invalid, path_infeasible: this attempt failed; a new one imagines again
+            return TrajectoryOutcome(error_code=getattr(exc, "code", "trajectory_error"), message=str(exc))
+        files = {f"{p}-trajectory.json": _artifact_bytes(plan.artifacts),
+                 f"{p}-command.json": plan.command.model_dump_json().encode()}
+        if overlay_png is not None:
+            first = video_first_frame if video_first_frame is not None else codec.blob_image(obs.rgb)
+            files[f"{p}-overlay.png"] = await asyncio.to_thread(overlay_png, first, plan)
+        await ctx.put_artifacts(files)
+        return TrajectoryOutcome(command=plan.command)
+
+    return await ctx.stage(f"{p}-trajectory", "trajectory", TrajectoryOutcome, run, timings)
+
+
+async def execute(ctx: JobContext, p: str, command: ExecuteCommand, timings: dict[str, float]) -> ExecuteResult:
+    # A reclaimed job re-sends the same command id; the robot answers with the first result and does not move.
+    return await ctx.stage(f"{p}-execute", "execute", ExecuteResult, lambda: ctx.call(
+        "robot", "POST", "/v1/execute", command, ExecuteResult, key=command.command_id), timings)
+
+
+async def verify(ctx: JobContext, p: str, before: Observation, after: Observation, objects_before: list[SceneObject],
+                 objects_after: list[SceneObject], sub: Subtask, timings: dict[str, float]) -> VerifyResult:
+    request = VerifyRequest(before=before, after=after, objects_before=objects_before, objects_after=objects_after,
+                            subtask=sub)
+    return await ctx.stage(f"{p}-verify", "verify", VerifyResult, lambda: ctx.call(
+        "planner", "POST", "/v1/verify", request, VerifyResult, key=f"{p}-verify"), timings)
+
+
+# ================================================================ helpers
+
+
+def _geometry(path: str):
+    """(``module:function``, the module's ``overlay_png`` or None); by default ``supermimic.geometry``'s."""
+    module_name, _, name = path.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+        return getattr(module, name), getattr(module, "overlay_png", None)
+    except (ImportError, AttributeError) as exc:
+        raise JobFailed(JobError(code="geometry_unavailable", message=f"cannot load {path}: {exc}",
+                                 stage="trajectory")) from exc
+
+
+def _first_frame(ctx: JobContext, video: ImaginedVideo) -> np.ndarray:
+    import zipfile
+
+    with zipfile.ZipFile(io.BytesIO(ctx.artifacts.get(ctx.id, video.artifact))) as zf:
+        return codec.decode_png(zf.read(sorted(zf.namelist())[0]))
+
+
+def _find(objects: list[SceneObject], obj_id: str) -> SceneObject | None:
+    return next((o for o in objects if o.id == obj_id), None)
+
+
+def _mask_depth(depth: np.ndarray, obj: SceneObject) -> float | None:
+    """Median camera z over the object's mask, m (None when the sensor has no return there)."""
+    mask = codec.rle_to_mask(obj.mask)
+    if mask.shape != depth.shape:
+        return None
+    values = depth[mask & (depth > 0)]
+    return float(np.median(values)) if values.size else None
+
+
+def _decode_depth(video: DepthVideo) -> tuple[np.ndarray, list[int]]:
+    arrays = codec.decode_npz(codec.blob_bytes(video.depth))
+    depth = np.asarray(arrays["depth"], dtype=np.float32)
+    indices = [int(i) for i in arrays["indices"]] if "indices" in arrays else list(video.indices)
+    return depth, indices
+
+
+def _demo_frames(frames: np.ndarray, hands: WristTrack, indices: list[int]) -> list[DemoFrame]:
+    by_index = {h.index: h for h in hands.frames}
+    return [DemoFrame(index=i, image=codec.image_blob(frames[i]), hand=by_index.get(i)) for i in indices]
+
+
+def _montage(frames: np.ndarray, indices: list[int]) -> bytes:
+    """The keyframes side by side, at most 8, each scaled to 160 px high."""
+    chosen = [frames[i] for i in indices[:8]] or [frames[0]]
+    step = max(1, chosen[0].shape[0] // 160)
+    return codec.encode_png(np.concatenate([f[::step, ::step] for f in chosen], axis=1))
+
+
+def _artifact_bytes(value: object) -> bytes:
+    if isinstance(value, bytes):
+        return value
+    if isinstance(value, BaseModel):
+        return value.model_dump_json().encode()
+    if isinstance(value, np.ndarray):
+        buf = io.BytesIO()
+        np.save(buf, value, allow_pickle=False)
+        return buf.getvalue()
+    return json.dumps(value, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)).encode()
+
+
+async def _init_records(ctx: JobContext, subtasks: list[Subtask], M: int) -> None:
+    def mutate(j: JobPublic) -> None:
+        if not j.subtasks:
+            j.subtasks = [SubtaskRecord(subtask=s) for s in subtasks[:M]]
+
+    await ctx.update(mutate, ("plan", {"M": M, "subtasks": [s.desc for s in subtasks]}))
+
+
+async def _record_subtask(ctx: JobContext, step: int, sub: Subtask, status: str, attempts: int,
+                          timings: dict[str, float] | None = None, reason: str | None = None) -> None:
+    def mutate(j: JobPublic) -> None:
+        records = {(r.subtask.step if r.subtask.step is not None else r.subtask.index): r for r in j.subtasks}
+        rec = records.get(step)
+        if rec is None:
+            rec = SubtaskRecord(subtask=sub)
+            j.subtasks.append(rec)
+        rec.subtask, rec.status, rec.attempts = sub, status, attempts
+        if timings is not None:
+            rec.timings = timings
+        if reason is not None:
+            rec.reason = reason
+        j.attempts = sum(r.attempts for r in j.subtasks)
+
+    await ctx.update(mutate, ("subtask", {"step": step, "status": status, "attempts": attempts, "reason": reason,
+                                          "desc": sub.desc, "timings": timings or {}}))
+
+
+async def _close_records(ctx: JobContext) -> None:
+    def mutate(j: JobPublic) -> None:
+        for r in j.subtasks:
+            if r.status in ("pending", "running"):
+                r.status = "skipped" if r.attempts == 0 else "failed"
+
+    await ctx.update(mutate)
+

@@ -1,0 +1,188 @@
+"""Failures: bad uploads, a worker process killed mid-job, Redis restarted mid-job, services down, fifty jobs."""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import time
+from pathlib import Path
+
+import pytest
+import redis
+from conftest import worker_process
+
+
+def _job_keys(url: str) -> list[bytes]:
+    return [k for k in redis.Redis.from_url(url).keys("*:job:*")]
+
+
+@pytest.mark.parametrize("case", ["empty", "truncated", "not_a_video", "oversize", "no_instruction", "one_frame"])
+def test_bad_uploads_get_4xx_and_leave_no_job(coordinator, demo_mp4, case, redis_url):
+    import numpy as np
+    from supermimic import codec
+
+    setting, payload, instruction = "video", demo_mp4, None
+    if case == "empty":
+        payload = b""
+    elif case == "truncated":
+        payload = demo_mp4[: len(demo_mp4) // 3]
+    elif case == "not_a_video":
+        payload = b"%PDF-1.4 definitely not a video" * 20
+    elif case == "oversize":
+        payload = demo_mp4 + b"\0" * (2 * 1024 * 1024)  # the test coordinator's upload limit is 1 MB
+    elif case == "no_instruction":
+        setting = "video_constraints"
+    elif case == "one_frame":
+        payload = codec.encode_mp4([np.zeros((48, 64, 3), np.uint8)], fps=8.0)
+    resp = coordinator.submit(payload, setting=setting, instruction=instruction)
+    assert 400 <= resp.status_code < 500, (case, resp.status_code, resp.text)
+    body = resp.json()
+    assert set(body) == {"code", "message", "details"} and body["message"]
+    assert coordinator.http.get("/v1/jobs").json()["items"] == []
+    assert _job_keys(redis_url) == []
+
+
+def test_short_language_needs_no_video_and_video_setting_needs_one(make_coordinator):
+    coordinator = make_coordinator(workers="0")
+    assert coordinator.submit(None, setting="video").status_code == 422
+    resp = coordinator.submit(None, setting="short_language", instruction="put the lemon in the bowl")
+    assert resp.status_code == 202 and resp.json()["setting"] == "short_language"
+    bad = coordinator.submit(None, setting="short_language", instruction="x", options=json.dumps({"seed": "x"}))
+    assert bad.status_code == 422 and bad.json()["code"] == "invalid_options"
+
+
+def test_worker_killed_mid_job_is_reclaimed_and_robot_moves_once_per_attempt(make_coordinator, demo_mp4, world,
+                                                                             tmp_path):
+    world.execute_delay_s = 1.0
+    coordinator = make_coordinator(workers="0")
+    first = worker_process(coordinator.env, tmp_path / "w1.log")
+    job = coordinator.submit(demo_mp4).json()
+    try:
+        coordinator.wait_until(lambda: len(world.executions) == 1, timeout_s=60)
+        first.kill()  # mid-execute: the robot double is still "moving"
+        first.wait(timeout=10)
+        assert coordinator.http.get(f"/v1/jobs/{job['id']}").json()["status"] == "running"
+        second = worker_process(coordinator.env, tmp_path / "w2.log")
+        try:
+            done = coordinator.wait(job["id"], timeout_s=90)
+        finally:
+            second.kill()
+            second.wait(timeout=10)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    assert done["status"] == "succeeded", (done["error"], (tmp_path / "w2.log").read_text()[-2000:])
+    assert done["result"]["subtasks_succeeded"] == 2
+    assert sorted(world.executions) == [f"{job['id']}:0:1", f"{job['id']}:1:1"]  # once per attempt, never twice
+    assert world.duplicates == [f"{job['id']}:0:1"]  # the reclaimed job re-sent the fenced id; the robot refused
+    # checkpointed stages were not redone: one imagination per attempt
+    assert world.calls["generate"] == 2 and world.calls["hands"] == 1
+
+
+def test_redis_restarted_mid_job(coordinator, demo_mp4, world, redis_server):
+    world.execute_delay_s = 0.5
+    job = coordinator.submit(demo_mp4).json()
+    coordinator.wait_until(lambda: len(world.executions) == 1, timeout_s=60)
+    redis_server.restart()  # SIGKILL; AOF with fsync always brings every job back
+    done = coordinator.wait(job["id"], timeout_s=90)
+    assert done["status"] == "succeeded", done["error"]
+    assert done["result"]["subtasks_succeeded"] == 2
+    assert len(set(world.executions)) == len(world.executions) == 2
+    events = coordinator.events(job["id"])
+    seqs = [e["data"]["seq"] for e in events]
+    assert seqs == list(range(1, len(seqs) + 1))
+
+
+def test_service_down_then_back_within_budget(coordinator, demo_mp4, doubles):
+    planner = doubles["planner"]
+    planner.stop()
+    try:
+        job = coordinator.submit(demo_mp4).json()
+        time.sleep(1.5)
+        assert coordinator.http.get(f"/v1/jobs/{job['id']}").json()["status"] == "running"
+    finally:
+        planner.start()
+    done = coordinator.wait(job["id"], timeout_s=60)
+    assert done["status"] == "succeeded", done["error"]
+
+
+def test_service_down_past_budget_fails_job_clearly(make_coordinator, demo_mp4, doubles):
+    coordinator = make_coordinator(service_retry_budget_s="1.0")
+    robot = doubles["robot"]
+    robot.stop()
+    try:
+        job = coordinator.submit(demo_mp4).json()
+        other = coordinator.submit(demo_mp4).json()
+        done = coordinator.wait(job["id"], timeout_s=60)
+    finally:
+        robot.start()
+    assert done["status"] == "failed"
+    err = done["error"]
+    assert err["code"] == "service_unavailable" and err["service"] == "robot" and err["retryable"] is True
+    assert err["stage"] == "observe" and "robot" in err["message"]
+    assert coordinator.wait(other["id"], timeout_s=60)["status"] in ("failed", "succeeded")
+
+
+def test_short_language_job_skips_the_demo(coordinator, world):
+    world.M = 1
+    job = coordinator.submit(None, setting="short_language", instruction="tidy up").json()
+    done = coordinator.wait(job["id"])
+    assert done["status"] == "succeeded", done["error"]
+    assert "hands" not in world.calls and "abstract" not in world.calls
+
+
+def test_service_4xx_is_not_retried_and_fails_the_stage(coordinator, demo_mp4, world):
+    world.reject_grasps = True
+    job = coordinator.submit(demo_mp4).json()
+    done = coordinator.wait(job["id"])
+    assert done["status"] == "failed"
+    err = done["error"]
+    assert err == {"code": "insufficient_points", "stage": "grasp", "service": "perception", "retryable": False,
+                   "message": err["message"]}
+    assert "fewer than 50 valid depth points" in err["message"]
+    assert world.calls["grasps"] == 1  # not retried
+
+
+def test_fifty_jobs_at_once(make_coordinator, demo_mp4, world):
+    world.M = 1
+    coordinator = make_coordinator(workers="8")
+    with concurrent.futures.ThreadPoolExecutor(8) as pool:
+        resps = list(pool.map(lambda _: coordinator.submit(demo_mp4), range(50)))
+    assert all(r.status_code == 202 for r in resps)
+    ids = [r.json()["id"] for r in resps]
+    assert len(set(ids)) == 50
+    for job_id in ids:
+        assert coordinator.wait(job_id, timeout_s=180)["status"] == "succeeded"
+    with concurrent.futures.ThreadPoolExecutor(8) as pool:
+        streams = list(pool.map(coordinator.events, ids))
+    for events in streams:
+        seqs = [e["data"]["seq"] for e in events]
+        assert seqs == list(range(1, len(seqs) + 1)), "lost or duplicated events"
+        assert len({e["id"] for e in events}) == len(events)
+        assert [e["event"] for e in events].count("job_finished") == 1
+    assert len(world.executions) == 50 == len(set(world.executions))
+
+
+def test_job_delivered_too_often_goes_to_dead_letter(make_coordinator, demo_mp4, redis_url):
+    idle = make_coordinator(workers="0")
+    prefix = idle.env["COORDINATOR_KEY_PREFIX"]
+    job = idle.submit(demo_mp4).json()
+    r = redis.Redis.from_url(redis_url, decode_responses=True)
+    r.xgroup_create(f"{prefix}:queue", "workers", id="0", mkstream=True)
+    # A consumer that takes the job and dies without acking: delivery 1.
+    assert r.xreadgroup("workers", "dead-consumer", {f"{prefix}:queue": ">"}, count=1)
+    coordinator = make_coordinator(max_deliveries="1")
+    done = coordinator.wait(job["id"], timeout_s=30)
+    assert done["status"] == "failed" and done["error"]["code"] == "too_many_deliveries"
+    assert r.lrange(f"{prefix}:dead", 0, -1) == [job["id"]]
+
+
+def test_finished_jobs_expire_with_their_artifacts(make_coordinator, demo_mp4, world):
+    world.M = 1
+    coordinator = make_coordinator(retention_s="0.5")
+    job = coordinator.submit(demo_mp4).json()
+    assert coordinator.wait(job["id"])["status"] == "succeeded"
+    folder = Path(coordinator.env["COORDINATOR_ARTIFACT_ROOT"]) / job["id"]
+    assert folder.is_dir()
+    coordinator.wait_until(lambda: coordinator.http.get(f"/v1/jobs/{job['id']}").status_code == 404, timeout_s=20)
+    assert not folder.exists()
