@@ -150,8 +150,11 @@ class Stack:
 
 def demo_job(task: str, seed: int, setting: str) -> int:
     """Render a human demo of ``task`` in its analogous demo scene and submit it, following its progress."""
+    import logging
+
     from sm_robot.demo.render import cached_demo
 
+    logging.getLogger("robosuite_logs").setLevel(logging.ERROR)  # its controller-config warnings are noise here
     t0 = time.monotonic()
     print(f"rendering a human demonstration of {task} (demo scene, seed {seed}) ...", flush=True)
     info = cached_demo(task, seed, ROOT / ".cache" / "demos")

@@ -11,6 +11,7 @@ the destination, releases and moves on. The video is H.264 MP4; a sidecar `<out>
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -299,7 +300,13 @@ def render_demo(
 def cached_demo(task: str, seed: int, cache_dir: str | Path, subtasks: int | None = None) -> DemoInfo:
     """The demo of (task, seed), rendered once into `cache_dir` and reused (MP4 + sidecar) on later calls."""
     suffix = f"_n{subtasks}" if subtasks else ""
-    out = Path(cache_dir) / f"{task}_seed{seed}{suffix}.mp4"
+    name = task
+    if Path(task).suffix in (".yaml", ".yml", ".json"):
+        # A task file: its stem plus a digest of its content, so edited or same-named files never share a cache entry.
+        digest = hashlib.sha1(Path(task).read_bytes()).hexdigest()[:10]
+        name = f"{Path(task).stem}-{digest}"
+    out = Path(cache_dir) / f"{name}_seed{seed}{suffix}.mp4"
+    out.parent.mkdir(parents=True, exist_ok=True)
     sidecar = out.with_name(out.name + ".json")
     if out.is_file() and sidecar.is_file():
         return DemoInfo.load(sidecar)

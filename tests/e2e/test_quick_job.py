@@ -1,0 +1,76 @@
+"""End to end on the reference backends: real services, real Redis, the simulated xArm7 and a rendered human demo.
+
+A two-subtask variant of Meal Preparation is written to a task file; its demo is rendered in the analogous demo
+scene, submitted as a `video` job, and each subtask is scored by the simulator's evaluation endpoint (which only the
+scorer reads).
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+import yaml
+
+from supermimic.stack import ROOT, Stack
+
+pytestmark = pytest.mark.slow
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def short_task(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    spec = yaml.safe_load((ROOT / "services/robot/sm_robot/tasks/meal_prep.yaml").read_text())
+    spec["name"] = "meal_prep_two"
+    spec["sequence"] = spec["sequence"][:2]
+    path = tmp_path_factory.mktemp("task") / "meal_prep_two.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory, short_task: Path):
+    run_dir = tmp_path_factory.mktemp("stack")
+    s = Stack(run_dir, free_port(), str(short_task), {"ROBOT_SCORING": "true"}, port_offset=1000)
+    s.start("e2e-test-key")
+    try:
+        s.wait_ready(240)
+        yield s
+    finally:
+        s.stop()
+
+
+def test_meal_prep_job_succeeds_in_simulation(stack: Stack, short_task: Path, tmp_path: Path) -> None:
+    from sm_robot.demo.render import cached_demo
+
+    demo = cached_demo(str(short_task), 7, tmp_path / "demos")
+    headers = {"Authorization": "Bearer e2e-test-key"}
+    with httpx.Client(timeout=60) as http:
+        r = http.post(f"{stack.url('robot')}/v1/reset", json={"task": str(short_task), "seed": 11, "scene": "robot"})
+        assert r.status_code == 200, r.text
+        video = Path(demo.video_path)
+        r = http.post(
+            f"{stack.url('coordinator')}/v1/jobs",
+            headers=headers,
+            data={"setting": "video"},
+            files={"video": (video.name, video.read_bytes(), "video/mp4")},
+        )
+        assert r.status_code == 202, r.text
+        job = r.json()
+        deadline = time.monotonic() + 600
+        while job["status"] not in ("succeeded", "failed", "cancelled") and time.monotonic() < deadline:
+            time.sleep(1.0)
+            job = http.get(f"{stack.url('coordinator')}/v1/jobs/{job['id']}", headers=headers).json()
+        evaluation = http.get(f"{stack.url('robot')}/v1/sim/evaluation").json()
+    verdicts = [s["success"] for s in evaluation["subtasks"]]
+    assert job["status"] == "succeeded", (job.get("error"), [(s["status"], s.get("reason")) for s in job["subtasks"]])
+    assert job["result"]["M"] == 2 and job["result"]["task_succeeded"]
+    assert verdicts == [True, True], evaluation

@@ -1,0 +1,58 @@
+import numpy as np
+from supermimic.contracts import GraspCandidate, GraspPose
+from supermimic.geometry.pick_place import plan_pick_and_place, release_point
+
+from .scene import Box, Scene, render, scene_object
+
+GRASP = GraspCandidate(position=[0.4, -0.2, 0.03], quat=[1.0, 0.0, 0.0, 0.0], width=0.04, quality=1.0,
+                       approach=[0.0, 0.0, -1.0])
+
+
+def test_gripper_keeps_the_grasp_offset_and_ends_at_release() -> None:
+    obj = np.array([0.4, -0.2, 0.02])
+    t = np.linspace(0, 1, 21)[:, None]
+    path = obj + t * np.array([0.0, 0.4, 0.05])
+    path[:, 2] += 0.2 * np.sin(np.pi * t[:, 0])
+    release = path[-1] + [0.0, 0.0, 0.01] + [0.0, 0.0, 0.01]
+    cmd = plan_pick_and_place(GRASP, path, release, 0.1, 0.12, command_id="c", object_point=obj, simplify_m=0.0)
+    wps = np.asarray(cmd.waypoints)
+    np.testing.assert_allclose(wps[-1], release)
+    offset = np.asarray(GRASP.position) - obj
+    body = path[-len(wps):-1] + offset
+    np.testing.assert_allclose(wps[:-1], body)
+    # only the leading points below the lift's top are dropped (the robot's vertical lift replaces them)
+    dropped = path[: len(path) - len(wps)] + offset
+    assert wps[0, 2] >= GRASP.position[2] + 0.12 and np.all(dropped[:, 2] < GRASP.position[2] + 0.12)
+    assert cmd.grasp.quat == GRASP.quat and cmd.lift_height == 0.12 and cmd.approach_height == 0.1
+    assert abs(cmd.grasp.width - 0.06) < 1e-9
+
+
+def test_low_path_lowers_the_lift_and_width_is_capped() -> None:
+    path = np.array([[0.4, -0.2, 0.02], [0.4, 0.0, 0.07], [0.4, 0.2, 0.04]])
+    pose = GraspPose(position=[0.4, -0.2, 0.03], quat=[0, 0, 0, 1.0], width=0.2)
+    cmd = plan_pick_and_place(pose, path, path[-1] + [0, 0, 0.01], 0.1, 0.12, command_id="c", max_gripper_width=0.085)
+    assert abs(cmd.lift_height - 0.05) < 1e-9
+    assert cmd.grasp.width == 0.085
+    assert len(cmd.waypoints) == 2
+
+
+def test_release_point_is_above_the_opening_and_inside_it() -> None:
+    sc = Scene()
+    _, ids, _ = render(sc.boxes(), sc.K, sc.T)
+    tray = scene_object(sc.destination, ids, 1, receptacle=True)
+    cube = scene_object(sc.target, ids, 0)
+    r = release_point(tray, cube, 0.03, aim=np.array([0.9, 0.9, 0.5]))
+    assert r[2] == sc.destination.hi[2] + 0.02 + 0.03
+    assert np.all(r[:2] <= sc.destination.hi[:2] - 0.02 + 1e-9)
+    np.testing.assert_allclose(release_point(tray, cube, 0.03)[:2], sc.destination.centre[:2])
+    flat = scene_object(Box("shelf", sc.destination.lo, sc.destination.hi), ids, 1)
+    assert release_point(flat, None, 0.0)[2] == sc.destination.hi[2]
+
+
+def test_release_height_uses_the_rim_not_the_top_of_the_opening_volume() -> None:
+    sc = Scene()
+    _, ids, _ = render(sc.boxes(), sc.K, sc.T)
+    tray = scene_object(sc.destination, ids, 1, receptacle=True)
+    tall_opening = tray.model_copy(update={"opening": tray.opening.model_copy(update={"max": [*tray.opening.max[:2],
+                                                                                               0.2]})})
+    assert release_point(tall_opening, None, 0.03)[2] == sc.destination.hi[2] + 0.03
