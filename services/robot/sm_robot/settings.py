@@ -28,5 +28,13 @@ class Settings(ServiceSettings):
     max_gripper_width: float = 0.086
     # xArm7 hardware
     xarm_ip: str = "192.168.1.185"
-    camera: str = Field(default="orbbec", description="'orbbec' or 'realsense' (xarm backend)")
-    calibration_path: str = Field(default="", description="YAML with K and T_base_cam for the real camera")
+    camera: str = Field(default="orbbec", description="'orbbec', 'realsense' or 'module:callable' (a factory taking "
+                        "the camera calibration) (xarm backend)")
+    calibration_path: str = Field(default="", description="YAML with K, T_base_cam and the arm's table/TCP/gripper "
+                                  "calibration (see sm_robot/calibration.example.yaml)")
+    xarm_api_factory: str = Field(default="", description="'module:callable' building an XArmAPI-like object from "
+                                  "the IP; empty = xarm.wrapper.XArmAPI")
+    xarm_approach_speed: float = Field(default=0.05, description="final approach, lift and retreat speed cap, m/s")
+    xarm_reach_tol: float = Field(default=0.005, description="a move counts as reached within this distance, m")
+    xarm_move_timeout: float = Field(default=30.0, description="longest blocking move or gripper action, s")
+    xarm_gripper_speed: int = Field(default=3000, description="xArm Gripper speed, r/min (SDK units)")

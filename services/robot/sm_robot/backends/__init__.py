@@ -35,9 +35,9 @@ class RobotService:
 
             inner = SimRobot(s.task, s.seed, s.scene, s.width, s.height, s.gl)
         else:
-            from sm_robot.backends.xarm import XArmRobot
+            from sm_robot.backends.xarm import XArm7Robot
 
-            inner = XArmRobot.from_settings(s)
+            inner = XArm7Robot.from_settings(s)
         self.robot = SafetyLayer(inner, safety_limits(s, inner.table_z), CommandFence(Path(s.fence_path)))
 
     def warmup(self) -> None:

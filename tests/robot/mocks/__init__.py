@@ -1,0 +1,1 @@
+"""Hardware doubles for the robot service tests (never shipped with the service)."""
