@@ -9,7 +9,6 @@ from __future__ import annotations
 from typing import Literal
 
 from pydantic import Field
-
 from supermimic.settings import ServiceSettings, service_config
 
 Family = Literal["reference", "foundation"]
@@ -35,7 +34,7 @@ class Settings(ServiceSettings):
     # objects (reference tabletop segmentation)
     table_distance_m: float = Field(default=0.006, gt=0, description="RANSAC inlier distance to the table plane")
     min_height_m: float = Field(default=0.008, gt=0, description="points lower than this above the table are table")
-    cluster_eps_m: float = Field(default=0.015, gt=0, description="DBSCAN neighbourhood radius")
+    cluster_eps_m: float = Field(default=0.02, gt=0, description="DBSCAN neighbourhood radius (minimum)")
     min_cluster_points: int = Field(default=40, ge=1, description="on the stride-subsampled cloud")
     max_object_height_m: float = Field(default=0.40, gt=0, description="clusters taller than this are not objects")
     robot_base_radius_m: float = Field(default=0.12, ge=0, description="clusters this close to the base are the arm")
@@ -53,6 +52,7 @@ class Settings(ServiceSettings):
     anygrasp_checkpoint: str | None = Field(default=None, description="AnyGrasp checkpoint (licensed, optional)")
     box_threshold: float = Field(default=0.30, ge=0.0, le=1.0, description="GroundingDINO box score threshold")
     text_threshold: float = Field(default=0.25, ge=0.0, le=1.0)
+    depth_input_size: int = Field(default=518, ge=14, description="Depth Anything's shorter input side, pixels")
     depth_smoothing: float = Field(default=0.6, ge=0.0, lt=1.0, description="EMA weight of the previous frame")
     device: str = Field(default="cpu", description="torch device of the foundation models")
 

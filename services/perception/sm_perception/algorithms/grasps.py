@@ -1,0 +1,240 @@
+"""Reference grasp proposals: an antipodal sampler on the object's point cloud for the xArm parallel-jaw gripper.
+
+Gripper frame (the convention of ``GraspCandidate`` and of the robot's ``execute``): origin at the grip point between
+the finger pads; z = ``approach`` (the direction the gripper moves in to reach the grasp; top-down is base -z);
+y = the closing direction, the line between the pads; x = y cross z. ``quat`` is this frame's orientation in the base
+frame, (x, y, z, w). ``width`` is the object's width across the pads plus a margin on each side.
+
+One camera sees only the near side of an object, so the far contact is rarely observed. The sampler therefore models a
+tabletop object as its top-view footprint extruded vertically (the convex hull of its points in the table plane) and
+as mirror-symmetric about the centre of its top cap (its upward-facing points, normals within 15 degrees of vertical,
+in the top 30 % of its height, which an elevated camera sees whole: a box's lid, a can's top, a ball's apex). The closing line through the grip point meets the hull; the
+farther of the two hits, mirrored, gives both contacts (the far side is cut short by the camera's view). A contact's
+normal is the mean open3d normal of the observed side-facing points within 5 mm of it when there are any, else the
+hull edge's outward normal, else the mirror of the other contact's.
+
+Each sample (approach, closing direction, grip point) is scored by
+- force closure: the outward normals at the two contacts must lie inside the friction cone around the closing line,
+  score = min(n+ . y, -n- . y), required above cos(atan(mu));
+- fit: the width plus margins must be within the maximum opening; score 1 - (width / opening)^4;
+- approach: top-down is preferred for tabletop objects (score 1, tilted approaches less);
+- centring: grip points shifted off the top cap's centre score less (they let the object twist out);
+- wrist turn: with the gripper's current closing direction known, grasps needing a larger turn about the vertical
+  score less (a large turn during the approach disturbs small round objects), at most ``turn_weight`` less;
+- collision: scene and object points inside the fingers' or palm's boxes, or fingertips below the table, make the
+  grasp collide; colliding grasps are kept last with ``collision_free=False``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+@dataclass(frozen=True)
+class GripperGeometry:
+    """Simple boxes for the xArm gripper, metres, in the gripper frame."""
+
+    max_opening: float = 0.085
+    pad_width: float = 0.02  # along x
+    pad_height: float = 0.02  # along z (approach)
+    finger_thickness: float = 0.012  # along y
+    finger_length: float = 0.05  # from the pad centre back to the palm, along -z
+    palm: tuple[float, float, float] = (0.06, 0.13, 0.04)  # x, y, z size
+    margin: float = 0.008  # free space each side of the object at opening
+    table_clearance: float = 0.003
+    min_grip_height: float = 0.03  # grip point above the table; lower, the fingertips push objects away
+
+
+@dataclass(frozen=True)
+class GraspParams:
+    yaws: int = 12
+    offsets: tuple[float, ...] = (-0.012, 0.0, 0.012)  # grip point shifts along x, m
+    tilts_deg: tuple[float, ...] = (0.0, 30.0)
+    tilt_azimuths: int = 4
+    friction: float = 0.5
+    approach_weight_tilted: float = 0.6
+    normal_radius: float = 0.012
+    turn_weight: float = 0.3
+    offset_scale: float = 0.015  # m; quality falls as exp(-(offset / scale)^2) away from the top cap's centre
+
+
+@dataclass
+class Grasp:
+    position: np.ndarray
+    rotation: np.ndarray  # 3x3, columns = gripper x, y, z in base
+    width: float
+    quality: float
+    approach: np.ndarray
+    collision_free: bool
+
+    @property
+    def quat(self) -> np.ndarray:
+        return Rotation.from_matrix(self.rotation).as_quat()  # (x, y, z, w)
+
+
+def estimate_normals(points: np.ndarray, viewpoint: np.ndarray, radius: float) -> np.ndarray:
+    """Unit normals by open3d (PCA of neighbours), oriented towards the camera (they point out of the surface)."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=30))
+    pcd.orient_normals_towards_camera_location(viewpoint)
+    return np.asarray(pcd.normals)
+
+
+def sample_antipodal_grasps(
+    obj: np.ndarray,
+    scene: np.ndarray,
+    table_z: float,
+    viewpoint: np.ndarray,
+    g: GripperGeometry = GripperGeometry(),
+    p: GraspParams = GraspParams(),
+    max_candidates: int = 16,
+    current_closing: np.ndarray | None = None,
+) -> list[Grasp]:
+    """Grasp candidates for the object points ``obj`` (N, 3, base frame), best first; see the module docstring.
+
+    ``scene`` holds the other points (base frame) the gripper must not hit; the table is the plane z = ``table_z``.
+    ``current_closing`` is the gripper's closing direction now (its y axis, base frame), when known.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    normals = estimate_normals(obj, viewpoint, p.normal_radius)  # oriented to the camera: out of the seen surface
+    try:
+        hull = ConvexHull(obj[:, :2])
+    except QhullError:
+        return []
+    hull_xy = obj[hull.vertices, :2]  # counter-clockwise in 2D
+    top = float(np.percentile(obj[:, 2], 99.5))
+    # the top cap: upward-facing points high on the object (a box's lid, a can's top, a ball's apex), which an
+    # elevated camera sees whole, unlike the object's sides
+    height = top - table_z
+    cap = (normals[:, 2] > np.cos(np.deg2rad(15))) & (obj[:, 2] > top - 0.3 * height)
+    if cap.sum() < 5:
+        cap = obj[:, 2] > top - max(0.004, 0.05 * height)
+    centre = np.median(obj[cap], axis=0)
+    grip_z = max(top - 0.03, table_z + 0.5 * (top - table_z), table_z + g.min_grip_height)
+    grip_z = min(grip_z, top - 0.005)
+    near = scene[np.linalg.norm(scene[:, :2] - centre[:2], axis=1) < 0.2] if len(scene) else scene
+    cos_cone = np.cos(np.arctan(p.friction))
+    out: list[Grasp] = []
+    for tilt in p.tilts_deg:
+        azimuths = [0.0] if tilt == 0 else np.linspace(0, 2 * np.pi, p.tilt_azimuths, endpoint=False)
+        for az in azimuths:
+            t = np.deg2rad(tilt)
+            approach = np.array([np.sin(t) * np.cos(az), np.sin(t) * np.sin(az), -np.cos(t)])
+            for yaw in np.linspace(0, np.pi, p.yaws, endpoint=False):
+                R = _frame(approach, yaw)
+                for off in p.offsets:
+                    gp = np.array([centre[0], centre[1], grip_z]) + off * R[:, 0]
+                    grasp = _evaluate(obj, normals, hull_xy, near, table_z, gp, R, g, cos_cone)
+                    if grasp is None:
+                        continue
+                    grasp.quality *= 1.0 if tilt == 0 else p.approach_weight_tilted * np.cos(t)
+                    grasp.quality *= float(np.exp(-((off / p.offset_scale) ** 2)))  # off-centre grasps twist free
+                    if current_closing is not None:
+                        c = np.asarray(current_closing, float)[:2]
+                        turn = np.arccos(np.clip(abs(c @ R[:2, 1]) / max(np.linalg.norm(c) * np.linalg.norm(R[:2, 1]), 1e-9), 0, 1))
+                        grasp.quality *= 1.0 - p.turn_weight * turn / (np.pi / 2)
+                    out.append(grasp)
+    out.sort(key=lambda q: (not q.collision_free, -q.quality))
+    return out[:max_candidates]
+
+
+def _frame(approach: np.ndarray, yaw: float) -> np.ndarray:
+    """Rotation whose z is ``approach`` and whose y is the horizontal direction at ``yaw`` made orthogonal to z."""
+    z = approach / np.linalg.norm(approach)
+    y = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    y = y - z * (y @ z)
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=1)
+
+
+def _hull_contacts(hull_xy: np.ndarray, origin: np.ndarray, d: np.ndarray):
+    """Where the line origin + t d meets the convex polygon ``hull_xy`` (counter-clockwise): (t_lo, n_lo, t_hi, n_hi)
+    with the outward edge normals there, or None if it misses."""
+    a, b = hull_xy, np.roll(hull_xy, -1, axis=0)
+    e = b - a
+    normals = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True) + 1e-12
+    # solve origin + t d = a + u e for each edge
+    den = d[0] * (-e[:, 1]) - d[1] * (-e[:, 0])
+    ok = np.abs(den) > 1e-12
+    rel = a - origin
+    t = np.where(ok, (rel[:, 0] * (-e[:, 1]) - rel[:, 1] * (-e[:, 0])) / np.where(ok, den, 1), np.nan)
+    u = np.where(ok, (d[0] * rel[:, 1] - d[1] * rel[:, 0]) / np.where(ok, den, 1), np.nan)
+    hit = ok & (u >= 0) & (u <= 1)
+    if hit.sum() < 2:
+        return None
+    ts, ns = t[hit], normals[hit]
+    i_lo, i_hi = int(np.argmin(ts)), int(np.argmax(ts))
+    if ts[i_hi] - ts[i_lo] < 1e-4:
+        return None
+    return float(ts[i_lo]), ns[i_lo], float(ts[i_hi]), ns[i_hi]
+
+
+def _contact_normal(obj, normals, contact_xy, fallback, radius: float = 0.005) -> np.ndarray | None:
+    near = (np.linalg.norm(obj[:, :2] - contact_xy, axis=1) < radius) & (np.abs(normals[:, 2]) < 0.5)
+    if near.sum() >= 3:
+        n = normals[near, :2].mean(axis=0)
+        if np.linalg.norm(n) > 1e-6:
+            return n / np.linalg.norm(n)
+    return fallback
+
+
+def _evaluate(obj, normals, hull_xy, scene, table_z, gp, R, g: GripperGeometry, cos_cone) -> Grasp | None:
+    y_h = R[:2, 1]
+    tilt_cos = float(np.linalg.norm(y_h))  # the closing line's horizontal part; 1 for top-down grasps
+    if tilt_cos < 0.5:
+        return None
+    d = y_h / tilt_cos
+    hit = _hull_contacts(hull_xy, gp[:2], d)
+    if hit is None or not hit[0] < 0 < hit[2]:
+        return None
+    t_lo, n_lo, t_hi, n_hi = hit
+    half = max(-t_lo, t_hi)  # mirror symmetry about the top cap's centre
+    width = 2 * half / tilt_cos
+    opening = width + 2 * g.margin
+    if opening > g.max_opening:
+        return None
+    mirror = np.eye(2) - 2 * np.outer(d, d)
+    seen_lo = _contact_normal(obj, normals, gp[:2] - half * d, None)
+    seen_hi = _contact_normal(obj, normals, gp[:2] + half * d, None)
+    n_lo = seen_lo if seen_lo is not None else (mirror @ seen_hi if seen_hi is not None else
+                                                (n_lo if -t_lo >= t_hi else mirror @ n_hi))
+    n_hi = seen_hi if seen_hi is not None else (mirror @ n_lo if seen_lo is not None else
+                                                (n_hi if t_hi >= -t_lo else mirror @ n_lo))
+    fc = float(min(n_hi @ d, -(n_lo @ d)))
+    if fc < cos_cone:
+        return None
+    fit = 1.0 - (opening / g.max_opening) ** 4
+    q_obj = (obj - gp) @ R
+    q_scene = (scene - gp) @ R if len(scene) else scene
+    collision_free = _collision_free(q_obj, q_scene, opening, gp, R, table_z, g)
+    quality = float(fc * fit) * (1.0 if collision_free else 0.1)
+    return Grasp(gp, R, float(opening), quality, R[:, 2].copy(), collision_free)
+
+
+def _collision_free(q_obj, q_scene, opening, gp, R, table_z, g: GripperGeometry) -> bool:
+    """No point inside the two finger boxes or the palm box, and fingertips above the table."""
+    y_in = opening / 2
+    boxes = [
+        (np.array([-g.pad_width / 2, y_in, -g.finger_length]), np.array([g.pad_width / 2, y_in + g.finger_thickness, g.pad_height / 2])),
+        (np.array([-g.pad_width / 2, -y_in - g.finger_thickness, -g.finger_length]), np.array([g.pad_width / 2, -y_in, g.pad_height / 2])),
+        (np.array([-g.palm[0] / 2, -g.palm[1] / 2, -g.finger_length - g.palm[2]]), np.array([g.palm[0] / 2, g.palm[1] / 2, -g.finger_length])),
+    ]
+    for pts in (q_obj, q_scene):
+        if len(pts) == 0:
+            continue
+        for lo, hi in boxes:
+            if np.any(np.all((pts > lo) & (pts < hi), axis=1)):
+                return False
+    for lo, hi in boxes[:2]:
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        if np.min((corners @ R.T + gp)[:, 2]) < table_z + g.table_clearance:
+            return False
+    return True

@@ -1,0 +1,106 @@
+"""The reference backends on the robot simulator's task scenes and the demo renderer's videos (ground truth is read
+here, in the test, only)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from supermimic.codec import decode_video, rle_to_mask
+
+from .scenes import iou
+
+pytestmark = pytest.mark.slow
+TASKS = ["meal_prep", "tidy_up", "irregular_traversal"]
+
+
+@pytest.fixture(scope="module")
+def settings():
+    from sm_perception.settings import Settings
+
+    return Settings()
+
+
+def _observe(world):
+    rgb, depth = world.render_rgbd()
+    return rgb, depth, world.camera.K.matrix(), np.asarray(world.camera.T_base_cam, float)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_objects_finds_every_object_once(sim_worlds, settings, task):
+    from sm_perception.backends.reference import TabletopObjects
+
+    world = sim_worlds(task)
+    world.reset(0)
+    rgb, depth, K, T = _observe(world)
+    truth = world.segmentation()
+    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
+    masks = [rle_to_mask(o.mask) for o in res.objects]
+    names = world.object_names + world.receptacle_names
+    assert len(res.objects) == len(names), [o.centroid for o in res.objects]
+    assert res.table_z == pytest.approx(world.table_z, abs=0.003)
+    used = set()
+    for name in names:
+        scores = [iou(m, truth[name]) for m in masks]
+        best = int(np.argmax(scores))
+        assert scores[best] >= 0.7, (name, max(scores))
+        used.add(best)
+        assert res.objects[best].is_receptacle == (name in world.receptacle_names), name
+        if name in world.receptacle_names:
+            centre, _ = world.object_pose(name)
+            assert res.objects[best].opening.contains([centre[0], centre[1], centre[2] + 0.02], margin=0.01), name
+    assert len(used) == len(names)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_top_grasp_fits_and_is_collision_free(sim_worlds, settings, task):
+    from sm_perception.backends.reference import AntipodalGrasps
+
+    world = sim_worlds(task)
+    world.reset(0)
+    rgb, depth, K, T = _observe(world)
+    truth = world.segmentation()
+    backend = AntipodalGrasps(settings)
+    for name in world.object_names:
+        res = backend.grasps(rgb, depth, K, T, truth[name], 8)
+        assert res.candidates, name
+        top = res.candidates[0]
+        assert top.collision_free and top.width <= settings.gripper_max_opening_m, name
+        centre, _ = world.object_pose(name)
+        assert np.linalg.norm(np.subtract(top.position[:2], centre[:2])) < 0.03, name
+
+
+def test_executed_top_grasps_lift_the_objects(sim_worlds, settings):
+    """Each object of two tasks, grasped by the top candidate and lifted by the simulated arm: >= 90% are held."""
+    from sm_perception.backends.reference import AntipodalGrasps
+
+    backend = AntipodalGrasps(settings)
+    trials, lifted = 0, []
+    for task in ("meal_prep", "tidy_up"):
+        world = sim_worlds(task)
+        for name in world.object_names:
+            world.reset(0)
+            rgb, depth, K, T = _observe(world)
+            _, r_now = world.ee_pose()  # proprioception, as the observation's robot_state carries it
+            quat = Rotation.from_matrix(r_now).as_quat().tolist()
+            top = backend.grasps(rgb, depth, K, T, world.segmentation()[name], 4, quat).candidates[0]
+            p = np.asarray(top.position)
+            rep = world.pick_and_place(top.position, top.quat, [[p[0], p[1], p[2] + 0.12]])
+            trials += 1
+            lifted.append((name, rep.status == "completed" and rep.grasp_detected))
+    assert sum(ok for _, ok in lifted) >= 0.9 * trials, lifted
+
+
+def test_hands_on_a_rendered_demo(tmp_path_factory, settings):
+    render = pytest.importorskip("sm_robot.demo.render", reason="the demo renderer is absent")
+    from sm_perception.backends.reference import MediaPipeHandsBackend
+
+    info = render.cached_demo("meal_prep", 0, tmp_path_factory.mktemp("demos"), subtasks=1)
+    with open(info.video_path, "rb") as f:
+        frames, fps = decode_video(f.read())
+    track = MediaPipeHandsBackend(settings).hands(frames, fps)
+    visible = [t for t, w in enumerate(info.wrist_px) if w is not None and t < len(frames)]
+    found = [t for t in visible if track.frames[t].detected]
+    assert len(found) >= 0.9 * len(visible)
+    err = [np.linalg.norm(np.subtract(track.frames[t].wrist_px, info.wrist_px[t])) for t in found]
+    assert np.median(err) < 10.0
