@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pydantic import Field
-
 from supermimic.settings import ServiceSettings, service_config
 
 

@@ -37,13 +37,13 @@ class Blob(Contract):
     uri: str | None = Field(default=None, description="artifact-store URI (file://... or s3://...)")
 
     @model_validator(mode="after")
-    def _one_source(self) -> "Blob":
+    def _one_source(self) -> Blob:
         if (self.data is None) == (self.uri is None):
             raise ValueError("exactly one of 'data' and 'uri' must be set")
         return self
 
     @classmethod
-    def from_bytes(cls, payload: bytes, media_type: str) -> "Blob":
+    def from_bytes(cls, payload: bytes, media_type: str) -> Blob:
         return cls(media_type=media_type, data=base64.b64encode(payload).decode("ascii"))
 
     def to_bytes(self) -> bytes:
@@ -111,7 +111,7 @@ class Transform(Contract):
         return np.asarray(self.matrix, dtype=float)
 
     @classmethod
-    def from_array(cls, a: np.ndarray, parent: FrameName = "base", child: FrameName = "camera") -> "Transform":
+    def from_array(cls, a: np.ndarray, parent: FrameName = "base", child: FrameName = "camera") -> Transform:
         return cls(matrix=np.asarray(a, dtype=float).tolist(), parent=parent, child=child)
 
 

@@ -7,7 +7,7 @@ from typing import Literal
 from pydantic import Field
 
 from .common import Ablation, Blob, Contract, Setting
-from .perception import AppearanceDescriptor, GraspCandidate, HandFrame, SceneObject, WristTrack
+from .perception import AppearanceDescriptor, GraspCandidate, HandFrame, SceneObject, Video, WristTrack
 from .robot import Observation
 
 
@@ -42,6 +42,10 @@ class AbstractRequest(Contract):
         default="keyframes", description="'raw' for the no_parsing ablation: evenly sampled frames, no keyframes"
     )
     setting: Setting = "video"
+    video: Video | None = Field(
+        default=None, description="the whole demo; the reference parser builds hand-free scene states from it"
+    )
+    track: WristTrack | None = Field(default=None, description="hands per frame of ``video`` (masks the hand out)")
 
 
 class ObjectDescriptor(Contract):
@@ -50,6 +54,7 @@ class ObjectDescriptor(Contract):
     text: str
     appearance: AppearanceDescriptor | None = None
     is_receptacle: bool | None = None
+    ref: str | None = Field(default=None, description="identity within the demo: steps moving the same thing share it")
 
 
 class PlanStep(Contract):

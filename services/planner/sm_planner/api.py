@@ -1,0 +1,72 @@
+"""Routes of the planner: HTTP in, one backend call, HTTP out."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import APIRouter, Depends, Request
+from supermimic.contracts import (
+    AbstractRequest,
+    BaselinePlan,
+    Keyframes,
+    KeyframesRequest,
+    PlanRequest,
+    PlanResponse,
+    SelectGraspRequest,
+    SelectGraspResponse,
+    VerifyRequest,
+    VerifyResult,
+)
+from supermimic.service import ServiceError, get_backend
+
+from sm_planner.keyframes import select_keyframes, wrist_array
+
+router = APIRouter(prefix="/v1", tags=["planner"])
+BackendDep = Annotated[Any, Depends(get_backend)]
+
+
+def _settings(request: Request):
+    return request.app.state.settings
+
+
+@router.post("/keyframes", response_model=Keyframes)
+def keyframes(req: KeyframesRequest, request: Request) -> Keyframes:
+    s = _settings(request)
+    track = req.track
+    if track.width <= 0 or track.height <= 0:
+        raise ServiceError(422, "invalid_request", "track width and height must be positive")
+    res = select_keyframes(
+        wrist_array(track.frames),
+        fps=track.fps,
+        window=req.window or s.keyframe_window,
+        epsilon=req.epsilon or s.keyframe_epsilon,
+        min_gap=req.min_gap or s.keyframe_min_gap,
+        diagonal_px=float(np.hypot(track.width, track.height)),
+        max_interp_gap=s.keyframe_max_interp_gap,
+    )
+    return Keyframes(indices=res.indices, speed=[round(float(v), 4) for v in res.speed], epsilon_px=res.epsilon_px)
+
+
+@router.post("/abstract", response_model=BaselinePlan)
+def abstract(req: AbstractRequest, backend: BackendDep) -> BaselinePlan:
+    return backend.abstract(req)
+
+
+@router.post("/plan", response_model=PlanResponse)
+def plan(req: PlanRequest, request: Request, backend: BackendDep) -> PlanResponse:
+    limit = _settings(request).max_instruction_chars
+    if req.instruction is not None and len(req.instruction) > limit:
+        raise ServiceError(422, "instruction_too_long", f"instruction has {len(req.instruction)} characters, the "
+                           f"limit is {limit}", {"limit": limit, "length": len(req.instruction)})
+    return backend.plan(req)
+
+
+@router.post("/verify", response_model=VerifyResult)
+def verify(req: VerifyRequest, backend: BackendDep) -> VerifyResult:
+    return backend.verify(req)
+
+
+@router.post("/select-grasp", response_model=SelectGraspResponse)
+def select_grasp(req: SelectGraspRequest, backend: BackendDep) -> SelectGraspResponse:
+    return backend.select_grasp(req)

@@ -1,0 +1,214 @@
+"""Reference planning, verification and grasp choice (Super-Mimic, HIT subtasks τ_n = (desc, obj, loc, guide,
+precond); verification and grasp choice of the Action Executor), with no model.
+
+Planning maps the baseline plan's demo identities onto the robot scene's objects as an optimal assignment
+(Hungarian method on 1 - appearance similarity): objects onto movable things, destinations onto receptacles, which
+perception recognises by their geometry (an opening volume). Scene object ids are not stable across segmentations, so
+every call assigns afresh and returns the remaining steps with ids of the objects it was given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from supermimic.codec import rle_to_mask
+from supermimic.contracts import AppearanceDescriptor, BaselinePlan, GraspCandidate, SceneObject, Subtask
+
+from sm_planner.appearance import colour_name, describe_region, similarity
+
+GUIDE_TEMPLATE = "a robot arm picks up the {obj} and places it in the {loc}"
+MIN_MATCH_SIMILARITY = 0.35
+
+
+class PlanningError(Exception):
+    def __init__(self, code: str, message: str, details: dict | None = None):
+        super().__init__(message)
+        self.code, self.message, self.details = code, message, details or {}
+
+
+def scene_descriptors(rgb: np.ndarray | None, objects: list[SceneObject]) -> dict[str, AppearanceDescriptor]:
+    """Each object's look, recomputed on this observation with the same descriptor the demo parser uses (so both
+    sides compare like with like); perception's own descriptor when the mask does not fit the image."""
+    out: dict[str, AppearanceDescriptor] = {}
+    for o in objects:
+        desc = o.appearance
+        if rgb is not None and tuple(o.mask.size) == rgb.shape[:2]:
+            mask = rle_to_mask(o.mask)
+            if mask.any():
+                desc = describe_region(rgb, mask)
+        out[o.id] = desc
+    return out
+
+
+def object_name(o: SceneObject, desc: AppearanceDescriptor) -> str:
+    if o.label:
+        return o.label.replace("_", " ")
+    return f"{colour_name(desc.mean_rgb)} {'container' if o.is_receptacle else 'object'}"
+
+
+def _assign(refs: dict[str, AppearanceDescriptor], pool: list[str], looks: dict[str, AppearanceDescriptor],
+            share: bool = False) -> dict:
+    """Optimal one-to-one assignment of demo refs to scene ids (Hungarian, cost 1 - similarity). With ``share``,
+    refs left over when the pool runs out take their most similar scene id (two demo refs that are one thing: a
+    receptacle whose look changed as it filled, an object moved twice whose second pick was hidden)."""
+    if not refs or not pool:
+        return {}
+    names = list(refs)
+    sim = np.array([[similarity(refs[r], looks[p]) for p in pool] for r in names])
+    rows, cols = linear_sum_assignment(1.0 - sim)
+    out = {names[r]: (pool[c], float(sim[r, c])) for r, c in zip(rows, cols, strict=True)}
+    if share:
+        for i, r in enumerate(names):
+            if r not in out:
+                c = int(np.argmax(sim[i]))
+                out[r] = (pool[c], float(sim[i, c]))
+    return out
+
+
+@dataclass(frozen=True)
+class Assignment:
+    objects: dict[str, tuple[str, float]]  # demo ref -> (scene id, similarity)
+    destinations: dict[str, tuple[str, float]]
+
+
+def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[SceneObject]) -> Assignment:
+    looks = scene_descriptors(rgb, objects)
+    obj_refs: dict[str, AppearanceDescriptor] = {}
+    dst_refs: dict[str, AppearanceDescriptor] = {}
+    for i, s in enumerate(baseline.steps):
+        oref, dref = s.object.ref or f"o@{i}", s.destination.ref or f"d@{i}"
+        if s.object.appearance is None or s.destination.appearance is None:
+            raise PlanningError("baseline_unusable", f"baseline step {i} has no appearance to match", {"step": i})
+        obj_refs.setdefault(oref, s.object.appearance)
+        dst_refs.setdefault(dref, s.destination.appearance)
+    receptacles = [o.id for o in objects if o.is_receptacle or o.opening is not None]
+    movables = [o.id for o in objects if o.id not in receptacles]
+    if not receptacles:  # perception found no opening volumes: destinations compete with everything left over
+        receptacles = [o.id for o in objects]
+    if not movables:
+        movables = [o.id for o in objects]
+    return Assignment(_assign(obj_refs, movables, looks, share=True), _assign(dst_refs, receptacles, looks, share=True))
+
+
+def plan_subtasks(
+    baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[SceneObject], done_steps: list[int]
+) -> list[Subtask]:
+    """The remaining baseline steps, in order, as subtasks over this scene's object ids."""
+    if not objects:
+        raise PlanningError("no_scene_objects", "perception found no objects in the robot's scene")
+    match = match_scene(baseline, rgb, objects)
+    by_id = {o.id: o for o in objects}
+    looks = scene_descriptors(rgb, objects)
+    done = set(done_steps)
+    subtasks: list[Subtask] = []
+    for i, s in enumerate(baseline.steps):
+        if i in done:
+            continue
+        oref, dref = s.object.ref or f"o@{i}", s.destination.ref or f"d@{i}"
+        missing = [r for r, m in ((oref, match.objects), (dref, match.destinations)) if r not in m]
+        weak = [r for r, m in ((oref, match.objects), (dref, match.destinations))
+                if r in m and m[r][1] < MIN_MATCH_SIMILARITY]
+        if missing or weak:
+            raise PlanningError(
+                "unmatched_objects",
+                f"step {i}: no object in the robot's scene looks like the demo's {s.object.text} / {s.destination.text}",
+                {"step": i, "missing": missing, "weak": weak},
+            )
+        obj_id, loc_id = match.objects[oref][0], match.destinations[dref][0]
+        obj_name = object_name(by_id[obj_id], looks[obj_id])
+        loc_name = object_name(by_id[loc_id], looks[loc_id])
+        subtasks.append(
+            Subtask(
+                index=len(subtasks),
+                step=i,
+                desc=f"put the {obj_name} in the {loc_name}",
+                obj=obj_id,
+                loc=loc_id,
+                guide=GUIDE_TEMPLATE.format(obj=obj_name, loc=loc_name),
+                precond=[f"the {obj_name} is reachable", f"the {loc_name} has room"],
+            )
+        )
+    return subtasks
+
+
+# ---------------------------------------------------------------- verification
+
+
+def _refind(target: SceneObject, look: AppearanceDescriptor, candidates: list[SceneObject],
+            looks: dict[str, AppearanceDescriptor], exclude: set[str], prefer_still: bool) -> tuple[SceneObject, float] | None:
+    """The object of ``candidates`` that is ``target`` again: appearance first, distance as a tie-breaker (receptacles
+    do not move, so for them distance counts more)."""
+    best, best_score = None, -np.inf
+    for c in candidates:
+        if c.id in exclude:
+            continue
+        sim = similarity(look, looks[c.id])
+        dist = float(np.linalg.norm(np.subtract(c.centroid, target.centroid)))
+        score = sim - (0.5 if prefer_still else 0.05) * dist
+        if score > best_score:
+            best, best_score = (c, sim), score
+    return best
+
+
+def verify_placement(
+    subtask: Subtask,
+    rgb_before: np.ndarray | None,
+    rgb_after: np.ndarray | None,
+    objects_before: list[SceneObject],
+    objects_after: list[SceneObject],
+    holding_after: bool,
+    margin_m: float = 0.02,
+) -> tuple[bool, str, str | None]:
+    """Success when the target, re-found after the motion, rests inside the re-found destination's opening volume."""
+    before = {o.id: o for o in objects_before}
+    if subtask.obj not in before or subtask.loc not in before:
+        missing = [x for x in (subtask.obj, subtask.loc) if x not in before]
+        raise PlanningError("unknown_object", f"subtask refers to ids not in objects_before: {missing}",
+                            {"missing": missing, "known": sorted(before)})
+    if not objects_after:
+        return False, "nothing was segmented after the motion", None
+    looks_b = scene_descriptors(rgb_before, objects_before)
+    looks_a = scene_descriptors(rgb_after, objects_after)
+    dest_hit = _refind(before[subtask.loc], looks_b[subtask.loc], objects_after, looks_a, set(), prefer_still=True)
+    dest = dest_hit[0] if dest_hit else None
+    target_hit = _refind(before[subtask.obj], looks_b[subtask.obj], objects_after, looks_a,
+                         {dest.id} if dest else set(), prefer_still=False)
+    if holding_after:
+        return False, "the gripper is still holding something: the object is not at rest", None
+    if dest is None:
+        return False, "the destination was not found after the motion", None
+    opening = dest.opening
+    if opening is None:
+        # no opening volume: the destination's footprint and a band above its top
+        top = dest.top_z if dest.top_z is not None else dest.centroid[2] + dest.extent[2] / 2
+        lo = np.subtract(dest.centroid, np.divide(dest.extent, 2))
+        hi = np.add(dest.centroid, np.divide(dest.extent, 2))
+        lo[2], hi[2] = lo[2], top + 0.10
+    else:
+        lo, hi = np.asarray(opening.min, float), np.asarray(opening.max, float)
+    if target_hit is None or target_hit[1] < MIN_MATCH_SIMILARITY:
+        return False, "the target object was not found after the motion", None
+    target = target_hit[0]
+    c = np.asarray(target.centroid, float)
+    inside = bool(np.all(c >= lo - margin_m) and np.all(c <= hi + margin_m))
+    moved = float(np.linalg.norm(c - np.asarray(before[subtask.obj].centroid)))
+    if inside:
+        return True, f"target {target.id} rests inside destination {dest.id} (moved {moved:.3f} m)", target.id
+    off = np.maximum(lo - margin_m - c, 0) + np.maximum(c - hi - margin_m, 0)
+    return (False, f"target {target.id} is {float(np.linalg.norm(off)):.3f} m outside destination {dest.id}'s opening",
+            target.id)
+
+
+# ---------------------------------------------------------------- grasp choice
+
+
+def select_grasp(candidates: list[GraspCandidate], max_width: float) -> tuple[int, str]:
+    """The best-scoring feasible candidate: collision-free and within the gripper's opening."""
+    feasible = [i for i, c in enumerate(candidates) if c.collision_free and 0 <= c.width <= max_width]
+    if not feasible:
+        raise PlanningError("no_feasible_grasp", "no candidate is collision-free and within the gripper's opening",
+                            {"max_width": max_width, "count": len(candidates)})
+    best = max(feasible, key=lambda i: candidates[i].quality)
+    return best, f"highest quality ({candidates[best].quality:.3f}) of {len(feasible)} feasible candidates"

@@ -1,0 +1,89 @@
+"""Reference planning (appearance assignment), verification and grasp choice."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sm_planner.planning import PlanningError, plan_subtasks, select_grasp, verify_placement
+from supermimic.contracts import GraspCandidate, Subtask
+from synthetic import robot_scene
+from test_planner_abstraction import parse
+
+NAMES = ["red", "blue", "green", "white", "black", "cyan"]
+
+
+@pytest.fixture(scope="module")
+def baseline(demo):
+    from sm_planner.abstraction import baseline_plan
+
+    return baseline_plan(parse(demo))
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_plan_maps_the_demo_onto_a_new_layout(baseline, demo, seed):
+    rgb, objects, ids = robot_scene(NAMES + ["orange"], seed=seed, tint=6)  # a distractor and another white balance
+    subtasks = plan_subtasks(baseline, rgb, objects, [])
+    assert [(ids[s.obj], ids[s.loc]) for s in subtasks] == demo.sequence
+    assert [s.step for s in subtasks] == [0, 1, 2, 3] and [s.index for s in subtasks] == [0, 1, 2, 3]
+    assert subtasks[0].guide == "a robot arm picks up the red object and places it in the white container"
+
+
+def test_replan_returns_remaining_steps_with_fresh_ids(baseline):
+    rgb, objects, ids = robot_scene(NAMES, seed=7, placed={"red": "cyan", "blue": "black"})
+    subtasks = plan_subtasks(baseline, rgb, objects, done_steps=[0, 1, 2])
+    assert len(subtasks) == 1 and subtasks[0].step == 3 and subtasks[0].index == 0
+    assert (ids[subtasks[0].obj], ids[subtasks[0].loc]) == ("green", "white")
+    assert subtasks[0].obj in {o.id for o in objects}
+
+
+def test_labels_name_objects_in_the_guide(baseline):
+    rgb, objects, ids = robot_scene(NAMES, seed=3)
+    for o in objects:
+        o.label = {"red": "red_cube", "white": "white_plate"}.get(ids[o.id])
+    s = plan_subtasks(baseline, rgb, objects, [])[0]
+    assert s.guide == "a robot arm picks up the red cube and places it in the white plate"
+
+
+def test_missing_object_is_an_error(baseline):
+    rgb, objects, _ = robot_scene(["blue", "green", "white", "black", "cyan"], seed=3)
+    with pytest.raises(PlanningError) as err:
+        plan_subtasks(baseline, rgb, [o for o in objects if not o.is_receptacle][:1], [])
+    assert err.value.code == "unmatched_objects"
+    with pytest.raises(PlanningError):
+        plan_subtasks(baseline, rgb, [], [])
+
+
+def _subtask(ids, obj, loc):
+    inv = {v: k for k, v in ids.items()}
+    return Subtask(index=0, desc="x", obj=inv[obj], loc=inv[loc], guide="g")
+
+
+def test_verify_success_and_failure():
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"red": "white"})
+    ok, reason, target = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    assert ok, reason
+    assert ids_a[target] == "red"
+    rgb_w, wrong, _ = robot_scene(NAMES, seed=3, placed={"red": "black"})
+    ok, reason, _ = verify_placement(st, rgb_b, rgb_w, before, wrong, holding_after=False)
+    assert not ok and "outside" in reason
+    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=True)
+    assert not ok and "holding" in reason
+    ok, _, _ = verify_placement(st, rgb_b, rgb_a, before, [o for o in after if ids_a[o.id] != "red"], False)
+    assert not ok
+    with pytest.raises(PlanningError):
+        verify_placement(Subtask(index=0, desc="x", obj="nope", loc="nada", guide="g"), rgb_b, rgb_a, before, after,
+                         False)
+
+
+def test_select_grasp_best_feasible():
+    def g(q, width=0.05, free=True):
+        return GraspCandidate(position=[0.4, 0, 0.02], quat=[0, 0, 0, 1], width=width, quality=q, approach=[0, 0, -1],
+                              collision_free=free)
+
+    index, reason = select_grasp([g(0.5), g(0.9, free=False), g(0.95, width=0.2), g(0.7)], max_width=0.085)
+    assert index == 3 and "0.700" in reason
+    with pytest.raises(PlanningError):
+        select_grasp([g(0.9, free=False)], 0.085)
+    assert np.isfinite(index)
