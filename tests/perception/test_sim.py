@@ -104,3 +104,28 @@ def test_hands_on_a_rendered_demo(tmp_path_factory, settings):
     assert len(found) >= 0.9 * len(visible)
     err = [np.linalg.norm(np.subtract(track.frames[t].wrist_px, info.wrist_px[t])) for t in found]
     assert np.median(err) < 10.0
+
+
+@pytest.mark.parametrize("task", ["meal_prep", "tidy_up"])
+def test_object_placed_in_a_receptacle_is_its_own_object(sim_worlds, settings, task):
+    """Verification needs the placed object back: it touches the receptacle, yet must not merge with it."""
+    from sm_perception.backends.reference import TabletopObjects
+
+    world = sim_worlds(task)
+    world.reset(0)
+    step = world.task.sequence[0]
+    box = world.receptacle_volume(step.destination)
+    centre = (np.asarray(box.min) + np.asarray(box.max)) / 2
+    world.set_object_pose(step.object, [centre[0], centre[1], box.min[2] + 0.06])
+    world.settle(0.8)
+    rgb, depth, K, T = _observe(world)
+    truth = world.segmentation()
+    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
+    masks = [rle_to_mask(o.mask) for o in res.objects]
+    scores = [iou(m, truth[step.object]) for m in masks]
+    best = int(np.argmax(scores))
+    assert scores[best] >= 0.5, max(scores)
+    assert not res.objects[best].is_receptacle
+    dest = [iou(m, truth[step.destination]) for m in masks]
+    assert res.objects[int(np.argmax(dest))].is_receptacle
+    assert int(np.argmax(dest)) != best

@@ -184,15 +184,16 @@ async def watch_demo(ctx: JobContext) -> BaselinePlan | None:
     if ctx.job.ablation == "no_parsing":
         indices = np.linspace(0, len(frames) - 1, min(len(frames), ctx.settings.demo_max_frames)).round().astype(int)
         request = AbstractRequest(frames=_demo_frames(frames, hands, sorted(set(indices.tolist()))), fps=fps,
-                                  mode="raw", setting=ctx.job.setting)
+                                  mode="raw", setting=ctx.job.setting, video=video, track=hands)
     else:
         keyframes = await ctx.stage("keyframes", "keyframes", Keyframes, lambda: ctx.call(
             "planner", "POST", "/v1/keyframes", KeyframesRequest(track=hands), Keyframes, key="keyframes"))
         await ctx.put_artifact("keyframes.png", await asyncio.to_thread(_montage, frames, keyframes.indices))
         c = ctx.settings.demo_context
         around = sorted({i + d for i in keyframes.indices for d in range(-c, c + 1) if 0 <= i + d < len(frames)})
+        # The whole demo and its hand track go along: the reference parser builds hand-free scene states from them.
         request = AbstractRequest(frames=_demo_frames(frames, hands, around), keyframe_indices=keyframes.indices,
-                                  fps=fps, mode="keyframes", setting=ctx.job.setting)
+                                  fps=fps, mode="keyframes", setting=ctx.job.setting, video=video, track=hands)
     baseline = await ctx.stage("abstract", "abstract", BaselinePlan, lambda: ctx.call(
         "planner", "POST", "/v1/abstract", request, BaselinePlan, key="abstract"))
     await ctx.progress(DEMO_SHARE, 100.0, f"baseline plan: {len(baseline.steps)} steps")

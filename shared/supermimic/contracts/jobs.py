@@ -19,7 +19,7 @@ SubtaskStatus = Literal["pending", "running", "succeeded", "failed", "skipped"]
 
 class JobOptions(Contract):
     max_attempts_per_subtask: int = Field(default=2, ge=1, le=10)
-    max_replans: int = Field(default=3, ge=0, le=20)
+    max_replans: int = Field(default=8, ge=0, le=50, description="failed attempts the job may replan after, in all")
     seed: int = 0
     num_frames: int = Field(default=49, ge=2, le=241)
     deadline_s: float = Field(default=1800.0, gt=0)

@@ -14,7 +14,8 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
                   aim: np.ndarray | None = None, margin: float = 0.02) -> np.ndarray:
     """Where the carried object's centroid is released (base frame, m): above the destination's opening.
 
-    xy: ``aim`` (the imagined final point) clamped into the opening shrunk by ``margin`` (its centre without ``aim``),
+    xy: ``aim`` (the imagined final point) clamped into the opening shrunk by ``margin`` plus the object's half width
+    (its centre without ``aim``),
     so the imagination chooses where in the receptacle and the geometry guarantees it is inside. z: the destination's
     rim (``top_z``; the opening box's top, or the box's, when it is unknown) plus the object's half height (its
     centroid is that far above its bottom) plus ``clearance``.
@@ -28,7 +29,9 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
     if destination.top_z is not None:
         hi[2] = destination.top_z
     centre = (lo + hi) / 2
-    half = np.maximum((hi - lo) / 2 - margin, 0.0)
+    # Keep the whole object inside, not just its centroid: a release at the edge leaves it on the wall.
+    object_half_xy = float(np.max(obj.extent[:2])) / 2 if obj is not None else 0.0
+    half = np.maximum((hi - lo) / 2 - margin - object_half_xy, 0.0)
     xy = centre[:2] if aim is None or not np.all(np.isfinite(aim)) else np.clip(aim[:2], centre[:2] - half[:2],
                                                                               centre[:2] + half[:2])
     half_height = float(obj.extent[2]) / 2 if obj is not None else 0.0

@@ -39,6 +39,9 @@ class TabletopParams:
     concavity: float = 0.015  # m; the middle this much below the rim is concave
     opening_height: float = 0.10  # m above the rim that still counts as "inside"
     max_footprint: float = 0.25  # m; a wider cluster is several touching things
+    contents_height: float = 0.012  # m above a receptacle's floor (or rim) that is something placed in it
+    contents_eps: float = 0.015  # m, DBSCAN radius for the contents of a receptacle
+    min_contents_points: int = 80  # full-resolution points; fewer is noise on the walls
 
 
 @dataclass
@@ -138,15 +141,61 @@ def segment_tabletop(
             continue
         groups.append(members)
     groups = [part for g in groups for part in _split_wide(g, pts, p)]
-    segments: list[Segment] = []
-    for members in groups:
+
+    def describe(members: np.ndarray) -> Segment:
         mask = np.zeros((h, w), dtype=bool)
         mask[pix[members, 0], pix[members, 1]] = True
         if p.stride > 1:  # close the one-pixel gaps the sensor leaves on steep surfaces
             mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
-        segments.append(_describe(mask, pts[members], height[members], table_z, p))
+        return _describe(mask, pts[members], height[members], table_z, p)
+
+    segments: list[Segment] = []
+    for members in groups:
+        container, contents = _split_contents(members, pts, height, p)
+        if contents:
+            rest = describe(container)
+            if rest.is_receptacle:  # only a receptacle holds things; otherwise keep the cluster whole
+                segments.append(rest)
+                segments.extend(describe(c) for c in contents)
+                continue
+        segments.append(describe(members))
     _resolve_overlaps(segments)
     return segments, table_z
+
+
+def _split_contents(
+    members: np.ndarray, pts: np.ndarray, hgt: np.ndarray, p: TabletopParams
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Separate what lies in or on a receptacle from the receptacle itself.
+
+    An object placed in a bin touches its floor or walls, so Euclidean clustering merges the two. In a wide cluster,
+    the band along the footprint's edge holds the walls and the rest the floor; points higher than the floor inside
+    (``contents_height``), or higher than the rim anywhere, are contents, clustered on their own.
+    """
+    cp, h = pts[members], hgt[members]
+    lo, hi = cp[:, :2].min(axis=0), cp[:, :2].max(axis=0)
+    ext = hi - lo
+    if min(ext) < p.receptacle_width:
+        return members, []
+    band = np.maximum(0.12 * ext, 0.02)
+    to_edge = np.minimum(cp[:, :2] - lo, hi - cp[:, :2])
+    in_band = np.any(to_edge < band, axis=1)
+    if in_band.sum() < p.min_points or (~in_band).sum() < p.min_points:
+        return members, []
+    rim = float(np.percentile(h[in_band], 75))
+    floor = float(np.percentile(h[~in_band], 10))
+    content = ((~in_band) & (h > floor + p.contents_height)) | (h > rim + p.contents_height)
+    if content.sum() < p.min_contents_points:
+        return members, []
+    labels = dbscan(cp[content], p.contents_eps, p.min_points)
+    idx = np.flatnonzero(content)
+    parts = [idx[labels == k] for k in np.unique(labels[labels >= 0]) if np.sum(labels == k) >= p.min_contents_points]
+    if not parts:
+        return members, []
+    taken = np.zeros(len(members), dtype=bool)
+    for part in parts:
+        taken[part] = True
+    return members[~taken], [members[part] for part in parts]
 
 
 def _describe(mask: np.ndarray, cp: np.ndarray, hgt: np.ndarray, table_z: float | None, p: TabletopParams) -> Segment:
