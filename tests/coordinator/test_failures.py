@@ -132,15 +132,27 @@ def test_short_language_job_skips_the_demo(coordinator, world):
 
 
 def test_service_4xx_is_not_retried_and_fails_the_stage(coordinator, demo_mp4, world):
-    world.reject_grasps = True
+    world.reject_grasps = "invalid_request"
     job = coordinator.submit(demo_mp4).json()
     done = coordinator.wait(job["id"])
     assert done["status"] == "failed"
     err = done["error"]
-    assert err == {"code": "insufficient_points", "stage": "grasp", "service": "perception", "retryable": False,
+    assert err == {"code": "invalid_request", "stage": "grasp", "service": "perception", "retryable": False,
                    "message": err["message"]}
     assert "fewer than 50 valid depth points" in err["message"]
     assert world.calls["grasps"] == 1  # not retried
+
+
+def test_attempt_level_refusal_fails_the_attempt_not_the_job(coordinator, demo_mp4, world):
+    world.M = 1
+    world.reject_grasps = "insufficient_points"
+    job = coordinator.submit(demo_mp4).json()
+    done = coordinator.wait(job["id"])
+    assert done["status"] == "succeeded" and done["error"] is None
+    assert done["result"] == {"subtasks_succeeded": 0, "M": 1, "task_succeeded": False}
+    record = done["subtasks"][0]
+    assert record["status"] == "failed" and "insufficient_points" in record["reason"]
+    assert world.calls["grasps"] == record["attempts"] == 2  # each attempt asked once, none retried
 
 
 def test_fifty_jobs_at_once(make_coordinator, demo_mp4, world):

@@ -136,9 +136,30 @@ async def run_job(ctx: JobContext) -> JobResult:
     return JobResult(subtasks_succeeded=len(verified), M=M, task_succeeded=M > 0 and len(verified) == M)
 
 
+# A service's 4xx with one of these codes says this attempt cannot go on (a refused waypoint, a segment too sparse
+# to grasp), not that the job is broken: the attempt fails and the loop replans from a new observation.
+ATTEMPT_FAILURE_CODES = {
+    "waypoint_out_of_limits": "execution", "insufficient_points": "execution", "no_feasible_grasp": "execution",
+    "track_lost": "prediction", "depth_invalid": "prediction",
+}
+
+
 async def attempt_subtask(ctx: JobContext, p: str, sub: Subtask, step: int, attempt: int, before: Observation,
                           objects: list[SceneObject], limits: SafetyLimits, timings: dict[str, float],
                           ablation: str | None) -> tuple[Attempt, Observation | None, list[SceneObject] | None]:
+    """One attempt at τ; an attempt-level service refusal becomes a failed attempt (see ATTEMPT_FAILURE_CODES)."""
+    try:
+        return await _attempt(ctx, p, sub, step, attempt, before, objects, limits, timings, ablation)
+    except JobFailed as exc:
+        cause = ATTEMPT_FAILURE_CODES.get(exc.error.code)
+        if cause is None:
+            raise
+        return Attempt(success=False, reason=f"{cause} failure: {exc.error.code}: {exc.error.message}"), None, None
+
+
+async def _attempt(ctx: JobContext, p: str, sub: Subtask, step: int, attempt: int, before: Observation,
+                   objects: list[SceneObject], limits: SafetyLimits, timings: dict[str, float],
+                   ablation: str | None) -> tuple[Attempt, Observation | None, list[SceneObject] | None]:
     """One attempt at τ: imagine -> track -> depth -> grasp -> trajectory -> execute -> observe -> verify."""
     obj, loc = _find(objects, sub.obj), _find(objects, sub.loc)
     if obj is None or loc is None:

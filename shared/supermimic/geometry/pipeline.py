@@ -48,7 +48,7 @@ class TrajectoryParams:
     weights: RefineWeights = field(default_factory=RefineWeights)
     step: float = 0.01  # densification step of the refined path
     cutoff: float = 0.15  # obstacles farther than this do not act on the path
-    collision_margin: float = 0.02  # a refined path closer than this to an obstacle is infeasible
+    collision_margin: float = 0.015  # m; a refined path closer than this to an obstacle is infeasible
     table_margin: float = 0.01  # points up to this above the table are the table, not obstacles
     cloud_stride: int = 2  # pixel stride of the obstacle cloud (1 below 320 px wide)
     voxel: float = 0.01  # obstacle voxel size; each occupied column is filled down to the table
@@ -287,8 +287,10 @@ def trajectory_from_imagination(
                                     None if limits is None else limits.table_z, p, obs_depth)
     lo, hi = np.full(3, -10.0), np.full(3, 10.0)
     if limits is not None:
-        lo, hi = np.asarray(limits.workspace.min) - offset, np.asarray(limits.workspace.max) - offset
-        lo[2] = max(lo[2], limits.table_z + limits.min_height - offset[2])
+        # 1 mm inside the box: the robot checks its limits exactly, and a bound-hugging solution must not round out
+        lo = np.asarray(limits.workspace.min) - offset + 0.001
+        hi = np.asarray(limits.workspace.max) - offset - 0.001
+        lo[2] = max(lo[2], limits.table_z + limits.min_height - offset[2] + 0.001)
     lo[2] = max(lo[2], table_z + half_h + p.carry_clearance)
     # the fixed endpoints may sit below the carry floor (the object rests on the table); bounds bind the rest
     hi = np.maximum(hi, lo)
@@ -317,7 +319,7 @@ def trajectory_from_imagination(
     if limits is not None:
         wl, wh = np.asarray(limits.workspace.min), np.asarray(limits.workspace.max)
         wps = np.asarray(command.waypoints)
-        if not (np.all(wps >= wl - 1e-6) and np.all(wps <= wh + 1e-6)):
+        if not (np.all(wps >= wl) and np.all(wps <= wh)):
             raise TrajectoryError("path_infeasible", "a gripper waypoint is outside the robot's workspace",
                                   {"workspace": limits.workspace.model_dump()})
     art["command"] = command.model_dump()

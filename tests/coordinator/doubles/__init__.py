@@ -66,7 +66,7 @@ class World:
     execute_delay_s: float = 0.0
     generation_never_ends: bool = False
     verify_failures: int = 0  # this many verifications fail before the rest succeed
-    reject_grasps: bool = False  # /v1/grasps answers 422 insufficient_points
+    reject_grasps: str | None = None  # /v1/grasps answers 422 with this error code
     executions: list[str] = field(default_factory=list)  # command ids that really moved the robot
     duplicates: list[str] = field(default_factory=list)
     results: dict[str, ExecuteResult] = field(default_factory=dict)
@@ -183,7 +183,7 @@ def perception_app(world: World) -> FastAPI:
         world.count("grasps")
         if world.reject_grasps:
             return JSONResponse(status_code=422, content={
-                "code": "insufficient_points", "message": "object mask has fewer than 50 valid depth points",
+                "code": world.reject_grasps, "message": "object mask has fewer than 50 valid depth points",
                 "details": {}})
         pos = _base_point(20.0, 24.0, 0.98)
         resp = GraspsResponse(candidates=[GraspCandidate(position=pos, quat=[1, 0, 0, 0], width=0.05, quality=0.9,
