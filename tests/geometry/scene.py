@@ -21,22 +21,12 @@ from supermimic.contracts import (
     TrackFrame,
     Transform,
 )
+from supermimic.geometry.lift import look_at
 
 W, H = 160, 120
 TABLE_Z = 0.0
 
 
-def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """T_base_cam of an OpenCV camera (x right, y down, z forward) at ``eye`` looking at ``target``."""
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x = x / np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, y, z], axis=1)
-    T[:3, 3] = eye
-    return T
 
 
 def intrinsics(w: int = W, h: int = H, fov_deg: float = 60.0) -> CameraIntrinsics:

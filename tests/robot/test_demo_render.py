@@ -11,19 +11,7 @@ import numpy as np
 import pytest
 from sm_robot.demo.render import DemoInfo, arc, min_jerk, project, render_demo
 from supermimic.codec import decode_video
-
-
-def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """T_base_cam of an OpenCV camera (z forward, x right, y down) at `eye` looking at `target`, world z up."""
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, y, z], axis=1)
-    T[:3, 3] = eye
-    return T
+from supermimic.geometry.lift import look_at
 
 
 class DrawnWorld:

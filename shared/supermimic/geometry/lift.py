@@ -159,3 +159,16 @@ def lift_to_3d(
         if valid.size:
             pts += np.asarray(reference_point, dtype=float) - pts[valid[0]]
     return pts
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: Sequence[float] = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """``T_base_cam`` of an OpenCV camera (x right, y down, z forward) at ``eye`` looking at ``target`` (base frame)."""
+    z = np.asarray(target, dtype=float) - np.asarray(eye, dtype=float)
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, up)
+    x = x / np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z], axis=1)
+    T[:3, 3] = eye
+    return T
