@@ -42,3 +42,31 @@ def test_scripted_pick_and_place_from_true_poses_succeeds(world):
     ok, detail = world.in_destination(step.object, step.destination)
     assert ok, detail
     assert world.evaluate()[0].success
+
+
+def test_reset_restores_the_same_episode_whatever_came_before(world):
+    world.reset(4)
+    q0 = world.joint_positions()
+    poses0 = {n: world.object_pose(n)[0] for n in world.object_names}
+    step = world.task.sequence[0]
+    cmd = scripted_command(world, step.object, step.destination)
+    world.pick_and_place(cmd.grasp.position, cmd.grasp.quat, cmd.waypoints)
+    assert np.abs(world.joint_positions() - q0).max() > 1e-3  # the episode moved the arm
+    world.reset(4)
+    assert np.allclose(world.joint_positions(), q0, atol=1e-6)
+    for n, p in poses0.items():
+        assert np.allclose(world.object_pose(n)[0], p, atol=1e-6), n
+
+
+def test_free_spot_avoids_an_object_already_in_the_destination(world):
+    from sm_robot.sim.scripted import free_spot
+
+    world.reset(2)
+    centre, _ = world.object_pose("fruit_bowl")
+    assert np.allclose(free_spot(world, "red_ball", "fruit_bowl")[:2], centre[:2])
+    lemon_z = world.object_pose("lemon")[0][2] - world.table_z + centre[2]
+    world.set_object_pose("lemon", [centre[0], centre[1], lemon_z + 0.01])
+    world.settle_until_still(1.0)
+    spot = free_spot(world, "red_ball", "fruit_bowl")
+    assert np.hypot(*(spot[:2] - world.object_pose("lemon")[0][:2])) > 0.06
+    assert world.receptacle_volume("fruit_bowl").contains([spot[0], spot[1], centre[2] + 0.02])

@@ -58,7 +58,9 @@ def receptacle_element(spec: ReceptacleSpec) -> ET.Element:
     """A fixed open box (floor + four walls) or a plate (floor + low rim), body origin at the floor's top centre."""
     sx, sy, h = spec.size
     body = ET.Element("body", name=spec.name, pos="0 0 0")
-    geom = dict(type="box", rgba=_s(spec.rgba), friction="1 0.005 0.0001", group="1")
+    # condim 6 with rolling friction: the floors are flat, so without rolling resistance a lemon or ball rolls on
+    # across them for seconds (a real bowl's curve stops it).
+    geom = dict(type="box", rgba=_s(spec.rgba), friction="1 0.005 0.003", condim="6", group="1")
     floor_t = 0.006
     ET.SubElement(body, "geom", name=f"{spec.name}_floor", pos=_s([0, 0, -floor_t / 2]),
                   size=_s([sx / 2 + WALL_T, sy / 2 + WALL_T, floor_t / 2]), **geom)

@@ -10,6 +10,7 @@ API (base frame = robot base, metres; quaternions (x, y, z, w)):
     world.object_pose(name)                 # (pos[3], quat[4]) of an object or receptacle
     world.set_object_pose(name, pos, quat)  # kinematic placement (zero velocity), e.g. for the demo renderer
     world.settle(seconds)                   # run physics with the arm holding still
+    world.settle_until_still(max_seconds)   # settle until every object is at rest (the scorer, before judging)
     world.receptacle_volume(name)           # Box3D of the opening volume used by the success predicate
     world.table_z                           # table surface height in the base frame
     world.hide_robot(True)                  # robot not rendered and not colliding; scene="demo" does this
@@ -39,12 +40,17 @@ from supermimic.contracts import Box3D, CameraIntrinsics, RobotState, SubtaskEva
 CAMERA_EYE_BASE = np.array([1.10, 0.0, 0.62])  # relative to the base origin; z relative to the table surface
 CAMERA_TARGET_BASE = np.array([0.40, 0.0, 0.0])
 CAMERA_FOVY_DEG = 52.0
-HOME_POS = np.array([0.22, 0.0, 0.38])  # grip point, base frame xy, z above the table: behind the workspace in view
+# Home posture: gripper pointing down, grip point at about (0.27, 0, table + 0.48), behind the workspace so the arm
+# hides nothing. The elbow stays bent (0.85 rad): the lower, closer home used before left the elbow nearly straight,
+# and OSC then stalled near that singularity on the way to far-forward, low grasps.
+HOME_Q = np.array([0.0, -0.7, 0.0, 0.85, 0.0, 1.55, 0.0])
+HOME_POS = np.array([0.27, 0.0, 0.48])  # nominal; SimWorld uses the exact forward kinematics of HOME_Q
 TOP_DOWN = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])  # grip frame z points down
 HIDDEN_GROUP = 5  # geom group not drawn when the robot is hidden
 DT = 0.05  # control period, s (robosuite control_freq 20 Hz)
 OSC_STEP = 0.05  # OSC delta action of 1.0 in metres (BASIC config output_max)
 OSC_ROT_STEP = 0.5  # rad
+KI_POS = 3.0  # 1/s, integral gain on the grip point position error
 
 
 def quat_to_mat(q) -> np.ndarray:
@@ -132,24 +138,52 @@ class MotionAborted(Exception):
 
 
 def sample_layout(task: TaskSpec, seed: int) -> dict[str, tuple[float, float, float]]:
-    """Seeded non-overlapping layout: {name: (x, y, yaw)} in the base frame, receptacles first."""
-    rng = np.random.default_rng(seed)
+    """Seeded non-overlapping layout: {name: (x, y, yaw)} in the base frame, receptacles first. Never fails.
+
+    Tries the task's own layout rules first; when a seed leaves no room, it retries with seeds derived from ``seed``
+    and then relaxes ``min_gap`` step by step (deterministically), so every seed gives the same layout every time.
+    """
     lay = task.layout
-    placed: dict[str, tuple[float, float, float]] = {}
-    rects: list[tuple[float, float, float, float]] = []  # receptacle (cx, cy, half x, half y) with walls
-    for rec in task.receptacles:
-        j = lay.receptacle_jitter
-        cx, cy = rec.anchor[0] + rng.uniform(-j, j), rec.anchor[1] + rng.uniform(-j, j)
-        placed[rec.name] = (cx, cy, 0.0)
-        rects.append((cx, cy, rec.size[0] / 2 + 0.01, rec.size[1] / 2 + 0.01))
-    for _attempt in range(100):  # restart the objects when an early choice leaves no room for a later one
-        objects = _place_objects(task, rng, rects)
-        if objects is not None:
-            return {**placed, **objects}
-    raise ValueError(f"task {task.name!r} seed {seed}: no free placement for every object")
+    for tier, gap_scale in enumerate((1.0, 1.0, 0.75, 0.5, 0.25, 0.0)):
+        rng = np.random.default_rng(seed if tier == 0 else [seed, tier])
+        placed: dict[str, tuple[float, float, float]] = {}
+        rects: list[tuple[float, float, float, float]] = []  # receptacle (cx, cy, half x, half y) with walls
+        for rec in task.receptacles:
+            j = lay.receptacle_jitter
+            cx, cy = rec.anchor[0] + rng.uniform(-j, j), rec.anchor[1] + rng.uniform(-j, j)
+            placed[rec.name] = (cx, cy, 0.0)
+            rects.append((cx, cy, rec.size[0] / 2 + 0.01, rec.size[1] / 2 + 0.01))
+        for _attempt in range(100 if tier == 0 else 40):  # restart when an early choice leaves no room for a later one
+            objects = _place_objects(task, rng, rects, lay.min_gap * gap_scale)
+            if objects is not None:
+                return {**placed, **objects}
+    return {**placed, **_grid_objects(task, rects)}
 
 
-def _place_objects(task: TaskSpec, rng: np.random.Generator, rects) -> dict[str, tuple[float, float, float]] | None:
+def _grid_objects(task: TaskSpec, rects) -> dict[str, tuple[float, float, float]]:
+    """Last resort: objects on a deterministic grid over the region, first free cells first (may touch)."""
+    lay = task.layout
+    xs = np.linspace(*lay.region_x, 9)
+    ys = np.linspace(*lay.region_y, 15)
+    cells = [(float(x), float(y)) for x in xs for y in ys if math.hypot(x, y) <= lay.reach]
+    out: dict[str, tuple[float, float, float]] = {}
+    used: list[tuple[float, float, float]] = []
+    for obj in task.objects:
+        r = footprint_radius(obj)
+
+        def clearance(c, r=r):
+            d_obj = min((math.hypot(c[0] - x, c[1] - y) - r - ur for x, y, ur in used), default=1.0)
+            d_rec = min((max(abs(c[0] - cx) - hx, abs(c[1] - cy) - hy) - r for cx, cy, hx, hy in rects), default=1.0)
+            return min(d_obj, d_rec)
+
+        best = max(cells, key=clearance)
+        used.append((best[0], best[1], r))
+        out[obj.name] = (best[0], best[1], 0.0)
+    return out
+
+
+def _place_objects(task: TaskSpec, rng: np.random.Generator, rects,
+                   min_gap: float) -> dict[str, tuple[float, float, float]] | None:
     lay = task.layout
     placed: dict[str, tuple[float, float, float]] = {}
     circles: list[tuple[float, float, float]] = []
@@ -159,9 +193,9 @@ def _place_objects(task: TaskSpec, rng: np.random.Generator, rects) -> dict[str,
             x, y = rng.uniform(*lay.region_x), rng.uniform(*lay.region_y)
             if math.hypot(x, y) > lay.reach:
                 continue
-            if any(math.hypot(x - cx, y - cy) < r + cr + lay.min_gap for cx, cy, cr in circles):
+            if any(math.hypot(x - cx, y - cy) < r + cr + min_gap for cx, cy, cr in circles):
                 continue
-            if any(abs(x - cx) < hx + r + lay.min_gap and abs(y - cy) < hy + r + lay.min_gap for cx, cy, hx, hy in rects):
+            if any(abs(x - cx) < hx + r + min_gap and abs(y - cy) < hy + r + min_gap for cx, cy, hx, hy in rects):
                 continue
             break
         else:
@@ -231,13 +265,30 @@ class SimWorld:
         self._robot_geom_saved = (m.geom_group[self._robot_geoms].copy(), m.geom_contype[self._robot_geoms].copy(),
                                   m.geom_conaffinity[self._robot_geoms].copy())
         self._renderer = mujoco.Renderer(m, height, width)
+        # Shadow and reflection passes cost ~40% of a software-rendered 640x480 frame and change no pixel by more
+        # than a few levels in these scenes (one overhead light, matte table).
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         self._vopt = mujoco.MjvOption()
         self._vopt.sitegroup[:] = 0  # robosuite's grip-site guide cylinder would show up in RGB and depth
         self.robot_hidden = False
         self.stop_event = threading.Event()
         self._grip_cmd = -1.0
         self._integral = np.zeros(3)
+        self._substeps = int(round(self.env.control_timestep / self.env.model_timestep))
         self.camera = self._make_camera()
+        # Every reset starts the arm from the same joint state (HOME_Q, held still once here), so an episode depends on its seed
+        # only, never on what earlier episodes left behind (a wrist twisted by 2 pi, an arm pushed off its posture).
+        self._robot_q = np.concatenate([self._arm_qpos, np.asarray(self.robot._ref_gripper_joint_pos_indexes["right"])])
+        self._robot_v = np.concatenate([self._arm_qvel, np.asarray(self.robot._ref_gripper_joint_vel_indexes["right"])])
+        self.data.qpos[self._arm_qpos] = HOME_Q
+        self.data.qvel[self._arm_qvel] = 0.0
+        self._mj.mj_forward(self.model, self.data)
+        self._home_p = self.ee_pose()[0]
+        self.robot.composite_controller.update_state()
+        self.robot.composite_controller.reset()
+        self.settle(0.3)
+        self._home_state = (self.data.qpos[self._robot_q].copy(), self.data.ctrl.copy())
         self.reset(seed)
         if scene == "demo":
             self.hide_robot(True)
@@ -279,7 +330,8 @@ class SimWorld:
         return [r.name for r in self.task.receptacles]
 
     def reset(self, seed: int) -> None:
-        """Lay the scene out for ``seed`` (the scene's seed offset is added), home the arm and let things settle."""
+        """Lay the scene out for ``seed`` (the scene's seed offset is added), put the arm back in its home joint state
+        and let things settle. The same seed gives the same episode whatever ran before."""
         self.seed = seed
         self.sim_time0 = float(self.data.time)
         layout = sample_layout(self.task, self.task.scene_seed(seed, self.scene))
@@ -292,8 +344,22 @@ class SimWorld:
             self.set_object_pose(name, [x, y, self.table_z + self._obj_bottom[name] + 0.002], yaw_quat(yaw))
         self.stop_event.clear()
         self._grip_cmd = -1.0
+        self._restore_home_state()
         self.home(settle_only=self.robot_hidden)
         self.settle(0.3)
+
+    def _restore_home_state(self) -> None:
+        """Put the arm and gripper back in the joint state recorded at construction (kinematically, at rest)."""
+        qpos, ctrl = self._home_state
+        self.data.qpos[self._robot_q] = qpos
+        self.data.qvel[self._robot_v] = 0.0
+        self.data.qacc_warmstart[:] = 0.0
+        self.data.ctrl[:] = ctrl
+        self.robot.gripper["right"].current_action = np.full(self.robot.gripper["right"].dof, -1.0)
+        self._integral[:] = 0
+        self._mj.mj_forward(self.model, self.data)
+        self.robot.composite_controller.update_state()
+        self.robot.composite_controller.reset()
 
     def hide_robot(self, hidden: bool = True) -> None:
         """Hide the robot from renders and from collisions (demo scene), or restore it."""
@@ -376,7 +442,16 @@ class SimWorld:
         return depth
 
     def render_rgbd(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.render_rgb(), self.render_depth()
+        """RGB and depth of one scene update (the same instant)."""
+        self._update_scene()
+        rgb = self._renderer.render().copy()
+        self._renderer.enable_depth_rendering()
+        try:
+            depth = self._renderer.render().astype(np.float32)
+        finally:
+            self._renderer.disable_depth_rendering()
+        depth[depth >= 0.99 * float(self.model.stat.extent * self.model.vis.map.zfar)] = 0.0  # no return
+        return rgb, depth
 
     def segmentation(self) -> dict[str, np.ndarray]:
         """Instance masks of objects and receptacles (and 'robot'). For tests and the scorer ONLY."""
@@ -470,17 +545,29 @@ class SimWorld:
 
     # ------------------------------------------------------------ control
 
-    def _control_step(self, target_p: np.ndarray, target_r: np.ndarray, ki: float = 0.6) -> None:
+    def _control_step(self, target_p: np.ndarray, target_r: np.ndarray) -> None:
+        """One 50 ms OSC step toward a target pose: PI on the grip point position, P on orientation."""
         p, r = self.ee_pose()
         err = target_p - p
-        # Integral term: OSC sags 5-8 mm under a held object's weight.
-        self._integral = np.clip(self._integral + err * DT, -0.02, 0.02)
-        delta = err + ki * self._integral / DT * 0.05
+        # Integral term: OSC sags 5-10 mm under gravity and a held object's weight; KI_POS pulls it out in ~0.3 s.
+        self._integral = np.clip(self._integral + KI_POS * err * DT, -0.02, 0.02)
+        delta = err + self._integral
         action = np.zeros(7)
         action[:3] = np.clip(delta / OSC_STEP, -1, 1)
         action[3:6] = np.clip(rotation_error(target_r, r) / OSC_ROT_STEP, -1, 1)
         action[6] = self._grip_cmd
-        self.env.step(action)
+        self._env_step(action)
+
+    def _env_step(self, action: np.ndarray) -> None:
+        """``env.step`` (lite physics) without robosuite's per-substep observables, reward and observation dict, which
+        SimWorld never reads: the same physics and controller calls, about a third less wall time."""
+        env, sim = self.env, self.sim
+        env.timestep += 1
+        for i in range(self._substeps):
+            sim.step1()
+            self.robot.control(action, policy_step=i == 0)
+            sim.step2()
+        env.cur_time += env.control_timestep
 
     def _check(self, monitor: Callable[[SimWorld], str | None] | None) -> None:
         if self.stop_event.is_set():
@@ -499,8 +586,9 @@ class SimWorld:
             self._control_step(tp, tr)
 
     def move_to(self, goal, rot: np.ndarray, speed: float, accel: float, tol: float = 0.004, monitor=None,
-                settle_steps: int = 40) -> bool:
-        """Move the grip point on a straight line with a trapezoidal speed profile; True when within ``tol``."""
+                settle_steps: int = 40, rot_tol: float | None = None) -> bool:
+        """Move the grip point on a straight line with a trapezoidal speed profile; True when within ``tol`` (and,
+        with ``rot_tol``, the orientation within ``rot_tol`` rad)."""
         goal = np.asarray(goal, dtype=float)
         start, r0 = self.ee_pose()
         dist = float(np.linalg.norm(goal - start))
@@ -512,12 +600,18 @@ class SimWorld:
             frac = s / dist if dist > 0 else 1.0
             self._check(monitor)
             self._control_step(start + direction * s, _slerp_mat(r0, rot, frac))
+        def arrived() -> bool:
+            p, r = self.ee_pose()
+            if np.linalg.norm(p - goal) >= tol:
+                return False
+            return rot_tol is None or float(np.linalg.norm(rotation_error(rot, r))) < rot_tol
+
         for _ in range(settle_steps):
-            if np.linalg.norm(self.ee_pose()[0] - goal) < tol:
+            if arrived():
                 return True
             self._check(monitor)
             self._control_step(goal, rot)
-        return bool(np.linalg.norm(self.ee_pose()[0] - goal) < tol)
+        return arrived()
 
     def set_gripper(self, close: bool, steps: int = 12, monitor=None) -> None:
         self._grip_cmd = 1.0 if close else -1.0
@@ -528,7 +622,7 @@ class SimWorld:
         if settle_only:
             return
         self._integral[:] = 0
-        goal = HOME_POS + np.array([0, 0, self.table_z])
+        goal = self._home_p
         self.move_to(goal, TOP_DOWN, speed=0.6, accel=2.5, tol=0.03, settle_steps=5)
 
     def settle(self, seconds: float) -> None:
@@ -538,6 +632,17 @@ class SimWorld:
                 self.sim.step()
             return
         self.hold(steps)
+
+    def settle_until_still(self, max_seconds: float = 1.0, speed: float | None = None) -> float:
+        """Settle until every object moves slower than ``speed`` (default: the task's rest speed) or ``max_seconds``
+        passed; returns the simulated seconds spent. The scorer calls this before judging."""
+        limit = self.task.success.rest_speed * 0.5 if speed is None else speed
+        t0 = self.sim_time
+        while self.sim_time - t0 < max_seconds:
+            self.settle(0.1)
+            if all(self.object_speed(n) < limit for n in self.object_names):
+                break
+        return self.sim_time - t0
 
     def pick_and_place(self, grasp_pos, grasp_quat, waypoints, approach_height: float = 0.10, lift_height: float = 0.12,
                        retreat_height: float = 0.10, speed: float = 0.4, accel: float = 2.0,
@@ -555,8 +660,10 @@ class SimWorld:
             self._grip_cmd = -1.0
             self._integral[:] = 0
             pre = g - approach_dir * approach_height
-            self.move_to(pre, rot, speed, accel, tol=0.015, monitor=monitor, settle_steps=8)
-            rep.reached &= self.move_to(g, rot, min(speed, 0.2), accel, tol=0.008, monitor=monitor, settle_steps=15)
+            # Settle above the object before descending: lateral error at the pre-grasp becomes a finger landing on it.
+            # The fingers sit 4 cm off the axis: a wrist still turning during the descent sweeps them into the object.
+            self.move_to(pre, rot, speed, accel, tol=0.006, monitor=monitor, settle_steps=40, rot_tol=0.05)
+            rep.reached &= self.move_to(g, rot, min(speed, 0.15), accel, tol=0.008, monitor=monitor, settle_steps=15)
             self.set_gripper(True, steps=14, monitor=monitor)
             held = self.held_object()
             rep.grasp_detected = held is not None
@@ -565,8 +672,10 @@ class SimWorld:
             if self.held_object() is None:
                 raise MotionAborted("grasp_failed", "no object between the finger pads after closing and lifting")
             for i, w in enumerate(waypoints):
-                ok = self.move_to(np.asarray(w, dtype=float), rot, speed, accel, tol=0.01, monitor=monitor,
-                                  settle_steps=5 if i < len(waypoints) - 1 else 25)
+                last = i == len(waypoints) - 1
+                # Intermediate waypoints are via points (passed within 3 cm); the last one is where the release is.
+                ok = self.move_to(np.asarray(w, dtype=float), rot, speed, accel, tol=0.01 if last else 0.03,
+                                  monitor=monitor, settle_steps=25 if last else 3)
                 rep.reached &= ok
                 if self.held_object() is None:
                     rep.contact_lost = True
