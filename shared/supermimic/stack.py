@@ -176,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     up.add_argument("--redis-port", type=int, default=int(os.environ.get("REDIS_PORT", "6390")))
     up.add_argument("--run-dir", type=Path, default=ROOT / ".run")
     up.add_argument("--timeout", type=float, default=180.0)
+    up.add_argument("--port-offset", type=int, default=0, help="add this to every service port")
     up.add_argument("--then", default=None, help="shell command to run once everything is ready")
     up.add_argument("--exit-after", action="store_true", help="stop the stack after --then finishes")
     args = parser.parse_args(argv)
@@ -183,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         return demo_job(args.task, args.seed, args.setting)
 
     api_key = ensure_api_key(ROOT / ".env")
-    stack = Stack(args.run_dir, args.redis_port, args.task, {})
+    stack = Stack(args.run_dir, args.redis_port, args.task, {}, port_offset=args.port_offset)
 
     def _terminate(signum: int, _frame: object) -> None:
         raise KeyboardInterrupt
@@ -197,9 +198,9 @@ def main(argv: list[str] | None = None) -> int:
         stack.wait_ready(args.timeout)
         print(f"all services ready in {time.monotonic() - t0:.1f} s; logs in {args.run_dir}/logs", flush=True)
         print(f"API key (stored in .env): export SUPERMIMIC_API_KEY={api_key}", flush=True)
-        print("  curl -H \"Authorization: Bearer $SUPERMIMIC_API_KEY\" http://127.0.0.1:8000/v1/jobs", flush=True)
+        print(f"  curl -H \"Authorization: Bearer $SUPERMIMIC_API_KEY\" {stack.url('coordinator')}/v1/jobs", flush=True)
         if args.then:
-            env = dict(os.environ, SUPERMIMIC_API_KEY=api_key, SUPERMIMIC_URL="http://127.0.0.1:8000", TASK=args.task)
+            env = dict(os.environ, SUPERMIMIC_API_KEY=api_key, SUPERMIMIC_URL=stack.url("coordinator"), TASK=args.task)
             rc = subprocess.call(args.then, shell=True, env=env, cwd=ROOT)
             if args.exit_after:
                 return rc
@@ -214,6 +215,9 @@ def main(argv: list[str] | None = None) -> int:
         print("\nstopping ...", flush=True)
         return rc
     finally:
+        # A second Ctrl-C or SIGTERM (``timeout`` and ``make`` forward theirs) must not interrupt the clean-up itself.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         stack.stop()
 
 

@@ -1,0 +1,56 @@
+"""The local stack behind `make run`: every service comes up ready, and Ctrl-C leaves no process behind."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import httpx
+import psutil
+import pytest
+
+from supermimic.stack import ROOT, SERVICES
+
+pytestmark = pytest.mark.slow
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_stack_up_ready_then_ctrl_c_stops_everything(tmp_path) -> None:
+    offset = 1500
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "supermimic.stack", "up", "--run-dir", str(tmp_path), "--redis-port", str(free_port()),
+         "--port-offset", str(offset), "--timeout", "150"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        lines = []
+        deadline = time.monotonic() + 170
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            lines.append(line)
+            if "press Ctrl-C" in line or proc.poll() is not None:
+                break
+        assert "press Ctrl-C" in lines[-1], "".join(lines)
+        for spec in SERVICES:
+            r = httpx.get(f"http://127.0.0.1:{spec.port + offset}/readyz", timeout=5)
+            assert r.status_code == 200, (spec.name, r.text)
+        children = psutil.Process(proc.pid).children(recursive=True)
+        assert len(children) >= len(SERVICES) + 1  # the services and redis-server
+        # Ctrl-C twice, as an impatient user (or make forwarding its own signal) would
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+        _, alive = psutil.wait_procs(children, timeout=10)
+        assert not alive, [p.cmdline() for p in alive]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
