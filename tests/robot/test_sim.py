@@ -70,3 +70,16 @@ def test_free_spot_avoids_an_object_already_in_the_destination(world):
     spot = free_spot(world, "red_ball", "fruit_bowl")
     assert np.hypot(*(spot[:2] - world.object_pose("lemon")[0][:2])) > 0.06
     assert world.receptacle_volume("fruit_bowl").contains([spot[0], spot[1], centre[2] + 0.02])
+
+
+def test_home_brings_drifted_joints_back_from_their_limits(world) -> None:
+    """OSC's nullspace lets the wrist drift onto a joint limit over several motions; homing must undo it, or the
+    safety layer refuses every later command."""
+    import numpy as np
+    from sm_robot.sim.world import HOME_Q
+
+    q = world.data.qpos[world._arm_qpos].copy()
+    q[5], q[6] = -1.68, -2.8
+    world.data.qpos[world._arm_qpos] = q
+    world.home()
+    assert np.abs(world.data.qpos[world._arm_qpos] - HOME_Q).max() < 0.05

@@ -345,7 +345,7 @@ class SimWorld:
         self.stop_event.clear()
         self._grip_cmd = -1.0
         self._restore_home_state()
-        self.home(settle_only=self.robot_hidden)
+        self.home(settle_only=self.robot_hidden, joints=False)  # the joints were just restored
         self.settle(0.3)
 
     def _restore_home_state(self) -> None:
@@ -617,13 +617,39 @@ class SimWorld:
         self._grip_cmd = 1.0 if close else -1.0
         self.hold(steps, monitor=monitor)
 
-    def home(self, settle_only: bool = False) -> None:
-        """Drive the grip point to the home pose (out of the camera's view of the workspace)."""
+    def home(self, settle_only: bool = False, joints: bool = True) -> None:
+        """Drive the grip point to the home pose (out of the camera's view of the workspace), then (``joints``) the
+        joints back to ``HOME_Q``."""
         if settle_only:
             return
         self._integral[:] = 0
         goal = self._home_p
         self.move_to(goal, TOP_DOWN, speed=0.6, accel=2.5, tol=0.03, settle_steps=5)
+        if joints:
+            self.joint_home()
+
+    def joint_home(self, duration: float = 1.5, kp: float = 120.0, kd: float = 15.0) -> None:
+        """Joint-space PD (with gravity and Coriolis compensation) along a ramp to ``HOME_Q``.
+
+        OSC controls only the grip point; its nullspace lets the wrist drift over a few motions until a joint rests
+        on its limit, where the safety layer would refuse every later command. A real arm re-homes in joint space,
+        and so does this one. The motion only moves joints towards the home posture, away from their limits.
+        """
+        act = np.asarray(self.robot._ref_arm_joint_actuator_indexes)
+        lo, hi = self.sim.model.actuator_ctrlrange[act, 0], self.sim.model.actuator_ctrlrange[act, 1]
+        q0 = self.data.qpos[self._arm_qpos].copy()
+        steps = max(2, int(round(duration / DT)))
+        for k in range(steps):
+            self._check(None)
+            target = q0 + (HOME_Q - q0) * min(1.0, (k + 1) / (0.75 * steps))
+            for _ in range(self._substeps):
+                self.sim.step1()
+                q, qd = self.data.qpos[self._arm_qpos], self.data.qvel[self._arm_qvel]
+                tau = kp * (target - q) - kd * qd + self.data.qfrc_bias[self._arm_qvel]
+                self.data.ctrl[act] = np.clip(tau, lo, hi)
+                self.sim.step2()
+            self.env.cur_time += self.env.control_timestep
+        self._integral[:] = 0
 
     def settle(self, seconds: float) -> None:
         steps = max(1, int(round(seconds / DT)))
@@ -687,7 +713,7 @@ class SimWorld:
             self.home()
         except MotionAborted as exc:
             rep.status, rep.message = exc.status, exc.message
-            if exc.status in ("grasp_failed", "contact_lost"):
+            if exc.status in ("grasp_failed", "contact_lost", "limit_hit"):
                 self._grip_cmd = -1.0
                 try:
                     p, _ = self.ee_pose()
