@@ -51,10 +51,10 @@ def stack(tmp_path_factory: pytest.TempPathFactory, short_task: Path):
 def test_meal_prep_job_succeeds_in_simulation(stack: Stack, short_task: Path, tmp_path: Path) -> None:
     from sm_robot.demo.render import cached_demo
 
-    demo = cached_demo(str(short_task), 7, tmp_path / "demos")
+    demo = cached_demo(str(short_task), 3, tmp_path / "demos")
     headers = {"Authorization": "Bearer e2e-test-key"}
     with httpx.Client(timeout=60) as http:
-        r = http.post(f"{stack.url('robot')}/v1/reset", json={"task": str(short_task), "seed": 11, "scene": "robot"})
+        r = http.post(f"{stack.url('robot')}/v1/reset", json={"task": str(short_task), "seed": 1000, "scene": "robot"})
         assert r.status_code == 200, r.text
         video = Path(demo.video_path)
         r = http.post(
