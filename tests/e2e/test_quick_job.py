@@ -14,7 +14,6 @@ from pathlib import Path
 import httpx
 import pytest
 import yaml
-
 from supermimic.stack import ROOT, Stack
 
 pytestmark = pytest.mark.slow

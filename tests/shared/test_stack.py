@@ -11,7 +11,6 @@ import time
 import httpx
 import psutil
 import pytest
-
 from supermimic.stack import ROOT, SERVICES
 
 pytestmark = pytest.mark.slow
