@@ -27,6 +27,8 @@ WRIST_ONLY_HAND_LEN = 0.2
 SHOULDER_GUESS = (0.6, 1.5)
 STANDS_OUT = 0.75  # a region whose look is less similar than this to its surroundings shows a thing
 MIN_SAME_OBJECT = 0.5
+MIN_CARRY = 0.05  # of the image diagonal: a source and a landing closer than this are one thing at rest
+MIN_SOURCE_SEEN = 0.6  # seen fraction around the grasp point above which the source must be found for an event
 LANDING_SPREAD = 0.07  # landings this close (fraction of the image diagonal) are in the same receptacle
 MAX_RECEPTACLE_FRACTION = 0.12  # of the image area  # appearance similarity above which a vanished and an appeared region are one object
 
@@ -179,17 +181,73 @@ def _components(change: np.ndarray, min_area: int) -> list[np.ndarray]:
     return [labels == i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_area]
 
 
-def _stands_out(image: np.ndarray, comp: np.ndarray, known: np.ndarray) -> bool:
-    """Whether ``image`` shows a thing in ``comp``: it looks unlike the ring around it. Where something vanished, the
-    uncovered surface looks like its surroundings; where something appeared, it does not."""
+def _ring(comp: np.ndarray, known: np.ndarray) -> np.ndarray:
     import cv2
 
     r = max(3, int(np.sqrt(comp.sum() / np.pi) * 0.6)) | 1
-    ring = (cv2.dilate(comp.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    return (cv2.dilate(comp.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
             > 0) & ~comp & known
+
+
+def _stands_out(image: np.ndarray, comp: np.ndarray, known: np.ndarray) -> bool:
+    """Whether ``image`` shows a thing in ``comp``: it looks unlike the ring around it. Where something vanished, the
+    uncovered surface looks like its surroundings; where something appeared, it does not."""
+    ring = _ring(comp, known)
     if ring.sum() < 10:
         return True
     return similarity(describe_region(image, comp), describe_region(image, ring)) < STANDS_OUT
+
+
+def _left(before: np.ndarray, after: np.ndarray, comp: np.ndarray, known: np.ndarray) -> bool:
+    """Whether a thing left ``comp``: it stands out before, or (a pale thing on a pale table, which hardly stands out)
+    the region looks clearly more like its surroundings after than before."""
+    if _stands_out(before, comp, known):
+        return True
+    ring = _ring(comp, known)
+    if ring.sum() < 10:
+        return False
+    sim_b = similarity(describe_region(before, comp), describe_region(before, ring))
+    sim_a = similarity(describe_region(after, comp), describe_region(after, ring))
+    return sim_a - sim_b > 0.1
+
+
+def _seen_near(known: np.ndarray, point: np.ndarray, radius: float) -> float:
+    """Fraction of the pixels within ``radius`` of ``point`` that ``known`` marks as seen."""
+    h, w = known.shape
+    vs, us = np.ogrid[:h, :w]
+    disc = (us + 0.5 - point[0]) ** 2 + (vs + 0.5 - point[1]) ** 2 <= radius**2
+    return float(known[disc].mean()) if disc.any() else 0.0
+
+
+def _by_distance(components: list[np.ndarray], point: np.ndarray, radius: float) -> list[int]:
+    """Indices of the components within ``radius`` of ``point``, nearest first."""
+    ds = []
+    for i, comp in enumerate(components):
+        vs, us = np.nonzero(comp)
+        d = float(np.min(np.hypot(us + 0.5 - point[0], vs + 0.5 - point[1])))
+        if d < radius:
+            ds.append((d, i))
+    return [i for _, i in sorted(ds)]
+
+
+def _part_like(after: np.ndarray, landing: np.ndarray, before: np.ndarray, source: np.ndarray) -> np.ndarray | None:
+    """The largest connected part of ``landing`` whose colours (in ``after``) are the source's (in ``before``), when
+    it is about the source's size and looks like it; else None."""
+    import cv2
+
+    ref = before[source].astype(np.float32)
+    centre = np.median(ref, axis=0)
+    spread = max(30.0, float(np.percentile(np.abs(ref - centre).sum(axis=1), 80)))
+    close = landing & (np.abs(after.astype(np.float32) - centre).sum(axis=2) <= spread)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(close.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return None
+    part = labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if not 0.3 * source.sum() <= part.sum() <= 3.0 * source.sum():
+        return None
+    if similarity(describe_region(after, part), describe_region(before, source)) < MIN_SAME_OBJECT:
+        return None
+    return part
 
 
 def _nearest(components: list[np.ndarray], point: np.ndarray, radius: float) -> int | None:
@@ -252,10 +310,12 @@ def detect_event(
     hi: int,
     diff_threshold: float = 40.0,
     placed: np.ndarray | None = None,
+    landed: list[tuple[np.ndarray, AppearanceDescriptor]] | None = None,
 ) -> PickPlaceEvent | None:
     """A pick-and-place between keyframes ``grasp`` and ``release``, or None when the images show none.
 
-    ``lo``/``hi`` are the neighbouring keyframes: the scene states prefer frames between them (see ``scene_state``)."""
+    ``lo``/``hi`` are the neighbouring keyframes: the scene states prefer frames between them (see ``scene_state``).
+    ``placed`` covers what earlier events put down (grown), ``landed`` their exact landings and looks."""
     import cv2
 
     diag = float(np.hypot(*frames[0].image.shape[:2]))
@@ -284,6 +344,12 @@ def detect_event(
     if dst is None:
         return None
     dest_mask = appeared[dst]
+    for m, look in landed or []:
+        if (m & dest_mask).sum() > 0.5 * (m | dest_mask).sum() and similarity(describe_region(after, dest_mask),
+                                                                             look) >= MIN_SAME_OBJECT:
+            # where an earlier step put its object down, looking like it: that object, hidden by the hand in the
+            # before state and seen again (an object moved away and back to the same spot would be no step)
+            return None
     # the object as it now rests at its destination (the after state), since the hand may hide it before the grasp
     obj_desc = describe_region(after, dest_mask)
     # the source: near the grasp, a thing in the before state that looks like the object (unmasked bits of the arm
@@ -291,12 +357,33 @@ def detect_event(
     rest = [c for c in comps if c is not dest_mask and _stands_out(before, c, known_b)
             and similarity(describe_region(before, c), obj_desc) >= MIN_SAME_OBJECT]
     src = _nearest(rest, g_pt, radius=1.5 * hand_scale)
+    if src is None:
+        # The landing may be merged with unmasked bits of the arm lingering over it, whose look then hides the
+        # object's: try the things that vanished near the grasp, nearest first, and keep the part of the landing
+        # that looks like one of them.
+        vanished = [c for c in comps if c is not dest_mask and _left(before, after, c, known_b & known_a)]
+        for i in _by_distance(vanished, g_pt, radius=1.5 * hand_scale):
+            part = _part_like(after, dest_mask, before, vanished[i])
+            if part is not None:
+                dest_mask, rest, src = part, [vanished[i]], 0
+                obj_desc = describe_region(after, dest_mask)
+                break
+    if src is None and _seen_near(known_b & known_a, g_pt, 0.5 * hand_scale) >= MIN_SOURCE_SEEN:
+        # The scene around the grasp is seen both before and after, yet nothing like the object left it: no object
+        # was picked there. What "appeared" near the release is then something the hand had hidden in the before
+        # state (e.g. the previous step's object, still covered by the lingering hand), not this step's object.
+        return None
     source_mask = rest[src] if src is not None else np.zeros_like(dest_mask)
     vs, us = np.nonzero(dest_mask)
     dest_px = np.array([us.mean() + 0.5, vs.mean() + 0.5])
     if source_mask.any():
         vs2, us2 = np.nonzero(source_mask)
         source_px = np.array([us2.mean() + 0.5, vs2.mean() + 0.5])
+        if np.linalg.norm(source_px - dest_px) < MIN_CARRY * diag or (source_mask & dest_mask).sum() > 0.5 * min(
+                source_mask.sum(), dest_mask.sum()):
+            # "vanished" and "appeared" at one place: the hand lingered over an object at rest (a pause after a
+            # release, half hiding it in one state), not a pick-and-place
+            return None
     else:
         source_px = g_pt
     # the region under the hand at release, as it looked before the object arrived
@@ -325,12 +412,13 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int = 
     events: list[PickPlaceEvent] = []
     i = 0
     placed: np.ndarray | None = None  # where earlier events put objects down
+    landed: list[tuple[np.ndarray, AppearanceDescriptor]] = []
     while i < len(ks) - 1:
         found = None
         for j in range(i + 1, min(i + 1 + lookahead, len(ks))):
             lo = ks[i - 1] if i > 0 else first
             hi = ks[j + 1] if j + 1 < len(ks) else last
-            ev = detect_event(frames, ks[i], ks[j], lo=lo, hi=hi, placed=placed)
+            ev = detect_event(frames, ks[i], ks[j], lo=lo, hi=hi, placed=placed, landed=landed)
             if ev is not None:
                 found = (j, ev)
                 break
@@ -338,7 +426,16 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int = 
             i += 1
             continue
         j, ev = found
+        if j > i + 1:
+            # a keyframe skipped between grasp and release may be the real grasp (the earlier one a pause after the
+            # previous release): the latest grasp that still closes an event with the same release wins
+            lo = ks[j - 2] if j > 1 else first
+            hi = ks[j + 1] if j + 1 < len(ks) else last
+            tighter = detect_event(frames, ks[j - 1], ks[j], lo=lo, hi=hi, placed=placed, landed=landed)
+            if tighter is not None and similarity(tighter.object_desc, ev.object_desc) >= MIN_SAME_OBJECT:
+                ev = tighter
         events.append(ev)
+        landed.append((ev.dest_mask, ev.object_desc))
         put = _grown(ev.dest_mask, px=max(3, int(0.02 * np.hypot(*ev.dest_mask.shape))))  # its rim and shading too
         placed = put if placed is None else placed | put
         i = j + 1
@@ -363,24 +460,36 @@ def baseline_plan(events: list[PickPlaceEvent], source: str = "reference") -> Ba
     is that same object; a destination whose landing falls in an earlier destination's region (or next to an earlier
     landing) is that same receptacle."""
     steps: list[PlanStep] = []
-    obj_refs: list[tuple[str, np.ndarray, AppearanceDescriptor]] = []  # (ref, where it lies now, look)
+    obj_refs: list[tuple[str, np.ndarray, AppearanceDescriptor]] = []  # (ref, its pixels where it lies now, look)
     dst_refs: list[tuple[str, np.ndarray, AppearanceDescriptor, np.ndarray | None]] = []
     import cv2
 
     diag = float(np.hypot(*events[0].dest_mask.shape)) if events else 1.0
     for ev in events:
         radius = max(10.0, float(np.sqrt(ev.dest_mask.sum() / np.pi)) * 1.5)
-        # picked up right where an earlier object was put down (any look: the pick may see it half hidden), or
-        # near there and looking alike
-        near = [(similarity(d, ev.object_desc), r) for r, p, d in obj_refs
-                if (ev.evidence.get("source_seen") and np.linalg.norm(p - ev.source_px) < 0.04 * diag)
-                or (similarity(d, ev.object_desc) > 0.6 and np.linalg.norm(p - ev.source_px) < 0.08 * diag)]
+        # An object moved again is the exception: it takes an earlier ref only when this step's source lies where
+        # that object was released (location continuity: the source's pixels overlap the released object's, or the
+        # grasp point falls on them when the source was not seen) AND it looks like it (appearance similarity).
+        near = []
+        for r, m, d in obj_refs:
+            sim = similarity(d, ev.object_desc)
+            if sim < MIN_SAME_OBJECT:
+                continue
+            grown = _grown(m, px=max(2, int(0.015 * diag)))
+            if ev.evidence.get("source_seen"):
+                overlap = float((grown & ev.source_mask).sum()) / max(1.0, min(float(m.sum()), float(ev.source_mask.sum())))
+                if overlap >= 0.3:
+                    near.append((overlap + sim, r))
+            else:
+                u, v = (int(np.clip(x, 0, n - 1)) for x, n in zip(ev.source_px, (m.shape[1], m.shape[0]), strict=True))
+                if grown[v, u]:
+                    near.append((sim, r))
         oref = max(near)[1] if near else None
         if oref is None:
             oref = f"o{len(obj_refs) + 1}"
-            obj_refs.append((oref, ev.dest_px, ev.object_desc))
+            obj_refs.append((oref, ev.dest_mask, ev.object_desc))
         else:
-            obj_refs = [(r, ev.dest_px if r == oref else p, d) for r, p, d in obj_refs]
+            obj_refs = [(r, ev.dest_mask if r == oref else m, d) for r, m, d in obj_refs]
         # receptacles stay put in the demo: landing inside an earlier destination's region is landing in it again
         # (its look may have changed, as things were put in it)
         # (its look may have changed, as things were put in it); a tall object's pixels rise above the receptacle's

@@ -171,9 +171,19 @@ def verify_placement(
         return False, "nothing was segmented after the motion", None
     looks_b = scene_descriptors(rgb_before, objects_before)
     looks_a = scene_descriptors(rgb_after, objects_after)
-    dest_hit = _refind(before[subtask.loc], looks_b[subtask.loc], objects_after, looks_a, set(), prefer_still=True)
+    # Perception segments things resting inside a receptacle as objects of their own (not receptacles): the
+    # destination is re-found among receptacles and the target among the rest, each when there are any.
+    def _kind(o: SceneObject) -> bool:
+        return bool(o.is_receptacle or o.opening is not None)
+
+    def _like(o: SceneObject) -> list[SceneObject]:
+        same = [c for c in objects_after if _kind(c) == _kind(o)]
+        return same or objects_after
+
+    dest_hit = _refind(before[subtask.loc], looks_b[subtask.loc], _like(before[subtask.loc]), looks_a, set(),
+                       prefer_still=True)
     dest = dest_hit[0] if dest_hit else None
-    target_hit = _refind(before[subtask.obj], looks_b[subtask.obj], objects_after, looks_a,
+    target_hit = _refind(before[subtask.obj], looks_b[subtask.obj], _like(before[subtask.obj]), looks_a,
                          {dest.id} if dest else set(), prefer_still=False)
     if holding_after:
         return False, "the gripper is still holding something: the object is not at rest", None
