@@ -198,3 +198,12 @@ def test_finished_jobs_expire_with_their_artifacts(make_coordinator, demo_mp4, w
     assert folder.is_dir()
     coordinator.wait_until(lambda: coordinator.http.get(f"/v1/jobs/{job['id']}").status_code == 404, timeout_s=20)
     assert not folder.exists()
+
+
+def test_unmatched_step_is_given_up_and_the_rest_planned(coordinator, demo_mp4, world):
+    world.M = 3
+    world.unmatched_step = 1
+    done = coordinator.wait(coordinator.submit(demo_mp4).json()["id"])
+    assert done["status"] == "succeeded", done["error"]
+    assert done["result"] == {"subtasks_succeeded": 2, "M": 3, "task_succeeded": False}
+    assert len(world.executions) == 2  # step 1 never moved the robot

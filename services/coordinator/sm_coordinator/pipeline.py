@@ -15,6 +15,7 @@ import json
 import numpy as np
 from pydantic import BaseModel
 from supermimic import codec
+from supermimic.client import ServiceRejected
 from supermimic.contracts import (
     AbstractRequest,
     BaselinePlan,
@@ -101,7 +102,16 @@ async def run_job(ctx: JobContext) -> JobResult:
         if before is None:
             before = await observe(ctx, f"it{it}-obs")
             objects = await segment(ctx, f"it{it}-obj", before)
-        plan = await plan_subtasks(ctx, f"it{it}", baseline, before, objects, verified + abandoned)
+        try:
+            plan = await plan_subtasks(ctx, f"it{it}", baseline, before, objects, verified + abandoned)
+        except JobFailed as exc:
+            # A baseline step whose object the planner cannot find in this scene (e.g. it was knocked over, or it
+            # already lies in a bin and merged) is given up; the remaining steps are planned again without it.
+            step = _unmatched_step(exc)
+            if step is None or step in verified + abandoned:
+                raise
+            abandoned.append(step)
+            continue
         if M is None:
             M = len(baseline.steps) if baseline is not None else len(plan.subtasks)
             await _init_records(ctx, plan.subtasks, M)
@@ -422,6 +432,15 @@ def _decode_depth(video: DepthVideo) -> tuple[np.ndarray, list[int]]:
     depth = np.asarray(arrays["depth"], dtype=np.float32)
     indices = [int(i) for i in arrays["indices"]] if "indices" in arrays else list(video.indices)
     return depth, indices
+
+
+def _unmatched_step(exc: JobFailed) -> int | None:
+    """The baseline step of a planner ``unmatched_objects`` refusal, from the service's error details."""
+    cause = exc.__cause__
+    if exc.error.code != "unmatched_objects" or not isinstance(cause, ServiceRejected):
+        return None
+    step = cause.details.get("step")
+    return step if isinstance(step, int) else None
 
 
 def _demo_frames(frames: np.ndarray, hands: WristTrack, indices: list[int]) -> list[DemoFrame]:

@@ -67,6 +67,7 @@ class World:
     generation_never_ends: bool = False
     verify_failures: int = 0  # this many verifications fail before the rest succeed
     reject_grasps: str | None = None  # /v1/grasps answers 422 with this error code
+    unmatched_step: int | None = None  # /v1/plan answers 422 unmatched_objects for this step while it is not done
     executions: list[str] = field(default_factory=list)  # command ids that really moved the robot
     duplicates: list[str] = field(default_factory=list)
     results: dict[str, ExecuteResult] = field(default_factory=dict)
@@ -81,7 +82,8 @@ class World:
 
     def reset(self) -> None:
         fresh = World()
-        for name in ("M", "execute_delay_s", "generation_never_ends", "verify_failures", "reject_grasps"):
+        for name in ("M", "execute_delay_s", "generation_never_ends", "verify_failures", "reject_grasps",
+                     "unmatched_step"):
             setattr(self, name, getattr(fresh, name))
         with self.lock:
             self.executions.clear()
@@ -217,6 +219,10 @@ def planner_app(world: World) -> FastAPI:
         world.count("plan")
         done = set(body.get("done_steps") or [])
         todo = [s for s in range(world.M) if s not in done]
+        if world.unmatched_step in todo:
+            return JSONResponse(status_code=422, content={
+                "code": "unmatched_objects", "message": f"step {world.unmatched_step}: no object looks like it",
+                "details": {"step": world.unmatched_step}})
         return PlanResponse(subtasks=[
             Subtask(index=k, step=s, desc=f"put thing {s} in the bowl", obj="o1", loc="r1", guide="move it")
             for k, s in enumerate(todo)])
