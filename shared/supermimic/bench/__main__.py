@@ -79,7 +79,7 @@ def write_plots(out: Path, groups: dict[tuple[str, str, str | None], list[Trial]
     ax.set_ylabel("failed trials")
     ax.set_title("Failure causes (paper's categories)")
     ax.legend(fontsize=8)
-    ax.tick_params(axis="x", labelsize=7)
+    ax.tick_params(axis="x", labelsize=7, labelrotation=60)
     fig.tight_layout()
     fig.savefig(out / "failure_causes.png", dpi=120)
     plt.close(fig)
