@@ -36,8 +36,9 @@ class Robot(ABC):
     @abstractmethod
     def state(self) -> RobotState: ...
 
-    @abstractmethod
-    def limits(self) -> SafetyLimits: ...
+    def limits(self) -> SafetyLimits | None:
+        """The limits enforced on every command. A backend leaves them to the ``SafetyLayer`` wrapping it (None)."""
+        return None
 
     def reset(self, task: str, seed: int, scene: str = "robot") -> None:
         """Re-lay the scene (simulation only)."""

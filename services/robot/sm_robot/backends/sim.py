@@ -15,7 +15,6 @@ from supermimic.contracts import (
     ExecuteResult,
     Observation,
     RobotState,
-    SafetyLimits,
     Transform,
 )
 from supermimic.service import ServiceError
@@ -85,8 +84,6 @@ class SimRobot(Robot):
         # No lock: reading proprioception while moving is what a real controller allows.
         return self.world.robot_state(moving=self._moving)
 
-    def limits(self) -> SafetyLimits:
-        raise NotImplementedError("limits come from the SafetyLayer")
 
     def reset(self, task: str, seed: int, scene: str = "robot") -> None:
         if self._moving:

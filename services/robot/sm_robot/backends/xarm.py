@@ -21,7 +21,6 @@ from supermimic.contracts import (
     ExecuteResult,
     Observation,
     RobotState,
-    SafetyLimits,
 )
 from supermimic.contracts.robot import ExecuteStatus
 from supermimic.service import ServiceError
@@ -178,8 +177,6 @@ class XArm7Robot(Robot):
     def joint_limits(self) -> np.ndarray:
         return XARM7_JOINT_LIMITS
 
-    def limits(self) -> SafetyLimits:
-        raise NotImplementedError("limits come from the SafetyLayer")
 
     def observe(self) -> Observation:
         rgb, depth = self.camera.read()
