@@ -92,24 +92,12 @@ class Coordinator:
 
     def events(self, job_id: str, last_event_id: str | None = None) -> list[dict]:
         """Every SSE event of the job until the stream ends (it ends after the terminal event)."""
-        import json
+        from sm_coordinator.cli import parse_sse
 
         headers = {"Last-Event-ID": last_event_id} if last_event_id else {}
-        out, current = [], {}
         with self.http.stream("GET", f"/v1/jobs/{job_id}/events", headers=headers, timeout=60) as resp:
             assert resp.status_code == 200, resp.read()
-            for line in resp.iter_lines():
-                if not line:
-                    if "data" in current:
-                        out.append(current)
-                    current = {}
-                elif line.startswith("id: "):
-                    current["id"] = line[4:]
-                elif line.startswith("event: "):
-                    current["event"] = line[7:]
-                elif line.startswith("data: "):
-                    current["data"] = json.loads(line[6:])
-        return out
+            return list(parse_sse(resp.iter_lines()))
 
 
 @pytest.fixture

@@ -13,6 +13,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -106,18 +107,23 @@ def _sse(http: httpx.Client, job_id: str, last_id: str | None):
     with http.stream("GET", f"/v1/jobs/{job_id}/events", headers=headers, timeout=None) as resp:
         if resp.status_code >= 400:
             _check(httpx.Response(resp.status_code, content=resp.read()))
-        current: dict[str, Any] = {}
-        for line in resp.iter_lines():
-            if not line:
-                if "data" in current:
-                    yield current
-                current = {}
-            elif line.startswith("id: "):
-                current["id"] = line[4:]
-            elif line.startswith("event: "):
-                current["event"] = line[7:]
-            elif line.startswith("data: "):
-                current["data"] = json.loads(line[6:])
+        yield from parse_sse(resp.iter_lines())
+
+
+def parse_sse(lines: Iterable[str]) -> Iterator[dict[str, Any]]:
+    """Server-Sent Events -> ``{id, event, data}`` dicts (``data`` parsed as JSON), one per blank-line-ended event."""
+    current: dict[str, Any] = {}
+    for line in lines:
+        if not line:
+            if "data" in current:
+                yield current
+            current = {}
+        elif line.startswith("id: "):
+            current["id"] = line[4:]
+        elif line.startswith("event: "):
+            current["event"] = line[7:]
+        elif line.startswith("data: "):
+            current["data"] = json.loads(line[6:])
 
 
 def print_result(job: dict[str, Any], wall_s: float, base_url: str) -> None:

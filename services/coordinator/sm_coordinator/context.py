@@ -28,9 +28,9 @@ INLINE_CHECKPOINT_BYTES = 32 * 1024  # larger stage outputs (observations, depth
 class JobFailed(Exception):
     """Ends the job as ``failed`` with this structured error."""
 
-    def __init__(self, error: JobError):
+    def __init__(self, error: JobError, details: dict | None = None):
         super().__init__(error.message)
-        self.error = error
+        self.error, self.details = error, details or {}
 
 
 class JobCancelled(Exception):
@@ -181,4 +181,4 @@ class JobContext:
                 raise JobFailed(JobError(
                     code=exc.code or "service_rejected", message=f"{service} {exc.call}: {exc.message}",
                     stage=self.stage_name, retryable=False, service=service,
-                )) from exc
+                ), exc.details) from exc

@@ -15,7 +15,6 @@ import json
 import numpy as np
 from pydantic import BaseModel
 from supermimic import codec
-from supermimic.client import ServiceRejected
 from supermimic.contracts import (
     AbstractRequest,
     BaselinePlan,
@@ -436,10 +435,9 @@ def _decode_depth(video: DepthVideo) -> tuple[np.ndarray, list[int]]:
 
 def _unmatched_step(exc: JobFailed) -> int | None:
     """The baseline step of a planner ``unmatched_objects`` refusal, from the service's error details."""
-    cause = exc.__cause__
-    if exc.error.code != "unmatched_objects" or not isinstance(cause, ServiceRejected):
+    if exc.error.code != "unmatched_objects":
         return None
-    step = cause.details.get("step")
+    step = exc.details.get("step")
     return step if isinstance(step, int) else None
 
 
