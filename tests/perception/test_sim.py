@@ -52,6 +52,34 @@ def test_objects_finds_every_object_once(sim_worlds, settings, task):
     assert len(used) == len(names)
 
 
+def test_objects_mid_task_splits_touching_trays_and_touching_objects(sim_worlds, settings):
+    """Irregular Traversal after six moves (robot seed 1000): a cylinder standing in a tray hides part of its rim (the
+    tray's hole leaks and two trays cluster as one), and a cube placed beside it touches it. Every thing is still found
+    once, and the shaded faces of a single cube are not split by colour."""
+    from sm_perception.backends.reference import TabletopObjects
+
+    world = sim_worlds("irregular_traversal")
+    world.reset(1000)
+    moves = [("red_cube", "white_plate"), ("blue_cube", "black_plate"), ("red_cube", "cyan_plate"),
+             ("green_cylinder", "white_plate"), ("orange_cube", "pink_plate"), ("blue_cube", "white_plate")]
+    for k, (obj, rec) in enumerate(moves):
+        c, _ = world.object_pose(rec)
+        off = np.random.default_rng(k).uniform(-0.03, 0.03, 2)
+        world.set_object_pose(obj, [c[0] + off[0], c[1] + off[1], c[2] + 0.04])
+        world.settle(0.6)
+    rgb, depth, K, T = _observe(world)
+    truth = world.segmentation()
+    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
+    names = world.object_names + world.receptacle_names
+    masks = [rle_to_mask(o.mask) for o in res.objects]
+    best = {n: int(np.argmax([iou(m, truth[n]) for m in masks])) for n in names}
+    assert len(res.objects) == len(names), sorted(best.items())
+    assert len(set(best.values())) == len(names), best
+    for n in names:
+        assert iou(masks[best[n]], truth[n]) >= 0.5, n
+        assert res.objects[best[n]].is_receptacle == (n in world.receptacle_names), n
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_top_grasp_fits_and_is_collision_free(sim_worlds, settings, task):
     from sm_perception.backends.reference import AntipodalGrasps

@@ -87,3 +87,31 @@ def test_select_grasp_best_feasible():
     with pytest.raises(PlanningError):
         select_grasp([g(0.9, free=False)], 0.085)
     assert np.isfinite(index)
+
+
+def test_memory_of_where_things_were_seen_decides_between_lookalikes(baseline, demo):
+    """Two identical plates (the demo's black plate is white too) cannot be told apart by look: where the caller last
+    saw each demo identity decides; with the memory swapped, so is the assignment, so the prior is really used."""
+    from supermimic.codec import rle_to_mask
+
+    rgb, objects, ids = robot_scene(NAMES, seed=3)
+    by_name = {ids[o.id]: o for o in objects}
+    rgb = rgb.copy()
+    white = rle_to_mask(by_name["white"].mask)
+    rgb[rle_to_mask(by_name["black"].mask)] = np.median(rgb[white], axis=0).astype(np.uint8)
+    refs = {d: baseline.refs(i)[1] for i, (_, d) in enumerate(demo.sequence)}
+    twin = baseline.model_copy(deep=True)
+    white_look = next(s.destination.appearance for s in twin.steps if s.destination.ref == refs["white"])
+    for s in twin.steps:
+        if s.destination.ref == refs["black"]:
+            s.destination.appearance = white_look
+    want = list(demo.sequence)
+    assert {"white", "black"} <= {d for _, d in want}
+
+    def plan(where: dict[str, str]) -> list[tuple[str, str]]:
+        memory = {refs[d]: list(by_name[where[d]].centroid) for d in ("white", "black")}
+        return [(ids[s.obj], ids[s.loc]) for s in plan_subtasks(twin, rgb, objects, [], memory)]
+
+    assert plan({"white": "white", "black": "black"}) == want
+    swap = {"white": "black", "black": "white"}
+    assert plan(swap) == [(o, swap.get(d, d)) for o, d in want]

@@ -83,3 +83,38 @@ def test_home_brings_drifted_joints_back_from_their_limits(world) -> None:
     world.data.qpos[world._arm_qpos] = q
     world.home()
     assert np.abs(world.data.qpos[world._arm_qpos] - HOME_Q).max() < 0.05
+
+
+def test_a_step_that_a_later_step_supersedes_is_scored_when_it_was_achieved():
+    """Irregular Traversal moves red_cube to white_plate, later to cyan_plate: the first step cannot hold at the end,
+    so the scorer credits it from the record of where the cube rested after each motion, in the sequence's order."""
+    from sm_robot.sim.world import SimWorld
+
+    w = SimWorld("irregular_traversal", seed=2)
+
+    def put(obj: str, rec: str) -> None:
+        c, _ = w.object_pose(rec)
+        w.set_object_pose(obj, [c[0], c[1], c[2] + 0.04])
+        w.settle(0.6)
+        w.record_placements()  # what pick_and_place does at the end of every motion
+
+    verdicts = lambda: [e.success for e in w.evaluate()]  # noqa: E731
+    assert verdicts() == [False] * 8
+    put("red_cube", "cyan_plate")  # out of order: red_cube's later step first
+    put("red_cube", "white_plate")
+    ev = w.evaluate()
+    assert not ev[2].success  # its last step is judged now, and it is not in cyan_plate now
+    assert not ev[0].success, ev[0].detail  # white_plate came after cyan_plate: no credit for the earlier step
+    w.reset(2)
+    put("red_cube", "white_plate")
+    put("blue_cube", "black_plate")
+    put("blue_cube", "black_plate")  # resting in the same place again is not a new placement
+    put("red_cube", "cyan_plate")
+    ev = w.evaluate()
+    assert [e.success for e in ev[:3]] == [True, True, True], [e.detail for e in ev[:3]]
+    assert "after motion 1" in ev[0].detail
+    assert not any(e.success for e in ev[3:])
+    put("blue_cube", "white_plate")
+    assert verdicts()[1] and verdicts()[5]
+    w.reset(2)
+    assert verdicts() == [False] * 8  # reset clears the record

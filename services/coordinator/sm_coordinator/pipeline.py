@@ -80,6 +80,7 @@ class Attempt(BaseModel):
     success: bool
     reason: str
     executed: bool = False
+    object_after: SceneObject | None = None  # the target as re-found after the motion, when verified
 
 
 # ================================================================ the job
@@ -97,12 +98,13 @@ async def run_job(ctx: JobContext) -> JobResult:
     replans = 0
     M: int | None = None
     before, objects = None, None
+    memory: dict[str, list[float]] = {}  # baseline ref -> where it was last seen: receptacles stay, objects move
     for it in range(1000):
         if before is None:
             before = await observe(ctx, f"it{it}-obs")
             objects = await segment(ctx, f"it{it}-obj", before)
         try:
-            plan = await plan_subtasks(ctx, f"it{it}", baseline, before, objects, verified + abandoned)
+            plan = await plan_subtasks(ctx, f"it{it}", baseline, before, objects, verified + abandoned, memory)
         except JobFailed as exc:
             # A baseline step whose object the planner cannot find in this scene (e.g. it was knocked over, or it
             # already lies in a bin and merged) is given up; the remaining steps are planned again without it.
@@ -116,6 +118,7 @@ async def run_job(ctx: JobContext) -> JobResult:
             await _init_records(ctx, plan.subtasks, M)
         if not plan.subtasks or len(verified) + len(abandoned) >= M:
             break
+        remember(memory, baseline, plan.subtasks, objects)
         sub = plan.subtasks[0]  # scene-object ids change between segmentations: always the fresh plan's first
         step = sub.step if sub.step is not None else len(verified) + len(abandoned)
         attempts[step] = attempts.get(step, 0) + 1
@@ -127,6 +130,8 @@ async def run_job(ctx: JobContext) -> JobResult:
             ctx, f"s{step}a{attempt}", sub, step, attempt, before, objects, limits, timings, ablation)
         if outcome.success:
             verified.append(step)
+            if baseline is not None and outcome.object_after is not None and sub.step is not None:
+                memory[baseline.refs(sub.step)[0]] = list(outcome.object_after.centroid)
         elif attempt >= opts.max_attempts_per_subtask:
             abandoned.append(step)
         done = len(verified) + len(abandoned)
@@ -195,7 +200,8 @@ async def _attempt(ctx: JobContext, p: str, sub: Subtask, step: int, attempt: in
     objects_after = await segment(ctx, f"{p}-after-obj", after, timings)
     verdict = await verify(ctx, p, before, after, objects, objects_after, sub, timings)
     reason = verdict.reason if verdict.success else f"execution failure: {result.status}: {verdict.reason}"
-    return Attempt(success=verdict.success, reason=reason, executed=True), after, objects_after
+    found = _find(objects_after, verdict.object_id_after) if verdict.object_id_after else None
+    return Attempt(success=verdict.success, reason=reason, executed=True, object_after=found), after, objects_after
 
 
 # ================================================================ 1. watch (HIT)
@@ -249,9 +255,11 @@ async def segment(ctx: JobContext, key: str, obs: Observation, timings: dict[str
 
 
 async def plan_subtasks(ctx: JobContext, p: str, baseline: BaselinePlan | None, obs: Observation,
-                        objects: list[SceneObject], done_steps: list[int]) -> PlanResponse:
+                        objects: list[SceneObject], done_steps: list[int],
+                        memory: dict[str, list[float]] | None = None) -> PlanResponse:
     request = PlanRequest(baseline=baseline, observation=obs, objects=objects, instruction=ctx.job.instruction,
-                          setting=ctx.job.setting, ablation=ctx.job.ablation, done_steps=sorted(done_steps))
+                          setting=ctx.job.setting, ablation=ctx.job.ablation, done_steps=sorted(done_steps),
+                          memory=memory or {})
     return await ctx.stage(f"{p}-plan", "plan", PlanResponse, lambda: ctx.call(
         "planner", "POST", "/v1/plan", request, PlanResponse, key=f"{p}-plan"))
 
@@ -393,6 +401,21 @@ async def verify(ctx: JobContext, p: str, before: Observation, after: Observatio
 
 
 # ================================================================ helpers
+
+
+def remember(memory: dict[str, list[float]], baseline: BaselinePlan | None, subtasks: list[Subtask],
+             objects: list[SceneObject]) -> None:
+    """First sightings: where the planner found each baseline identity the first time it was matched. Later matches
+    do not overwrite them (a receptacle does not move; an object moves only by a verified step, recorded then)."""
+    if baseline is None:
+        return
+    by_id = {o.id: o for o in objects}
+    for sub in subtasks:
+        if sub.step is None or not 0 <= sub.step < len(baseline.steps):
+            continue
+        for ref, oid in zip(baseline.refs(sub.step), (sub.obj, sub.loc), strict=True):
+            if oid in by_id:
+                memory.setdefault(ref, list(by_id[oid].centroid))
 
 
 def _geometry(path: str):

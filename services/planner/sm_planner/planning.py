@@ -4,7 +4,9 @@ precond); verification and grasp choice of the Action Executor), with no model.
 Planning maps the baseline plan's demo identities onto the robot scene's objects as an optimal assignment
 (Hungarian method on 1 - appearance similarity): objects onto movable things, destinations onto receptacles, which
 perception recognises by their geometry (an opening volume). Scene object ids are not stable across segmentations, so
-every call assigns afresh and returns the remaining steps with ids of the objects it was given.
+every call assigns afresh and returns the remaining steps with ids of the objects it was given. Looks change as a task
+goes on (a plate holding a cube is no longer plain white), so the caller's memory of where each demo identity was last
+seen (receptacles stay put; an object is where its last verified step put it) is a prior in the assignment's cost.
 """
 
 from __future__ import annotations
@@ -20,6 +22,10 @@ from sm_planner.appearance import colour_name, describe_region, similarity
 
 GUIDE_TEMPLATE = "a robot arm picks up the {obj} and places it in the {loc}"
 MIN_MATCH_SIMILARITY = 0.35
+# Memory prior: a scene thing this far (m) or farther from where the demo identity was last seen pays the full
+# MEMORY_WEIGHT on top of 1 - similarity; a receptacle, which does not move, pays it in full, a movable object half.
+MEMORY_RADIUS_M = 0.10
+MEMORY_WEIGHT = 0.5
 
 
 class PlanningError(Exception):
@@ -49,21 +55,37 @@ def object_name(o: SceneObject, desc: AppearanceDescriptor) -> str:
 
 
 def _assign(refs: dict[str, AppearanceDescriptor], pool: list[str], looks: dict[str, AppearanceDescriptor],
-            share: bool = False) -> dict:
-    """Optimal one-to-one assignment of demo refs to scene ids (Hungarian, cost 1 - similarity). With ``share``,
-    refs left over when the pool runs out take their most similar scene id (two demo refs that are one thing: a
+            share: bool = False, penalty: np.ndarray | None = None) -> dict:
+    """Optimal one-to-one assignment of demo refs to scene ids (Hungarian, cost 1 - similarity + ``penalty``). With
+    ``share``, refs left over when the pool runs out take their cheapest scene id (two demo refs that are one thing: a
     receptacle whose look changed as it filled, an object moved twice whose second pick was hidden)."""
     if not refs or not pool:
         return {}
     names = list(refs)
     sim = np.array([[similarity(refs[r], looks[p]) for p in pool] for r in names])
-    rows, cols = linear_sum_assignment(1.0 - sim)
+    cost = 1.0 - sim + (penalty if penalty is not None else 0.0)
+    rows, cols = linear_sum_assignment(cost)
     out = {names[r]: (pool[c], float(sim[r, c])) for r, c in zip(rows, cols, strict=True)}
     if share:
         for i, r in enumerate(names):
             if r not in out:
-                c = int(np.argmax(sim[i]))
+                c = int(np.argmin(cost[i]))
                 out[r] = (pool[c], float(sim[i, c]))
+    return out
+
+
+def _memory_penalty(refs: list[str], pool: list[str], by_id: dict[str, SceneObject],
+                    memory: dict[str, list[float]], weight: float) -> np.ndarray:
+    """refs x pool: ``weight`` times the distance from where each ref was last seen, saturating at MEMORY_RADIUS_M;
+    zero for a ref with no memory."""
+    out = np.zeros((len(refs), len(pool)))
+    for i, r in enumerate(refs):
+        if r not in memory:
+            continue
+        seen = np.asarray(memory[r], float)
+        for j, p in enumerate(pool):
+            d = float(np.linalg.norm(np.asarray(by_id[p].centroid, float)[:2] - seen[:2]))
+            out[i, j] = weight * min(d / MEMORY_RADIUS_M, 1.0)
     return out
 
 
@@ -73,12 +95,13 @@ class Assignment:
     destinations: dict[str, tuple[str, float]]
 
 
-def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[SceneObject]) -> Assignment:
+def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[SceneObject],
+                memory: dict[str, list[float]] | None = None) -> Assignment:
     looks = scene_descriptors(rgb, objects)
     obj_refs: dict[str, AppearanceDescriptor] = {}
     dst_refs: dict[str, AppearanceDescriptor] = {}
     for i, s in enumerate(baseline.steps):
-        oref, dref = s.object.ref or f"o@{i}", s.destination.ref or f"d@{i}"
+        oref, dref = baseline.refs(i)
         if s.object.appearance is None or s.destination.appearance is None:
             raise PlanningError("baseline_unusable", f"baseline step {i} has no appearance to match", {"step": i})
         obj_refs.setdefault(oref, s.object.appearance)
@@ -89,16 +112,22 @@ def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[Sc
         receptacles = [o.id for o in objects]
     if not movables:
         movables = [o.id for o in objects]
-    return Assignment(_assign(obj_refs, movables, looks, share=True), _assign(dst_refs, receptacles, looks, share=True))
+    by_id, memory = {o.id: o for o in objects}, memory or {}
+    pen_o = _memory_penalty(list(obj_refs), movables, by_id, memory, MEMORY_WEIGHT / 2)
+    pen_d = _memory_penalty(list(dst_refs), receptacles, by_id, memory, MEMORY_WEIGHT)
+    return Assignment(_assign(obj_refs, movables, looks, share=True, penalty=pen_o),
+                      _assign(dst_refs, receptacles, looks, share=True, penalty=pen_d))
 
 
 def plan_subtasks(
-    baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[SceneObject], done_steps: list[int]
+    baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[SceneObject], done_steps: list[int],
+    memory: dict[str, list[float]] | None = None,
 ) -> list[Subtask]:
-    """The remaining baseline steps, in order, as subtasks over this scene's object ids."""
+    """The remaining baseline steps, in order, as subtasks over this scene's object ids. ``memory``: where each demo
+    identity was last seen (base frame), a prior for the matching."""
     if not objects:
         raise PlanningError("no_scene_objects", "perception found no objects in the robot's scene")
-    match = match_scene(baseline, rgb, objects)
+    match = match_scene(baseline, rgb, objects, memory)
     by_id = {o.id: o for o in objects}
     looks = scene_descriptors(rgb, objects)
     done = set(done_steps)
@@ -106,7 +135,7 @@ def plan_subtasks(
     for i, s in enumerate(baseline.steps):
         if i in done:
             continue
-        oref, dref = s.object.ref or f"o@{i}", s.destination.ref or f"d@{i}"
+        oref, dref = baseline.refs(i)
         missing = [r for r, m in ((oref, match.objects), (dref, match.destinations)) if r not in m]
         weak = [r for r, m in ((oref, match.objects), (dref, match.destinations))
                 if r in m and m[r][1] < MIN_MATCH_SIMILARITY]

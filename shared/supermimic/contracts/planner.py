@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from .common import Ablation, Blob, Contract, Setting
+from .common import Ablation, Blob, Contract, Setting, Vec3
 from .perception import AppearanceDescriptor, GraspCandidate, HandFrame, SceneObject, Video, WristTrack
 from .robot import Observation
 
@@ -70,6 +70,11 @@ class BaselinePlan(Contract):
     steps: list[PlanStep]
     source: str = Field(description="backend that produced it")
 
+    def refs(self, i: int) -> tuple[str, str]:
+        """The demo identities (object ref, destination ref) of step ``i``; a step without refs is its own."""
+        s = self.steps[i]
+        return s.object.ref or f"o@{i}", s.destination.ref or f"d@{i}"
+
 
 class Subtask(Contract):
     """τ_n = (desc, obj, loc, guide, precond). ``obj`` and ``loc`` are ids of scene objects."""
@@ -91,6 +96,11 @@ class PlanRequest(Contract):
     setting: Setting = "video"
     ablation: Ablation | None = None
     done_steps: list[int] = Field(default_factory=list, description="baseline steps already verified")
+    memory: dict[str, Vec3] = Field(
+        default_factory=dict,
+        description="where each baseline identity (object/destination ref) was last seen, base frame, m: the "
+                    "caller's memory across replans, a prior for matching the baseline to the scene",
+    )
 
 
 class PlanResponse(Contract):

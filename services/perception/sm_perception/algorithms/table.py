@@ -7,8 +7,8 @@ Steps (``segment_tabletop``):
 4. give every above-table pixel at full resolution the label of its nearest clustered point (within ``2 eps``), which
    yields pixel-accurate masks without clustering every pixel;
 5. drop clusters that are the robot (near the base, or reaching the height cut above which nothing is clustered);
-   split a cluster wider than any one receptacle (``max_footprint``) by colour (2-means in Lab, recursively), since
-   receptacles may touch each other (two plates side by side);
+   split a cluster wider than any one receptacle (``max_footprint``) at the holes its receptacles leave, or else at the
+   cores left by eroding its footprint, since receptacles may touch each other (two plates side by side);
 6. classify receptacles: wide and either flat (a plate) or concave (a bowl, bin or basket: the middle of the footprint is
    lower than its rim), fill the mask to its convex hull (a bin's floor can sit within ``min_height`` of the table) and give
    them an opening volume.
@@ -42,6 +42,9 @@ class TabletopParams:
     contents_height: float = 0.012  # m above a receptacle's floor (or rim) that is something placed in it
     contents_eps: float = 0.015  # m, DBSCAN radius for the contents of a receptacle
     min_contents_points: int = 80  # full-resolution points; fewer is noise on the walls
+    colour_split_hue: float = 40.0  # degrees of Lab hue between two touching things (shading keeps the hue)
+    colour_split_chroma: float = 15.0  # both must be this colourful for their hue to mean anything
+    colour_split_mixing: float = 0.15  # at most this share of points with a neighbour of the other colour
 
 
 @dataclass
@@ -98,8 +101,10 @@ def segment_tabletop(
     K: np.ndarray,
     T_base_cam: np.ndarray,
     p: TabletopParams = TabletopParams(),
+    rgb: np.ndarray | None = None,
 ):
-    """Objects on the table and the table height (base z at the base origin). See the module docstring."""
+    """Objects on the table and the table height (base z at the base origin). See the module docstring. With ``rgb``,
+    two touching things placed in one receptacle are told apart by colour."""
     h, w = depth.shape
     pts_cam, pix = backproject(depth, K)
     if len(pts_cam) < 100:
@@ -149,16 +154,20 @@ def segment_tabletop(
             mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
         return _describe(mask, pts[members], height[members], table_z, p)
 
+    lab = cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB).astype(np.float32) if rgb is not None else None
     segments: list[Segment] = []
     for members in groups:
+        things = [members]
         container, contents = _split_contents(members, pts, height, p)
         if contents:
             rest = describe(container)
             if rest.is_receptacle:  # only a receptacle holds things; otherwise keep the cluster whole
                 segments.append(rest)
-                segments.extend(describe(c) for c in contents)
-                continue
-        segments.append(describe(members))
+                things = contents
+        for thing in things:
+            seg = describe(thing)
+            parts = [thing] if seg.is_receptacle or lab is None else _split_by_colour(thing, pts, lab[pix[thing, 0], pix[thing, 1]], p)
+            segments.extend([seg] if len(parts) == 1 else [describe(part) for part in parts])
     _resolve_overlaps(segments)
     return segments, table_z
 
@@ -198,6 +207,34 @@ def _split_contents(
     return members[~taken], [members[part] for part in parts]
 
 
+def _split_by_colour(members: np.ndarray, pts: np.ndarray, lab: np.ndarray, p: TabletopParams) -> list[np.ndarray]:
+    """Two things placed side by side (in one receptacle, say) touch, and cluster as one: split them when the points fall
+    into two colour groups (2-means on Lab a*b*) whose hues differ (a shaded face of one thing keeps its hue and only
+    loses chroma) and which each form a blob of their own (few points have a neighbour of the other group, unlike a
+    textured object)."""
+    if len(members) < 2 * p.min_contents_points:
+        return [members]
+    ab = np.ascontiguousarray(lab[:, 1:])
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
+    _, lab2, centres = cv2.kmeans(ab, 2, None, crit, 2, cv2.KMEANS_PP_CENTERS)
+    lab2 = lab2.ravel()
+    ab0 = centres - 128.0
+    chroma = np.linalg.norm(ab0, axis=1)
+    hue = np.degrees(np.arctan2(ab0[:, 1], ab0[:, 0]))
+    dhue = abs((hue[0] - hue[1] + 180.0) % 360.0 - 180.0)
+    if chroma.min() < p.colour_split_chroma or dhue < p.colour_split_hue:
+        return [members]
+    groups = [np.flatnonzero(lab2 == k) for k in (0, 1)]
+    if min(len(g) for g in groups) < p.min_contents_points:
+        return [members]
+    cp = pts[members]
+    _, nn = cKDTree(cp).query(cp, k=9)
+    mixing = float(np.mean(np.any(lab2[nn[:, 1:]] != lab2[:, None], axis=1)))
+    if mixing > p.colour_split_mixing:
+        return [members]
+    return [members[g] for g in groups]
+
+
 def _describe(mask: np.ndarray, cp: np.ndarray, hgt: np.ndarray, table_z: float | None, p: TabletopParams) -> Segment:
     lo, hi = cp.min(axis=0), cp.max(axis=0)
     base_z = table_z if table_z is not None else lo[2]
@@ -226,9 +263,12 @@ def _describe(mask: np.ndarray, cp: np.ndarray, hgt: np.ndarray, table_z: float 
 
 
 def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: float = 0.005) -> list[np.ndarray]:
-    """Split a cluster wider than ``max_footprint`` into touching receptacles: rasterise its footprint on the table at
-    ``cell`` metres; each receptacle leaves a hole in it (its floor sits below ``min_height``), so with two or more
-    holes of at least 4 x 4 cm every point goes to its nearest hole."""
+    """Split a cluster wider than ``max_footprint`` into touching receptacles. Rasterise its footprint on the table at
+    ``cell`` metres and find one seed per receptacle: the holes a bin, bowl or tray leaves in it (its floor sits below
+    ``min_height``), at least 4 x 4 cm each, closing gaps in the rims up to 4 cm first; or, for flat plates, which leave no hole, the cores that eroding the
+    footprint leaves once the narrow bridges between plates are gone (an object lying across two plates' edges, or
+    plates closer than the clustering radius), at least 6 x 6 cm each. With two or more seeds every point goes to its
+    nearest seed."""
     xy = pts[members, :2]
     if np.ptp(xy, axis=0).max() <= p.max_footprint:
         return [members]
@@ -236,18 +276,34 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
     ij = np.floor((xy - lo) / cell).astype(int)
     grid = np.zeros((ij[:, 1].max() + 3, ij[:, 0].max() + 3), np.uint8)
     grid[ij[:, 1], ij[:, 0]] = 1
-    grid = cv2.morphologyEx(grid, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
-    holes = (_fill_holes(grid.astype(bool)) & ~grid.astype(bool)).astype(np.uint8)
-    n, hole_lab, stats, _ = cv2.connectedComponentsWithStats(holes)
-    big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= (0.04 / cell) ** 2]
+    raw = grid
+    # An object standing in a tray hides the rim behind it and the hole leaks out through the gap: close the footprint
+    # with a growing disc until the holes are found (a receptacle's floor is far wider than any of these discs).
+    for radius_m in (cell, 0.02, 0.03, 0.04):
+        r = max(1, round(radius_m / cell))
+        grid = cv2.morphologyEx(raw, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+        holes = (_fill_holes(grid.astype(bool)) & ~grid.astype(bool)).astype(np.uint8)
+        n, seed_lab, stats, _ = cv2.connectedComponentsWithStats(holes)
+        big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= (0.04 / cell) ** 2]
+        if len(big) >= 2:
+            break
     if len(big) < 2:
-        return [members]
-    seeds = np.isin(hole_lab, big)
+        solid = _fill_holes(grid.astype(bool)).astype(np.uint8)
+        for radius_m in (0.01, 0.02, 0.03, 0.04):
+            r = max(1, round(radius_m / cell))
+            core = cv2.erode(solid, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+            n, seed_lab, stats, _ = cv2.connectedComponentsWithStats(core)
+            big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= (0.06 / cell) ** 2]
+            if len(big) >= 2:
+                break
+        if len(big) < 2:
+            return [members]
+    seeds = np.isin(seed_lab, big)
     _, nearest = cv2.distanceTransformWithLabels((~seeds).astype(np.uint8), cv2.DIST_L2, 5,
                                                  labelType=cv2.DIST_LABEL_PIXEL)
     seed_of = np.zeros(nearest.max() + 1, int)
     vs, us = np.nonzero(seeds)
-    seed_of[nearest[vs, us]] = hole_lab[vs, us]
+    seed_of[nearest[vs, us]] = seed_lab[vs, us]
     part = seed_of[nearest[ij[:, 1], ij[:, 0]]]
     return [members[part == k] for k in big if np.sum(part == k) >= p.min_points]
 

@@ -114,7 +114,7 @@ class TabletopObjects(_NoLoad):
         )
 
     def objects(self, rgb, depth, K, T_base_cam, queries) -> ObjectsResponse:
-        segments, table_z = segment_tabletop(depth, K, T_base_cam, self.params)
+        segments, table_z = segment_tabletop(depth, K, T_base_cam, self.params, rgb=rgb)
         segments.sort(key=lambda s: mask_box(s.mask)[0])  # stable ids: left to right in the image
         return ObjectsResponse(objects=[scene_object(i, rgb, s) for i, s in enumerate(segments)], table_z=table_z)
 

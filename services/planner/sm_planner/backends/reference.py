@@ -90,7 +90,7 @@ class ReferencePlanner:
             raise ServiceError(422, "baseline_required", "the reference planner plans from a baseline plan")
         rgb = blob_image(req.observation.rgb)
         try:
-            subtasks = plan_subtasks(req.baseline, rgb, req.objects, req.done_steps)
+            subtasks = plan_subtasks(req.baseline, rgb, req.objects, req.done_steps, req.memory)
         except PlanningError as exc:
             raise planning_error(exc) from exc
         return PlanResponse(subtasks=subtasks)

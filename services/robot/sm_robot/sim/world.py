@@ -273,6 +273,7 @@ class SimWorld:
         self._vopt.sitegroup[:] = 0  # robosuite's grip-site guide cylinder would show up in RGB and depth
         self.robot_hidden = False
         self.stop_event = threading.Event()
+        self._placements: list[dict[str, str | None]] = []  # scorer's record: where each object rests after each motion
         self._grip_cmd = -1.0
         self._integral = np.zeros(3)
         self._substeps = int(round(self.env.control_timestep / self.env.model_timestep))
@@ -334,6 +335,7 @@ class SimWorld:
         and let things settle. The same seed gives the same episode whatever ran before."""
         self.seed = seed
         self.sim_time0 = float(self.data.time)
+        self._placements = []
         layout = sample_layout(self.task, self.task.scene_seed(seed, self.scene))
         for rec in self.task.receptacles:
             x, y, _ = layout[rec.name]
@@ -479,11 +481,47 @@ class SimWorld:
         detail = f"{obj} at {np.round(pos, 3).tolist()}, {'inside' if inside else 'outside'} {dest}, speed {speed:.3f} m/s"
         return inside and at_rest, detail
 
+    def placement(self, obj: str) -> str | None:
+        """The receptacle ``obj`` rests inside, if any."""
+        return next((r for r in self.receptacle_names if self.in_destination(obj, r)[0]), None)
+
+    def record_placements(self) -> None:
+        """Scorer's record, taken after every motion: where each object came to rest."""
+        self._placements.append({o: self.placement(o) for o in self.object_names})
+
     def evaluate(self) -> list[SubtaskEvaluation]:
-        """Each subtask's success predicate on the current state. For the scorer ONLY."""
+        """Each subtask's success predicate. For the scorer ONLY.
+
+        An object's last step in the sequence is judged on the current state: it must still be there now. An earlier
+        step of an object that the sequence moves again (Irregular Traversal) cannot hold at the end, so it is judged
+        on the record of where the object rested after each motion: matched in the sequence's order, a step counts if
+        the object came to rest in its destination after the object's previous credited step."""
+        seq = self.task.sequence
+        last = {step.object: i for i, step in enumerate(seq)}
+        credited: dict[int, int] = {}  # sequence index -> motion number it was achieved after
+        for obj in {step.object for step in seq}:
+            chain = [i for i, step in enumerate(seq) if step.object == obj]  # the last step too, for the order
+            j, prev = 0, None
+            for n, snap in enumerate(self._placements, start=1):
+                rec = snap.get(obj)
+                if rec == prev:  # not moved (or moved within the same receptacle): nothing new achieved
+                    continue
+                prev = rec
+                hit = next((k for k in range(j, len(chain)) if seq[chain[k]].destination == rec), None)
+                if hit is not None:
+                    credited[chain[hit]] = n
+                    j = hit + 1
+                    if j == len(chain):
+                        break
         out = []
-        for i, step in enumerate(self.task.sequence):
-            ok, detail = self.in_destination(step.object, step.destination)
+        for i, step in enumerate(seq):
+            if i == last[step.object]:
+                ok, detail = self.in_destination(step.object, step.destination)
+            else:
+                ok = i in credited
+                detail = (f"{step.object} rested in {step.destination} after motion {credited[i]}" if ok
+                          else f"{step.object} never rested in {step.destination} at its turn "
+                               f"({len(self._placements)} motions); a later step moves it again")
             out.append(SubtaskEvaluation(index=i, object=step.object, destination=step.destination, success=ok,
                                          detail=detail))
         return out
@@ -724,6 +762,7 @@ class SimWorld:
             elif exc.status == "stopped":
                 self.stop_event.clear()
                 self._freeze()
+        self.record_placements()
         rep.sim_time_s = self.sim_time - t0
         return rep
 
