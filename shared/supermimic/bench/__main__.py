@@ -3,6 +3,9 @@
     python -m supermimic.bench                      # full matrix: N=20 for the main rows, 10 for ablations
     python -m supermimic.bench --quick              # CI-sized: 2 trials of Meal Prep, setting video
     python -m supermimic.bench --task-file my.yaml  # any task defined in a file
+    python -m supermimic.bench --from-trials results/<timestamp>   # tables and plots again from the per-trial logs
+
+Ctrl-C stops after the trials in flight and still writes the tables of the trials done so far.
 
 It starts its own stacks (``--lanes`` of them, on separate ports, each with its own simulator) with scoring enabled,
 unless ``--coordinator-url``/``--robot-url`` point at a running one. Writes ``results/<timestamp>/``: ``table.md``,
@@ -129,12 +132,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--coordinator-url", default=None)
     p.add_argument("--robot-url", default=None)
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--from-trials", type=Path, default=None, metavar="DIR",
+                   help="rebuild DIR's tables and plots from its per-trial logs (DIR/trials/*.json); runs nothing")
     args = p.parse_args(argv)
     args.settings = [s for s in args.settings.split(",") if s]
     args.ablations = [a for a in args.ablations.split(",") if a]
     if args.quick:
         args.n, args.tasks = min(args.n, 2), "meal_prep"
     tasks = [(t, t) for t in args.tasks.split(",") if t] + [(Path(f).stem, str(Path(f).resolve())) for f in args.task_file]
+
+    if args.from_trials is not None:
+        logs = sorted((args.from_trials / "trials").glob("*.json"))
+        if not logs:
+            p.error(f"no per-trial logs under {args.from_trials / 'trials'}")
+        trials = [Trial(**json.loads(f.read_text())["trial"]) for f in logs]
+        present = {t.task for t in trials}
+        names = [t for t, _ in tasks if t in present] + sorted(present - {t for t, _ in tasks})
+        write_results(args.from_trials, trials, names, args, None, None)
+        return 0
 
     out = args.out or ROOT / "results" / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
@@ -143,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
 
     stacks: list[Stack] = []
     lanes: list[Lane] = []
+    trials: list[Trial] = []
     api_key = ensure_api_key(ROOT / ".env")
     t_start = time.monotonic()
     try:
@@ -159,11 +175,11 @@ def main(argv: list[str] | None = None) -> int:
         work: queue.Queue[TrialSpec] = queue.Queue()
         for s in specs:
             work.put(s)
-        trials: list[Trial] = []
         lock = threading.Lock()
+        stop = threading.Event()
 
         def worker(lane: Lane) -> None:
-            while True:
+            while not stop.is_set():
                 try:
                     spec = work.get_nowait()
                 except queue.Empty:
@@ -178,19 +194,39 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"[{len(trials)}/{len(specs)}] {spec.task} {spec.ablation or spec.setting} seed={spec.seed}: "
                           f"{n_ok}/{trial.M} subtasks, {trial.job_status}, {trial.wall_s:.1f} s", flush=True)
 
-        threads = [threading.Thread(target=worker, args=(lane,)) for lane in lanes]
+        threads = [threading.Thread(target=worker, args=(lane,), daemon=True) for lane in lanes]
         for th in threads:
             th.start()
-        for th in threads:
-            th.join()
+        try:
+            while any(th.is_alive() for th in threads):
+                for th in threads:
+                    th.join(timeout=0.5)
+        except KeyboardInterrupt:
+            stop.set()
+            print(f"interrupted: finishing the {len(lanes)} trial(s) in flight (Ctrl-C again to abandon them)", flush=True)
+            try:
+                for th in threads:
+                    th.join()
+            except KeyboardInterrupt:
+                pass
     finally:
         for stack in stacks:
             stack.stop()
 
-    wall = time.monotonic() - t_start
-    md, js = build_tables(trials, [t for t, _ in tasks], args)
+    write_results(out, list(trials), [t for t, _ in tasks], args, time.monotonic() - t_start, len(lanes))
+    return 0
+
+
+def write_results(out: Path, trials: list[Trial], tasks: list[str], args: argparse.Namespace, wall: float | None,
+                  n_lanes: int | None) -> None:
+    """table.md, table.json and the plots under ``out``; ``wall`` None when rebuilt from logs."""
+    md, js = build_tables(trials, tasks, args)
     per_trial = [t.wall_s for t in trials] or [0.0]
-    md += f"\n\nWall time: {wall / 60:.1f} min for {len(trials)} trials ({sum(per_trial) / len(per_trial):.1f} s per trial, {len(lanes)} lane(s)).\n"
+    mean = sum(per_trial) / len(per_trial)
+    if wall is not None:
+        md += f"\n\nWall time: {wall / 60:.1f} min for {len(trials)} trials ({mean:.1f} s per trial, {n_lanes} lane(s)).\n"
+    else:
+        md += f"\n\n{len(trials)} trials rebuilt from their logs ({mean:.1f} s per trial).\n"
     js["wall_s"], js["trials"] = wall, [asdict(t) for t in trials]
     (out / "table.md").write_text(md)
     (out / "table.json").write_text(json.dumps(js, indent=1))
@@ -200,7 +236,6 @@ def main(argv: list[str] | None = None) -> int:
     if groups:
         write_plots(out, groups)
     print(md, flush=True)
-    return 0
 
 
 if __name__ == "__main__":

@@ -55,14 +55,15 @@ def demo_for(task_ref: str, demo_seed: int, cache_dir: Path) -> Path:
 
 def run_trial(lane: Lane, spec: TrialSpec, demo_cache: Path, log_dir: Path, timeout_s: float = 900.0) -> Trial:
     headers = {"Authorization": f"Bearer {lane.api_key}"}
+    files = {}
+    if spec.setting != "short_language" and spec.ablation != "no_hit":
+        # rendered once per seed and cached: the first render is not part of the trial's wall time
+        video = demo_for(spec.task_ref, spec.demo_seed, demo_cache)
+        files["video"] = (video.name, video.read_bytes(), "video/mp4")
     t0 = time.monotonic()
     with httpx.Client(timeout=60.0) as http:
         r = http.post(f"{lane.robot_url}/v1/reset", json={"task": spec.task_ref, "seed": spec.seed, "scene": "robot"})
         r.raise_for_status()
-        files = {}
-        if spec.setting != "short_language" and spec.ablation != "no_hit":
-            video = demo_for(spec.task_ref, spec.demo_seed, demo_cache)
-            files["video"] = (video.name, video.read_bytes(), "video/mp4")
         data = {"setting": spec.setting, "options": json.dumps({"seed": spec.seed})}
         if spec.ablation:
             data["ablation"] = spec.ablation
