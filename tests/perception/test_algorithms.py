@@ -51,6 +51,33 @@ def test_track_holds_through_lift_carry_place(motion):
     assert min(ious) > 0.8
 
 
+def test_track_measures_the_scale_of_a_textureless_object():
+    """A uniformly red cube face (no corners for Lucas-Kanade) lifts toward the camera and lands farther away: masked
+    template matching alone cannot see its scale (a smaller copy fits its interior as well); the colour blob can."""
+    rng = np.random.default_rng(3)
+    h, w, n = 240, 320, 40
+    table = rng.normal(150, 6, (h, w, 3)).clip(0, 255).astype(np.uint8)
+    t = np.linspace(0, 1, n)
+    scales = 1.0 + 0.2 * np.sin(np.pi * t) - 0.15 * t  # up to ~1.15 mid-way, 0.85 at the end
+    centres = np.stack([60 + 180 * t, 170 - 60 * np.sin(np.pi * t)], axis=1)
+    frames, half = [], 14.0
+    for c, sc in zip(centres, scales, strict=True):
+        f = table.copy()
+        r = half * sc
+        cv2.rectangle(f, (int(round(c[0] - r)), int(round(c[1] - r))), (int(round(c[0] + r)), int(round(c[1] + r))),
+                      (200, 30, 30), -1)
+        frames.append(f)
+    frames = np.stack(frames)
+    mask0 = np.zeros((h, w), bool)
+    r0 = int(round(half))
+    mask0[int(centres[0][1]) - r0:int(centres[0][1]) + r0 + 1, int(centres[0][0]) - r0:int(centres[0][0]) + r0 + 1] = True
+    poses = track_object(frames, mask0)
+    assert not any(p.lost for p in poses)
+    scale_err = [abs(p.scale / s - 1) for p, s in zip(poses, scales, strict=True)]
+    assert max(scale_err) < 0.05, np.round(scale_err, 3)
+    assert np.mean([np.linalg.norm(p.centroid - c) for p, c in zip(poses, centres, strict=True)]) < 2.0
+
+
 def test_track_flags_a_vanished_target(motion):
     frames = motion.frames.copy()
     frames[20:] = frames[-1]

@@ -99,7 +99,9 @@ def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float = 0.
         hull = cv2.convexHull(lm.astype(np.float32)).astype(np.int32)
         cv2.fillConvexPoly(mask, hull, 1)
         pad = int(round(margin * size))
-        mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * pad + 1, 2 * pad + 1)))
+        # dilation by a disc of radius pad, as a distance threshold: linear time whatever the radius
+        dist = cv2.distanceTransform((1 - mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        mask = (dist <= pad).astype(np.uint8)
         wrist, mcp = lm[0], lm[9]
         width = max(3, int(round(np.linalg.norm(lm[5] - lm[17]) + 2 * pad)))
         # the forearm: along the hand's axis away from the fingers, and towards the assumed shoulder (a bent wrist)

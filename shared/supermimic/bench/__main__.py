@@ -217,10 +217,36 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def stage_table(trials: list[Trial], tasks: list[str]) -> str:
+    """Mean seconds per trial of each pipeline stage, per task (setting video, full method): the slowest stage shows."""
+    rows = []
+    stages: list[str] = []
+    for task in tasks:
+        group = [t for t in trials if t.task == task and t.setting == "video" and t.ablation is None]
+        if not group:
+            continue
+        sums: dict[str, float] = defaultdict(float)
+        for t in group:
+            for k, v in t.stage_s.items():
+                sums[k] += v
+                if k not in stages:
+                    stages.append(k)
+        rows.append((task, len(group), sum(t.wall_s for t in group) / len(group), {k: v / len(group) for k, v in sums.items()}))
+    if not rows:
+        return ""
+    head = "| task | trials | wall s | " + " | ".join(stages) + " |"
+    lines = ["**Time per trial by stage (setting video, full method; mean seconds; the rest of the wall time is queueing and transfers)**", "",
+             head, "|" + " --- |" * (3 + len(stages))]
+    for task, n, wall, mean in rows:
+        lines.append(f"| {task} | {n} | {wall:.1f} | " + " | ".join(f"{mean.get(k, 0.0):.1f}" for k in stages) + " |")
+    return "\n".join(lines)
+
+
 def write_results(out: Path, trials: list[Trial], tasks: list[str], args: argparse.Namespace, wall: float | None,
                   n_lanes: int | None) -> None:
     """table.md, table.json and the plots under ``out``; ``wall`` None when rebuilt from logs."""
     md, js = build_tables(trials, tasks, args)
+    md += "\n\n" + stage_table(trials, tasks)
     per_trial = [t.wall_s for t in trials] or [0.0]
     mean = sum(per_trial) / len(per_trial)
     if wall is not None:

@@ -53,6 +53,21 @@ def demo_for(task_ref: str, demo_seed: int, cache_dir: Path) -> Path:
     return Path(getattr(info, "video_path", info))
 
 
+def stage_seconds(http: httpx.Client, lane: Lane, job_id: str, headers: dict[str, str]) -> dict[str, float]:
+    """Seconds per pipeline stage (watch, plan, every subtask stage, ...) summed from a finished job's events."""
+    from sm_coordinator.cli import parse_sse
+
+    out: dict[str, float] = {}
+    with http.stream("GET", f"{lane.coordinator_url}/v1/jobs/{job_id}/events", headers=headers) as resp:
+        if resp.status_code >= 400:
+            return out
+        for ev in parse_sse(resp.iter_lines()):
+            if ev.get("event") == "stage_finished":
+                d = ev["data"]
+                out[d["stage"]] = round(out.get(d["stage"], 0.0) + float(d["seconds"]), 3)
+    return out
+
+
 def run_trial(lane: Lane, spec: TrialSpec, demo_cache: Path, log_dir: Path, timeout_s: float = 900.0) -> Trial:
     headers = {"Authorization": f"Bearer {lane.api_key}"}
     files = {}
@@ -84,6 +99,8 @@ def run_trial(lane: Lane, spec: TrialSpec, demo_cache: Path, log_dir: Path, time
             time.sleep(1.0)
             job = http.get(f"{lane.coordinator_url}/v1/jobs/{job['id']}", headers=headers).json()
         evaluation = http.get(f"{lane.robot_url}/v1/sim/evaluation").json()
+        wall_s = time.monotonic() - t0
+        stage_s = stage_seconds(http, lane, job["id"], headers) if job["status"] in TERMINAL else {}
     verdicts = [bool(s["success"]) for s in evaluation["subtasks"]]
     err = job.get("error") or {}
     stage = err.get("stage")
@@ -91,12 +108,8 @@ def run_trial(lane: Lane, spec: TrialSpec, demo_cache: Path, log_dir: Path, time
         failed = [s for s in job.get("subtasks", []) if s.get("status") != "succeeded"]
         reason = (failed[0].get("reason") or "") if failed else ""
         stage = "verify" if "verif" in reason else ("plan" if not job.get("subtasks") else "execute")
-    stage_s: dict[str, float] = {}
-    for rec in job.get("subtasks", []):
-        for k, v in (rec.get("timings") or {}).items():
-            stage_s[k] = stage_s.get(k, 0.0) + float(v)
     trial = Trial(spec.task, spec.setting, spec.ablation, spec.seed, verdicts, job["status"], stage, err.get("code"),
-                  time.monotonic() - t0, stage_s)
+                  wall_s, stage_s)
     log_dir.mkdir(parents=True, exist_ok=True)
     name = f"{spec.task}-{spec.setting}-{spec.ablation or 'full'}-{spec.seed}.json"
     (log_dir / name).write_text(json.dumps({"trial": asdict(trial), "job": job, "evaluation": evaluation}, indent=1))

@@ -7,8 +7,10 @@ Per frame:
 2. coarse: colour template matching (masked squared difference) at half resolution, over a few scales around the
    prediction, inside a search window (the whole image after the target was lost);
 3. fine: Lucas-Kanade from frame 0's corners straight to frame t (no drift accumulates), seeded by the coarse pose,
-   and a RANSAC similarity fit; its scale is the tracked scale. With too few inliers (a texture-less object) the coarse
-   pose stands, which limits scale precision to about the coarse step.
+   and a RANSAC similarity fit; its scale is the tracked scale. With too few inliers (a texture-less object) the
+   object's colour blob measures it instead: masked template matching cannot see the scale of a uniformly coloured
+   object (any smaller copy fits its interior as well), so the blob of pixels of the object's colour around the coarse
+   centroid gives s_t = sqrt(area_t / area_0) and its centroid.
 Confidence is the masked colour agreement of the final pose; below ``lost_below`` the frame is lost, below
 ``occluded_below`` it is flagged occluded (still tracked).
 """
@@ -70,19 +72,26 @@ def track_object(frames: np.ndarray, mask0: np.ndarray, p: TrackParams = TrackPa
     ox, oy = max(0, int(us.min()) - pad), max(0, int(vs.min()) - pad)
     crop0 = (gray0[oy : min(h, int(vs.max()) + pad + 1), ox : min(w, int(us.max()) + pad + 1)], np.array([ox, oy], float))
 
+    blob = _ColourBlob(frames[0], mask0)
     poses = [_pose(0, c0, 1.0, 0.0, 1.0, p, mask0, c0)]
     lost = False
     c_prev, s_prev, a_prev = c0.copy(), 1.0, 0.0
-    v_c, v_s = np.zeros(2), 1.0
+    v_c = np.zeros(2)
     for t in range(1, t_count):
-        c_pred, s_pred = c_prev + v_c, s_prev * v_s
+        # constant velocity for the centroid only: extrapolating the scale lets a narrow scale search run away
+        c_pred, s_pred = c_prev + v_c, s_prev
         margin = max(h, w) if lost else p.search * size * s_pred + 8
         c_co, s_co, score = templ.match(frames[t], c_pred, s_pred, margin, p.scales)
         c_t, s_t, a_t = c_co, s_co, a_prev
+        fine = None
         if len(corners) >= p.min_inliers and score is not None:
             fine = _refine_lk(crop0, cv2.cvtColor(frames[t], cv2.COLOR_RGB2GRAY), corners, c0, c_co, s_co, a_prev, p)
             if fine is not None:
                 c_t, s_t, a_t = fine
+        if fine is None and score is not None:
+            measured = blob.measure(frames[t], c_co, s_co, size)
+            if measured is not None:
+                c_t, s_t = measured
         conf = 0.0 if score is None else templ.confidence(frames[t], c0, c_t, s_t, a_t, p.rmse_scale)
         if conf < p.lost_below:
             poses.append(TrackPose(t, None, None, None, conf, True, True, None, None))
@@ -92,7 +101,7 @@ def track_object(frames: np.ndarray, mask0: np.ndarray, p: TrackParams = TrackPa
         M = similarity(c0, c_t, s_t, a_t)
         mask_t = cv2.warpAffine(mask0.astype(np.uint8), M, (w, h), flags=cv2.INTER_NEAREST).astype(bool)
         poses.append(_pose(t, c_t, s_t, a_t, conf, p, mask_t, c0))
-        v_c, v_s = c_t - c_prev, s_t / s_prev
+        v_c = c_t - c_prev
         c_prev, s_prev, a_prev = c_t, s_t, a_t
     return poses
 
@@ -199,6 +208,66 @@ class _Template:
         diff = frame[qi[inside, 1], qi[inside, 0]].astype(np.float32) - self.frame0[vs[inside], us[inside]]
         rmse = float(np.sqrt(np.mean(diff**2)))
         return float(np.clip(1.0 - rmse / rmse_scale, 0.0, 1.0) * min(1.0, inside.mean() / 0.9))
+
+
+class _ColourBlob:
+    """The object's colour (median Lab over its eroded frame-0 mask) and the blob of pixels of that colour around a
+    point: its area against frame 0's blob gives the scale of a texture-less object, its centroid the position."""
+
+    def __init__(self, frame0: np.ndarray, mask0: np.ndarray):
+        lab = self._lab(frame0)
+        inner = cv2.erode(mask0.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        core = lab[inner if inner.sum() >= 10 else mask0]
+        self.colour = np.median(core, axis=0)
+        spread = float(np.median(np.linalg.norm(core - self.colour, axis=1)))
+        self.tol = float(np.clip(2.0 * spread + 12.0, 12.0, 30.0))  # one face's shading in, the table out
+        vs, us = np.nonzero(mask0)
+        c0 = np.array([us.mean(), vs.mean()])
+        first = self._blob(frame0, c0, float(max(np.ptp(us), np.ptp(vs)) + 1))
+        self.area0 = first[0] if first is not None else 0.0
+        self.offset0 = first[1] - c0 if first is not None else np.zeros(2)  # blob centroid from the mask centroid
+        # the blob must be most of the object (a segment's mask may take a rim of what it stands on)
+        self.ok = first is not None and 0.3 < first[0] / max(float(mask0.sum()), 1.0) < 1.4
+
+    @staticmethod
+    def _lab(rgb: np.ndarray) -> np.ndarray:
+        """Lab with lightness at half weight: a shaded face changes L far more than a* b*."""
+        lab = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2LAB).astype(np.float32)
+        lab[..., 0] *= 0.5
+        return lab
+
+    def _blob(self, frame: np.ndarray, c: np.ndarray, size: float) -> tuple[float, np.ndarray] | None:
+        h, w = frame.shape[:2]
+        r = int(1.5 * size) + 4
+        x0, y0 = max(0, int(c[0]) - r), max(0, int(c[1]) - r)
+        x1, y1 = min(w, int(c[0]) + r + 1), min(h, int(c[1]) + r + 1)
+        if x1 - x0 < 3 or y1 - y0 < 3:
+            return None
+        lab = self._lab(frame[y0:y1, x0:x1])
+        near = (np.linalg.norm(lab - self.colour, axis=2) < self.tol).astype(np.uint8)
+        n, lab_img, stats, cents = cv2.connectedComponentsWithStats(near)
+        if n < 2:
+            return None
+        d = np.linalg.norm(cents[1:] - (c - [x0, y0]), axis=1)
+        k = 1 + int(np.argmin(d))
+        if d[k - 1] > 0.5 * size:
+            return None
+        x, y, bw, bh = stats[k, :4]
+        if x == 0 or y == 0 or x + bw >= x1 - x0 or y + bh >= y1 - y0:  # runs out of the window: not one object
+            return None
+        return float(stats[k, cv2.CC_STAT_AREA]), cents[k] + [x0, y0]
+
+    def measure(self, frame: np.ndarray, c: np.ndarray, s: float, size0: float) -> tuple[np.ndarray, float] | None:
+        """(centroid, scale) of the blob near ``c``, or None when it is not a clean blob consistent with scale ``s``."""
+        if not self.ok:
+            return None
+        found = self._blob(frame, c, size0 * s)
+        if found is None:
+            return None
+        scale = float(np.sqrt(found[0] / self.area0))
+        if not 0.7 * s < scale < 1.4 * s:
+            return None
+        return found[1] - self.offset0 * scale, scale
 
 
 def _subpixel(res: np.ndarray, loc: tuple[int, int]) -> tuple[float, float]:
