@@ -49,7 +49,9 @@ def plan_matrix(args: argparse.Namespace, tasks: list[tuple[str, str]]) -> list[
                 continue
             for i in range(args.ablation_n):
                 specs.append(TrialSpec(name, ref, "video", ablation, seed=1000 + i, demo_seed=5000 + i))
-    return specs
+    # main rows first, then seed by seed across tasks: a run cut short still covers every cell evenly
+    order = {name: k for k, (name, _) in enumerate(tasks)}
+    return sorted(specs, key=lambda s: (s.ablation is not None, s.seed, order[s.task]))
 
 
 def write_plots(out: Path, groups: dict[tuple[str, str, str | None], list[Trial]]) -> None:
