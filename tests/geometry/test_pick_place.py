@@ -56,3 +56,30 @@ def test_release_height_uses_the_rim_not_the_top_of_the_opening_volume() -> None
     tall_opening = tray.model_copy(update={"opening": tray.opening.model_copy(update={"max": [*tray.opening.max[:2],
                                                                                                0.2]})})
     assert release_point(tall_opening, None, 0.03)[2] == sc.destination.hi[2] + 0.03
+
+
+def test_release_goes_beside_what_already_lies_in_the_receptacle() -> None:
+    """A narrow box already stands in the middle of the bin: the next object is released beside it, at the rim's height, not
+    on top of it; when the occupant fills the whole bin the release is above the occupant's top."""
+    from supermimic.geometry.pick_place import occupants_of
+
+    sc = Scene()
+    _, ids, _ = render(sc.boxes(), sc.K, sc.T)
+    tray = scene_object(sc.destination, ids, 1, receptacle=True)
+    cube = scene_object(sc.target, ids, 0)
+    centre = np.asarray(sc.destination.centre)
+    rim = sc.destination.hi[2]
+    lo, hi = np.asarray(tray.opening.min), np.asarray(tray.opening.max)
+    inner = hi[:2] - lo[:2]
+    box = cube.model_copy(update={"id": "box", "centroid": [centre[0], centre[1], rim],
+                                  "extent": [0.02, 0.02, 0.12], "top_z": rim + 0.06})
+    assert [o.id for o in occupants_of(tray, [cube, box, tray], exclude=[cube.id])] == ["box"]
+    plain = release_point(tray, cube, 0.03)
+    r = release_point(tray, cube, 0.03, occupants=[box])
+    half = float(np.max(cube.extent[:2])) / 2
+    gap = np.maximum(np.abs(r[:2] - centre[:2]) - np.asarray(box.extent[:2]) / 2, 0.0)
+    assert np.max(gap) >= half - 1e-9  # the carried object's footprint clears the box's
+    assert np.all(r[:2] >= lo[:2] + 0.02 + half - 1e-9) and np.all(r[:2] <= hi[:2] - 0.02 - half + 1e-9)
+    assert r[2] == plain[2]  # beside it, so at the rim's height
+    full = box.model_copy(update={"extent": [inner[0] + 0.05, inner[1] + 0.05, 0.12]})
+    assert release_point(tray, cube, 0.03, occupants=[full])[2] == rim + 0.06 + cube.extent[2] / 2 + 0.03

@@ -239,6 +239,32 @@ def test_stop_halts_a_running_motion(robot):
     assert arm.state == 0
 
 
+def test_a_retried_command_waits_for_itself_and_another_is_refused(robot):
+    """A client that times out and sends the same command id again gets the first run's result once it ends (the arm
+    moves once); a different command meanwhile is refused with 409 busy."""
+    from supermimic.service import ServiceError
+
+    arm: FakeXArmAPI = robot.inner.arm
+    arm.block_moves = True
+    out: dict = {}
+    first = threading.Thread(target=lambda: out.setdefault("first", robot.execute(_cmd("once"))))
+    first.start()
+    assert arm.move_started.wait(5)
+    again = threading.Thread(target=lambda: out.setdefault("again", robot.execute(_cmd("once"))))
+    again.start()
+    with pytest.raises(ServiceError) as err:
+        robot.execute(_cmd("other"))
+    assert err.value.status == 409 and err.value.code == "busy"
+    time.sleep(0.2)
+    assert again.is_alive()  # waiting for the running command, not refused
+    robot.stop()
+    first.join(5)
+    again.join(5)
+    assert out["again"].duplicate and out["again"].status == out["first"].status
+    stop_at = arm.calls.index(("set_state", (), {"state": 4}))
+    assert not [c for c in arm.calls[stop_at:] if c[0] == "set_position"]  # the retry did not move the arm again
+
+
 # ------------------------------------------------------------------ through the HTTP API
 
 

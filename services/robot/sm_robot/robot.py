@@ -95,6 +95,7 @@ class SafetyLayer(Robot):
     def __init__(self, inner: Robot, limits: SafetyLimits, fence: CommandFence, joint_margin: float = 0.02):
         self.inner, self._limits, self.fence, self.joint_margin = inner, limits, fence, joint_margin
         self._exec_lock = threading.Lock()
+        self._executing: str | None = None  # the command id the lock is held for
         inner.safety = self  # backends read joint checks and the acceleration limit from here
 
     # -- checks
@@ -144,7 +145,16 @@ class SafetyLayer(Robot):
             return seen.model_copy(update={"duplicate": True})
         self.check_command(command)
         if not self._exec_lock.acquire(blocking=False):
-            raise ServiceError(409, "busy", "another command is executing", {"command_id": command.command_id})
+            if command.command_id != self._executing:
+                raise ServiceError(409, "busy", "another command is executing",
+                                   {"command_id": command.command_id, "executing": self._executing})
+            # the same command sent again while it runs (a client's retry): wait for it and answer with its result
+            with self._exec_lock:
+                seen = self.fence.get(command.command_id)
+            if seen is None:
+                raise ServiceError(409, "in_progress", "this command id was interrupted", {"command_id": command.command_id})
+            return seen.model_copy(update={"duplicate": True})
+        self._executing = command.command_id
         try:
             if not self.fence.claim(command.command_id):
                 seen = self.fence.get(command.command_id)
@@ -157,6 +167,7 @@ class SafetyLayer(Robot):
             self.fence.record(result)
             return result
         finally:
+            self._executing = None
             self._exec_lock.release()
 
     def observe(self) -> Observation:

@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import queue
+import shutil
 import threading
 import time
 from collections import defaultdict
@@ -168,7 +169,13 @@ def main(argv: list[str] | None = None) -> int:
             lanes.append(Lane(args.coordinator_url, args.robot_url, os.environ.get("SUPERMIMIC_API_KEY", api_key)))
         else:
             for i in range(args.lanes):
-                stack = Stack(ROOT / ".run" / f"bench-{i}", 6400 + i, tasks[0][1], {"ROBOT_SCORING": "true"}, port_offset=100 * (i + 1))
+                run_dir = ROOT / ".run" / f"bench-{i}"
+                # A bench stack starts empty: Redis's AOF would otherwise hand an interrupted run's unfinished job to
+                # the new coordinator, which would resume it and move things in the next trial's scene.
+                for stale in ("redis", "artifacts", "videogen", "robot-fence.json"):
+                    path = run_dir / stale
+                    shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
+                stack = Stack(run_dir, 6400 + i, tasks[0][1], {"ROBOT_SCORING": "true"}, port_offset=100 * (i + 1))
                 stack.start(api_key)
                 stacks.append(stack)
             for stack in stacks:

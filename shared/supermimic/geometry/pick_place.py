@@ -3,22 +3,30 @@ executes the path" holding the grasp the planner chose)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from supermimic.contracts import Box3D, ExecuteCommand, GraspCandidate, GraspPose, SceneObject
 
 from .rdp import rdp
 
+FREE_ROOM_M = 0.03  # room around a released object beyond which a spot is as good as any (then nearer wins)
+
 
 def release_point(destination: SceneObject, obj: SceneObject | None, clearance: float,
-                  aim: np.ndarray | None = None, margin: float = 0.02) -> np.ndarray:
+                  aim: np.ndarray | None = None, margin: float = 0.02,
+                  occupants: Sequence[SceneObject] = ()) -> np.ndarray:
     """Where the carried object's centroid is released (base frame, m): above the destination's opening.
 
     xy: ``aim`` (the imagined final point) clamped into the opening shrunk by ``margin`` plus the object's half width
-    (its centre without ``aim``),
-    so the imagination chooses where in the receptacle and the geometry guarantees it is inside. z: the destination's
-    rim (``top_z``; the opening box's top, or the box's, when it is unknown) plus the object's half height (its
-    centroid is that far above its bottom) plus ``clearance``.
+    (its centre without ``aim``), so the imagination chooses where in the receptacle and the geometry guarantees it is
+    inside. With ``occupants`` (things already lying in the destination) the spot is moved, within the same bounds,
+    to where the carried object's footprint keeps the most room from theirs (up to ``FREE_ROOM_M``; nearer the
+    preferred point among spots with as much room): a second box dropped on the first sticks out of the bin. z: the
+    destination's rim (``top_z``; the opening box's top, or the box's, when it is unknown), or the top of an occupant
+    still under the object's footprint, plus the object's half height (its centroid is that far above its bottom)
+    plus ``clearance``.
     """
     if destination.opening is not None:
         lo, hi = np.asarray(destination.opening.min), np.asarray(destination.opening.max)
@@ -34,8 +42,39 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
     half = np.maximum((hi - lo) / 2 - margin - object_half_xy, 0.0)
     xy = centre[:2] if aim is None or not np.all(np.isfinite(aim)) else np.clip(aim[:2], centre[:2] - half[:2],
                                                                               centre[:2] + half[:2])
+    floor_z = hi[2]
+    if occupants:
+        boxes = [(np.asarray(o.centroid[:2]) - np.asarray(o.extent[:2]) / 2,
+                  np.asarray(o.centroid[:2]) + np.asarray(o.extent[:2]) / 2,
+                  o.top_z if o.top_z is not None else o.centroid[2] + o.extent[2] / 2) for o in occupants]
+        gu, gv = np.meshgrid(*(np.linspace(centre[k] - half[k], centre[k] + half[k], 9) for k in (0, 1)))
+        cand = np.stack([gu.ravel(), gv.ravel()], axis=1)
+        # room between the carried object's footprint (a square of half width object_half_xy) and each occupant's box
+        room = np.full(len(cand), np.inf)
+        for blo, bhi, _ in boxes:
+            gap = np.maximum(np.maximum(blo - cand, cand - bhi), 0.0)
+            outside = np.max(gap, axis=1)  # axis-aligned footprints are apart when apart along one axis
+            inside = np.all((cand >= blo) & (cand <= bhi), axis=1)
+            room = np.minimum(room, np.where(inside, -np.min(np.minimum(cand - blo, bhi - cand), axis=1), outside)
+                              - object_half_xy)
+        score = np.minimum(room, FREE_ROOM_M) - 0.1 * np.linalg.norm(cand - xy, axis=1)
+        xy = cand[int(np.argmax(score))]
+        for blo, bhi, top in boxes:
+            if np.all(xy + object_half_xy > blo + 1e-9) and np.all(xy - object_half_xy < bhi - 1e-9):
+                floor_z = max(floor_z, float(top))
     half_height = float(obj.extent[2]) / 2 if obj is not None else 0.0
-    return np.array([xy[0], xy[1], hi[2] + half_height + clearance])
+    return np.array([xy[0], xy[1], floor_z + half_height + clearance])
+
+
+def occupants_of(destination: SceneObject, objects: Sequence[SceneObject], exclude: Sequence[str] = ()) -> list[SceneObject]:
+    """The things (not receptacles) whose centroid lies inside ``destination``'s footprint: what already fills it."""
+    if destination.opening is not None:
+        lo, hi = np.asarray(destination.opening.min[:2]), np.asarray(destination.opening.max[:2])
+    else:
+        c, e = np.asarray(destination.centroid[:2]), np.asarray(destination.extent[:2])
+        lo, hi = c - e / 2, c + e / 2
+    return [o for o in objects if o.id not in exclude and o.id != destination.id and not o.is_receptacle
+            and o.opening is None and np.all(np.asarray(o.centroid[:2]) >= lo) and np.all(np.asarray(o.centroid[:2]) <= hi)]
 
 
 def plan_pick_and_place(

@@ -28,7 +28,7 @@ from supermimic.contracts import (
 from .ablations import static_waypoints, straight_carry
 from .errors import TrajectoryError
 from .lift import depth_to_points, lift_to_3d, scale_intrinsics
-from .pick_place import plan_pick_and_place, release_point
+from .pick_place import occupants_of, plan_pick_and_place, release_point
 from .rdp import rdp
 from .refine import RefineWeights, refine_path
 
@@ -265,11 +265,13 @@ def trajectory_from_imagination(
             path = np.vstack([centroid, path])
         aim = path[-1]
 
-    release = (release_point(dest, obj, p.release_clearance, aim) if dest is not None else
+    occupants = occupants_of(dest, objects, exclude=[obj.id]) if dest is not None else []
+    release = (release_point(dest, obj, p.release_clearance, aim, occupants=occupants) if dest is not None else
                np.array([aim[0], aim[1], max(aim[2], centroid[2]) + p.release_clearance]) if aim is not None else None)
     if release is None:
         raise TrajectoryError("bad_input", f"destination {subtask.loc!r} is not among the scene objects")
     art["release_object_point"] = release.tolist()
+    art["release_occupants"] = [o.id for o in occupants]
 
     if ablation == "no_fdp":
         path, info = static_waypoints(centroid, release, obs_depth, K, T, cells=p.grid_cells,
