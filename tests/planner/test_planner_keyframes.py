@@ -92,3 +92,20 @@ def test_synthetic_demo_events_within_five_frames(demo):
     hit = [any(abs(k - t) <= 5 for k in res.indices) for t in truth]
     assert all(hit)
     assert len(res.indices) <= 1.2 * len(truth)
+
+
+def test_default_min_gap_drops_a_second_pause_right_after_a_grasp():
+    """A hand that settles on an object, shifts 15 px and settles again 17 frames later (a tracker's jitter on a
+    pausing hand, as MediaPipe gives on the Tidy Up demos) gives one keyframe with the service's default gap, where the
+    earlier 12-frame gap gave two and shifted every grasp/release pairing after it."""
+    from sm_planner.settings import Settings
+
+    dwells = [(0, 20), (40, 53), (59, 71), (110, 124), (160, 180)]
+    points = [(160, 130), (60, 60), (75, 60), (250, 70), (160, 130)]
+    wrist = track(dwells, points, 181, noise=0.1)
+    two = select_keyframes(wrist, fps=30, window=4, epsilon=0.0035, min_gap=12, diagonal_px=400)
+    assert len(two.indices) == 3  # the double pause, then the release
+    s = Settings()
+    one = select_keyframes(wrist, 30, s.keyframe_window, s.keyframe_epsilon, s.keyframe_min_gap, diagonal_px=400)
+    assert len(one.indices) == 2
+    assert abs(one.indices[1] - 117) <= 3

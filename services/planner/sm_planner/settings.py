@@ -16,7 +16,11 @@ class Settings(ServiceSettings):
     keyframe_epsilon: float = Field(
         default=0.0035, gt=0, description="ε as a fraction of the image diagonal per frame at 30 fps"
     )
-    keyframe_min_gap: int = Field(default=12, ge=1, description="minimum frames between keyframes")
+    keyframe_min_gap: int = Field(
+        default=20, ge=1,
+        description="minimum frames between keyframes (0.67 s at 30 fps: no grasp-to-release or release-to-grasp of a "
+                    "person's pick-and-place is shorter; a tracker's jitter on a pausing hand is)",
+    )
     keyframe_max_interp_gap: int = Field(default=6, ge=0, description="no-hand runs up to this long are interpolated")
 
     max_instruction_chars: int = Field(default=500, ge=1, description="longer instructions get 422")
