@@ -148,10 +148,10 @@ def main(argv: list[str] | None = None) -> int:
         logs = sorted((args.from_trials / "trials").glob("*.json"))
         if not logs:
             p.error(f"no per-trial logs under {args.from_trials / 'trials'}")
-        trials = [Trial(**json.loads(f.read_text())["trial"]) for f in logs]
-        present = {t.task for t in trials}
+        logged = [Trial(**json.loads(f.read_text())["trial"]) for f in logs]
+        present = {t.task for t in logged}
         names = [t for t, _ in tasks if t in present] + sorted(present - {t for t, _ in tasks})
-        write_results(args.from_trials, trials, names, args, None, None)
+        write_results(args.from_trials, logged, names, args, None, None)
         return 0
 
     out = args.out or ROOT / "results" / time.strftime("%Y%m%d-%H%M%S")
