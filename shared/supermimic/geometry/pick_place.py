@@ -14,6 +14,14 @@ from .rdp import rdp
 FREE_ROOM_M = 0.03  # room around a released object beyond which a spot is as good as any (then nearer wins)
 
 
+def opening_box(destination: SceneObject) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) of the destination's opening volume, base frame; its bounding box when it has no opening."""
+    if destination.opening is not None:
+        return np.asarray(destination.opening.min, float), np.asarray(destination.opening.max, float)
+    c, e = np.asarray(destination.centroid, float), np.asarray(destination.extent, float)
+    return c - e / 2, c + e / 2
+
+
 def release_point(destination: SceneObject, obj: SceneObject | None, clearance: float,
                   aim: np.ndarray | None = None, margin: float = 0.02,
                   occupants: Sequence[SceneObject] = ()) -> np.ndarray:
@@ -28,12 +36,7 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
     still under the object's footprint, plus the object's half height (its centroid is that far above its bottom)
     plus ``clearance``.
     """
-    if destination.opening is not None:
-        lo, hi = np.asarray(destination.opening.min), np.asarray(destination.opening.max)
-    else:
-        c, e = np.asarray(destination.centroid), np.asarray(destination.extent)
-        lo, hi = c - e / 2, c + e / 2
-    hi = hi.copy()
+    lo, hi = opening_box(destination)
     if destination.top_z is not None:
         hi[2] = destination.top_z
     centre = (lo + hi) / 2
@@ -68,11 +71,7 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
 
 def occupants_of(destination: SceneObject, objects: Sequence[SceneObject], exclude: Sequence[str] = ()) -> list[SceneObject]:
     """The things (not receptacles) whose centroid lies inside ``destination``'s footprint: what already fills it."""
-    if destination.opening is not None:
-        lo, hi = np.asarray(destination.opening.min[:2]), np.asarray(destination.opening.max[:2])
-    else:
-        c, e = np.asarray(destination.centroid[:2]), np.asarray(destination.extent[:2])
-        lo, hi = c - e / 2, c + e / 2
+    lo, hi = (b[:2] for b in opening_box(destination))
     return [o for o in objects if o.id not in exclude and o.id != destination.id and not o.is_receptacle
             and o.opening is None and np.all(np.asarray(o.centroid[:2]) >= lo) and np.all(np.asarray(o.centroid[:2]) <= hi)]
 
