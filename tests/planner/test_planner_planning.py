@@ -53,6 +53,21 @@ def test_missing_object_is_an_error(baseline):
         plan_subtasks(baseline, rgb, [], [])
 
 
+def test_a_step_whose_object_is_out_of_view_waits_for_the_others(baseline, demo):
+    """The first step's object is hidden (behind a box, say): the other steps are planned with the right objects, none
+    of them given the hidden one's step, and only when nothing else is left does the planner refuse that step."""
+    first_obj = demo.sequence[0][0]
+    rgb, objects, ids = robot_scene([n for n in NAMES if n != first_obj], seed=3)
+    visible = [i for i, (o, _) in enumerate(demo.sequence) if o != first_obj]
+    assert 0 < len(visible) < len(demo.sequence) - 1  # the hidden object has two steps here
+    subtasks = plan_subtasks(baseline, rgb, objects, [])
+    assert [s.step for s in subtasks] == visible
+    assert [(ids[s.obj], ids[s.loc]) for s in subtasks] == [demo.sequence[i] for i in visible]
+    with pytest.raises(PlanningError) as err:
+        plan_subtasks(baseline, rgb, objects, visible)
+    assert err.value.code == "unmatched_objects" and err.value.details["step"] == 0
+
+
 def _subtask(ids, obj, loc):
     inv = {v: k for k, v in ids.items()}
     return Subtask(index=0, desc="x", obj=inv[obj], loc=inv[loc], guide="g")

@@ -26,6 +26,9 @@ MIN_MATCH_SIMILARITY = 0.35
 # MEMORY_WEIGHT on top of 1 - similarity; a receptacle, which does not move, pays it in full, a movable object half.
 MEMORY_RADIUS_M = 0.10
 MEMORY_WEIGHT = 0.5
+# A demo object left over by the one-to-one matching (fewer things in view than demo objects) shares a scene object
+# only if it looks within this much as like it as the demo object that owns it; otherwise it is out of view for now.
+SHARE_MARGIN = 0.15
 
 
 class PlanningError(Exception):
@@ -55,10 +58,13 @@ def object_name(o: SceneObject, desc: AppearanceDescriptor) -> str:
 
 
 def _assign(refs: dict[str, AppearanceDescriptor], pool: list[str], looks: dict[str, AppearanceDescriptor],
-            share: bool = False, penalty: np.ndarray | None = None) -> dict:
+            share: bool = False, penalty: np.ndarray | None = None, share_margin: float | None = None) -> dict:
     """Optimal one-to-one assignment of demo refs to scene ids (Hungarian, cost 1 - similarity + ``penalty``). With
     ``share``, refs left over when the pool runs out take their cheapest scene id (two demo refs that are one thing: a
-    receptacle whose look changed as it filled, an object moved twice whose second pick was hidden)."""
+    receptacle whose look changed as it filled, an object moved twice whose second pick was hidden). With
+    ``share_margin``, a left-over ref is only given an id that looks like it nearly as well as the ref that owns it
+    (within the margin); otherwise it stays unassigned: the thing is most likely out of view (behind a box), not the
+    same thing twice."""
     if not refs or not pool:
         return {}
     names = list(refs)
@@ -66,10 +72,13 @@ def _assign(refs: dict[str, AppearanceDescriptor], pool: list[str], looks: dict[
     cost = 1.0 - sim + (penalty if penalty is not None else 0.0)
     rows, cols = linear_sum_assignment(cost)
     out = {names[r]: (pool[c], float(sim[r, c])) for r, c in zip(rows, cols, strict=True)}
+    owner = {int(c): int(r) for r, c in zip(rows, cols, strict=True)}
     if share:
         for i, r in enumerate(names):
             if r not in out:
                 c = int(np.argmin(cost[i]))
+                if share_margin is not None and c in owner and sim[owner[c], c] - sim[i, c] > share_margin:
+                    continue
                 out[r] = (pool[c], float(sim[i, c]))
     return out
 
@@ -115,7 +124,7 @@ def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[Sc
     by_id, memory = {o.id: o for o in objects}, memory or {}
     pen_o = _memory_penalty(list(obj_refs), movables, by_id, memory, MEMORY_WEIGHT / 2)
     pen_d = _memory_penalty(list(dst_refs), receptacles, by_id, memory, MEMORY_WEIGHT)
-    return Assignment(_assign(obj_refs, movables, looks, share=True, penalty=pen_o),
+    return Assignment(_assign(obj_refs, movables, looks, share=True, penalty=pen_o, share_margin=SHARE_MARGIN),
                       _assign(dst_refs, receptacles, looks, share=True, penalty=pen_d))
 
 
@@ -124,7 +133,11 @@ def plan_subtasks(
     memory: dict[str, list[float]] | None = None,
 ) -> list[Subtask]:
     """The remaining baseline steps, in order, as subtasks over this scene's object ids. ``memory``: where each demo
-    identity was last seen (base frame), a prior for the matching."""
+    identity was last seen (base frame), a prior for the matching.
+
+    A step whose object or destination matches nothing in view is left out of this plan (a ball behind a cereal
+    box is seen once the box has moved); only when no remaining step can be planned does it raise
+    ``unmatched_objects`` for the first of them, so the caller can give that step up."""
     if not objects:
         raise PlanningError("no_scene_objects", "perception found no objects in the robot's scene")
     match = match_scene(baseline, rgb, objects, memory)
@@ -132,6 +145,7 @@ def plan_subtasks(
     looks = scene_descriptors(rgb, objects)
     done = set(done_steps)
     subtasks: list[Subtask] = []
+    unseen: list[PlanningError] = []
     for i, s in enumerate(baseline.steps):
         if i in done:
             continue
@@ -140,11 +154,13 @@ def plan_subtasks(
         weak = [r for r, m in ((oref, match.objects), (dref, match.destinations))
                 if r in m and m[r][1] < MIN_MATCH_SIMILARITY]
         if missing or weak:
-            raise PlanningError(
+            # not in view now (hidden behind another object, say): planned again after the others have moved
+            unseen.append(PlanningError(
                 "unmatched_objects",
                 f"step {i}: no object in the robot's scene looks like the demo's {s.object.text} / {s.destination.text}",
                 {"step": i, "missing": missing, "weak": weak},
-            )
+            ))
+            continue
         obj_id, loc_id = match.objects[oref][0], match.destinations[dref][0]
         obj_name = object_name(by_id[obj_id], looks[obj_id])
         loc_name = object_name(by_id[loc_id], looks[loc_id])
@@ -159,6 +175,8 @@ def plan_subtasks(
                 precond=[f"the {obj_name} is reachable", f"the {loc_name} has room"],
             )
         )
+    if not subtasks and unseen:
+        raise unseen[0]
     return subtasks
 
 
