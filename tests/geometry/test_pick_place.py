@@ -83,3 +83,30 @@ def test_release_goes_beside_what_already_lies_in_the_receptacle() -> None:
     assert r[2] == plain[2]  # beside it, so at the rim's height
     full = box.model_copy(update={"extent": [inner[0] + 0.05, inner[1] + 0.05, 0.12]})
     assert release_point(tray, cube, 0.03, occupants=[full])[2] == rim + 0.06 + cube.extent[2] / 2 + 0.03
+
+
+def test_release_leaves_room_for_what_the_plan_brings_to_the_same_receptacle_later() -> None:
+    """A narrow box released in the middle of the tray leaves no spot for the loaf that the plan puts in after it; with
+    the loaf announced (``room_for``) the box goes to a wall and the loaf then fits beside it."""
+    sc = Scene()
+    _, ids, _ = render(sc.boxes(), sc.K, sc.T)
+    tray = scene_object(sc.destination, ids, 1, receptacle=True)
+    cube = scene_object(sc.target, ids, 0)
+    lo, hi = np.asarray(tray.opening.min)[:2], np.asarray(tray.opening.max)[:2]
+    box = cube.model_copy(update={"id": "box", "extent": [0.05, 0.08, 0.10]})
+    loaf = cube.model_copy(update={"id": "loaf", "extent": [0.04, 0.04, 0.04]})
+
+    def room_left(at: np.ndarray) -> float:
+        """The most room the loaf's footprint keeps from the box's, anywhere in the opening less the margin."""
+        lh, bh = np.asarray(loaf.extent[:2]) / 2, np.asarray(box.extent[:2]) / 2
+        us, vs = (np.linspace(lo[k] + 0.02 + lh[k], hi[k] - 0.02 - lh[k], 41) for k in (0, 1))
+        spots = np.stack(np.meshgrid(us, vs), axis=-1).reshape(-1, 2)
+        gap = np.maximum(np.abs(spots - at[:2]) - bh - lh, -np.inf)
+        return float(np.max(np.max(gap, axis=1)))
+
+    plain = release_point(tray, box, 0.03)
+    packed = release_point(tray, box, 0.03, room_for=[loaf])
+    assert room_left(plain) < 0 <= room_left(packed) - 0.005
+    half = np.asarray(box.extent[:2]) / 2
+    assert np.all(packed[:2] >= lo + 0.02 + half - 1e-9) and np.all(packed[:2] <= hi - 0.02 - half + 1e-9)
+    assert packed[2] == plain[2]

@@ -92,6 +92,59 @@ def test_verify_success_and_failure():
                          False)
 
 
+def test_verify_fails_a_target_perched_on_something_in_the_destination():
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"red": "white"})
+    red = next(o for o in after if ids_a[o.id] == "red")
+    rim = next(o for o in after if ids_a[o.id] == "white").opening.max[2]
+    red.top_z = rim + 0.005  # resting inside: its top just above the rim
+    assert verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)[0]
+    red.top_z = rim + 0.024 + 0.03  # more than its own size above the rim: on top of something
+    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    assert not ok and "rests on something else" in reason
+
+
+def test_verify_does_not_take_a_look_alike_that_was_already_there_for_the_target():
+    """A red-painted blue block already lies in the white plate; the red block is put in the black plate instead. The
+    block in the white plate has not moved, so it is the blue one: the red block is found in the black plate."""
+    from supermimic.codec import rle_to_mask
+
+    def paint(rgb, objects, ids):
+        rgb = rgb.copy()
+        by = {ids[o.id]: o for o in objects}
+        rgb[rle_to_mask(by["blue"].mask)] = np.median(rgb[rle_to_mask(by["red"].mask)], axis=0).astype(np.uint8)
+        return rgb
+
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3, placed={"blue": "white"})
+    rgb_b = paint(rgb_b, before, ids_b)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"blue": "white", "red": "black"})
+    rgb_a = paint(rgb_a, after, ids_a)
+    ok, reason, target = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    assert not ok and "outside" in reason, reason
+    assert ids_a[target] == "red"
+
+
+def test_verify_accepts_a_target_that_merged_with_what_lies_in_the_destination():
+    """The red block is set down touching the blue one already in the white plate and the two segment as one: the
+    blue block's segment grew by the red one's footprint, so the red one is in the plate. Without the growth, or with
+    the grown segment outside the plate, the red block is simply not found."""
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3, placed={"blue": "white"})
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"blue": "white"})
+    after = [o for o in after if ids_a[o.id] != "red"]
+    blue = next(o for o in after if ids_a[o.id] == "blue")
+    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    assert not ok and "not found" in reason
+    blue.extent = [0.014 + 0.012, 0.014, 0.024]  # grown by more than half a block's footprint
+    ok, reason, target = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    assert ok and "merged" in reason and target == blue.id, reason
+    white = next(o for o in after if ids_a[o.id] == "white")
+    white.opening = white.opening.model_copy(update={"min": [9.0, 9.0, 0.0], "max": [9.1, 9.1, 0.08]})
+    assert not verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)[0]
+
+
 def test_select_grasp_best_feasible():
     def g(q, width=0.05, free=True):
         return GraspCandidate(position=[0.4, 0, 0.02], quat=[0, 0, 0, 1], width=width, quality=q, approach=[0, 0, -1],

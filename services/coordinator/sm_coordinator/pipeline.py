@@ -11,6 +11,7 @@ import asyncio
 import importlib
 import io
 import json
+from collections.abc import Sequence
 
 import numpy as np
 from pydantic import BaseModel
@@ -126,8 +127,10 @@ async def run_job(ctx: JobContext) -> JobResult:
         await _record_subtask(ctx, step, sub, status="running", attempts=attempt)
 
         timings: dict[str, float] = {}
+        # what the plan brings to the same receptacle later: this object is set down so as to leave room for it
+        room_for = [s.obj for s in plan.subtasks[1:] if s.loc == sub.loc]
         outcome, after, objects_after = await attempt_subtask(
-            ctx, f"s{step}a{attempt}", sub, step, attempt, before, objects, limits, timings, ablation)
+            ctx, f"s{step}a{attempt}", sub, step, attempt, before, objects, limits, timings, ablation, room_for=room_for)
         if outcome.success:
             verified.append(step)
             if baseline is not None and outcome.object_after is not None and sub.step is not None:
@@ -160,10 +163,12 @@ ATTEMPT_FAILURE_CODES = {
 
 async def attempt_subtask(ctx: JobContext, p: str, sub: Subtask, step: int, attempt: int, before: Observation,
                           objects: list[SceneObject], limits: SafetyLimits, timings: dict[str, float],
-                          ablation: str | None) -> tuple[Attempt, Observation | None, list[SceneObject] | None]:
-    """One attempt at τ; an attempt-level service refusal becomes a failed attempt (see ATTEMPT_FAILURE_CODES)."""
+                          ablation: str | None, *, room_for: Sequence[str] = (),
+                          ) -> tuple[Attempt, Observation | None, list[SceneObject] | None]:
+    """One attempt at τ; an attempt-level service refusal becomes a failed attempt (see ATTEMPT_FAILURE_CODES).
+    ``room_for``: ids of the objects later subtasks bring to the same destination."""
     try:
-        return await _attempt(ctx, p, sub, step, attempt, before, objects, limits, timings, ablation)
+        return await _attempt(ctx, p, sub, step, attempt, before, objects, limits, timings, ablation, room_for)
     except JobFailed as exc:
         cause = ATTEMPT_FAILURE_CODES.get(exc.error.code)
         if cause is None:
@@ -173,7 +178,8 @@ async def attempt_subtask(ctx: JobContext, p: str, sub: Subtask, step: int, atte
 
 async def _attempt(ctx: JobContext, p: str, sub: Subtask, step: int, attempt: int, before: Observation,
                    objects: list[SceneObject], limits: SafetyLimits, timings: dict[str, float],
-                   ablation: str | None) -> tuple[Attempt, Observation | None, list[SceneObject] | None]:
+                   ablation: str | None, room_for: Sequence[str] = (),
+                   ) -> tuple[Attempt, Observation | None, list[SceneObject] | None]:
     """One attempt at τ: imagine -> track -> depth -> grasp -> trajectory -> execute -> observe -> verify."""
     obj, loc = _find(objects, sub.obj), _find(objects, sub.loc)
     if obj is None or loc is None:
@@ -192,7 +198,7 @@ async def _attempt(ctx: JobContext, p: str, sub: Subtask, step: int, attempt: in
     command_id = f"{ctx.id}:{step}:{attempt}"  # fences execution: the robot runs an id at most once
     first = _first_frame(ctx, video) if video is not None else None
     plan = await trajectory(ctx, p, track, depth, depth_indices, before, objects, sub, grasp, limits, command_id,
-                            ablation, timings, first)
+                            ablation, timings, first, room_for=room_for)
     if plan.command is None:
         return Attempt(success=False, reason=f"prediction failure: {plan.error_code}: {plan.message}"), None, None
     result = await execute(ctx, p, plan.command, timings)
@@ -359,7 +365,8 @@ async def choose_grasp(ctx: JobContext, p: str, obs: Observation, obj: SceneObje
 async def trajectory(ctx: JobContext, p: str, track: Track2D | None, depth: np.ndarray | None,
                      depth_indices: list[int] | None, obs: Observation, objects: list[SceneObject], sub: Subtask,
                      grasp: GraspCandidate, limits: SafetyLimits, command_id: str, ablation: str | None,
-                     timings: dict[str, float], video_first_frame: np.ndarray | None = None) -> TrajectoryOutcome:
+                     timings: dict[str, float], video_first_frame: np.ndarray | None = None, *,
+                     room_for: Sequence[str] = ()) -> TrajectoryOutcome:
     """RDP -> lift to 3D -> base frame -> refine, behind the geometry module's one function."""
 
     async def run() -> TrajectoryOutcome:
@@ -368,7 +375,7 @@ async def trajectory(ctx: JobContext, p: str, track: Track2D | None, depth: np.n
         try:
             plan = await asyncio.to_thread(
                 trajectory_from_imagination, track, depth, depth_indices, obs, objects, sub, grasp,
-                command_id=command_id, limits=limits, ablation=ablation,
+                command_id=command_id, limits=limits, ablation=ablation, room_for=list(room_for),
             )
         except Exception as exc:
             if type(exc).__name__ != "TrajectoryError":

@@ -29,6 +29,10 @@ MEMORY_WEIGHT = 0.5
 # A demo object left over by the one-to-one matching (fewer things in view than demo objects) shares a scene object
 # only if it looks within this much as like it as the demo object that owns it; otherwise it is out of view for now.
 SHARE_MARGIN = 0.15
+# Verification: an after-object within this distance (m) of where a look-alike non-target lay before is that object.
+STILL_M = 0.03
+# ... and one whose footprint grew by this fraction of the target's, inside the destination, holds the target too.
+MERGE_FRACTION = 0.5
 
 
 class PlanningError(Exception):
@@ -230,8 +234,20 @@ def verify_placement(
     dest_hit = _refind(before[subtask.loc], looks_b[subtask.loc], _like(before[subtask.loc]), looks_a, set(),
                        prefer_still=True)
     dest = dest_hit[0] if dest_hit else None
-    target_hit = _refind(before[subtask.obj], looks_b[subtask.obj], _like(before[subtask.obj]), looks_a,
-                         {dest.id} if dest else set(), prefer_still=False)
+    # Only the target was moved: an after-object lying where a look-alike other object lay before is that object
+    # (the cereal box already in the bin is not the loaf just put in).
+    target_look = looks_b[subtask.obj]
+    still: dict[str, SceneObject] = {}  # after id -> the before object it still is
+    for c in (o for o in objects_after if not _kind(o)):
+        sim_t = similarity(target_look, looks_a[c.id])
+        for b in objects_before:
+            if b.id != subtask.obj and not _kind(b) and \
+                    float(np.linalg.norm(np.subtract(c.centroid, b.centroid))) <= STILL_M and \
+                    similarity(looks_b[b.id], looks_a[c.id]) >= sim_t:
+                still[c.id] = b
+                break
+    target_hit = _refind(before[subtask.obj], target_look, _like(before[subtask.obj]), looks_a,
+                         ({dest.id} if dest else set()) | set(still), prefer_still=False)
     if holding_after:
         return False, "the gripper is still holding something: the object is not at rest", None
     if dest is None:
@@ -246,11 +262,28 @@ def verify_placement(
     else:
         lo, hi = np.asarray(opening.min, float), np.asarray(opening.max, float)
     if target_hit is None or target_hit[1] < MIN_MATCH_SIMILARITY:
+        # Set down touching a look-alike already in the destination, the two segment as one: that one's footprint
+        # grew by at least half the target's, inside the destination, and the target is seen nowhere else.
+        t_area = float(np.prod(before[subtask.obj].extent[:2]))
+        for cid, b in still.items():
+            c_after = next(o for o in objects_after if o.id == cid)
+            xy = np.asarray(c_after.centroid[:2], float)
+            grown = float(np.prod(c_after.extent[:2])) - float(np.prod(b.extent[:2]))
+            if np.all(xy >= lo[:2] - margin_m) and np.all(xy <= hi[:2] + margin_m) and grown >= MERGE_FRACTION * t_area:
+                return True, (f"target merged with {cid} inside destination {dest.id}: its footprint grew by "
+                              f"{grown / t_area:.0%} of the target's"), cid
         return False, "the target object was not found after the motion", None
     target = target_hit[0]
     c = np.asarray(target.centroid, float)
     inside = bool(np.all(c >= lo - margin_m) and np.all(c <= hi + margin_m))
     moved = float(np.linalg.norm(c - np.asarray(before[subtask.obj].centroid)))
+    # Resting in it, not perched on something in it: its top no higher than the rim plus its own largest size.
+    rim = dest.top_z if dest.top_z is not None else float(hi[2])
+    size = float(np.max(before[subtask.obj].extent))
+    top = target.top_z if target.top_z is not None else float(c[2] + target.extent[2] / 2)
+    if inside and top > rim + size + margin_m:
+        return (False, f"target {target.id} lies in destination {dest.id}'s footprint but {top - rim:.3f} m above its "
+                f"rim, more than its own size ({size:.3f} m): it rests on something else", target.id)
     if inside:
         return True, f"target {target.id} rests inside destination {dest.id} (moved {moved:.3f} m)", target.id
     off = np.maximum(lo - margin_m - c, 0) + np.maximum(c - hi - margin_m, 0)

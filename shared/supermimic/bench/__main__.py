@@ -43,12 +43,12 @@ def plan_matrix(args: argparse.Namespace, tasks: list[tuple[str, str]]) -> list[
         for setting in settings:
             if setting in VLM_SETTINGS and not args.vlm:
                 continue
-            for i in range(args.n):
+            for i in getattr(args, "trials", None) or range(args.n):
                 specs.append(TrialSpec(name, ref, setting, None, seed=1000 + i, demo_seed=5000 + i))
         for ablation in ablations:
             if ablation == "no_hit" and not args.vlm:
                 continue
-            for i in range(args.ablation_n):
+            for i in getattr(args, "trials", None) or range(args.ablation_n):
                 specs.append(TrialSpec(name, ref, "video", ablation, seed=1000 + i, demo_seed=5000 + i))
     # main rows first, then seed by seed across tasks: a run cut short still covers every cell evenly
     order = {name: k for k, (name, _) in enumerate(tasks)}
@@ -129,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--task-file", action="append", default=[], help="a task defined in a YAML/JSON file")
     p.add_argument("--settings", default=",".join(SETTINGS))
     p.add_argument("--ablations", default=",".join(ABLATIONS))
+    p.add_argument("--trials", type=lambda v: [int(x) for x in v.split(",")], default=None, metavar="I,J,...",
+                   help="only these trial indices (robot seed 1000+i, demo seed 5000+i), e.g. to rerun failures")
     p.add_argument("--quick", action="store_true", help="2 trials of Meal Prep, setting video")
     p.add_argument("--vlm", action="store_true", help="a VLM is configured: run the language settings too")
     p.add_argument("--lanes", type=int, default=1, help="parallel stacks, each with its own simulator")

@@ -22,48 +22,71 @@ def opening_box(destination: SceneObject) -> tuple[np.ndarray, np.ndarray]:
     return c - e / 2, c + e / 2
 
 
+def _half_xy(o: SceneObject | None) -> np.ndarray:
+    """Half the footprint (x, y) of an object, base frame; zero without one. A carried object keeps its orientation,
+    so its axis-aligned footprint holds at release too."""
+    return np.asarray(o.extent[:2], float) / 2 if o is not None else np.zeros(2)
+
+
+def _room(cand: np.ndarray, half: np.ndarray, boxes: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """For footprints of half size ``half`` centred at each of ``cand`` (N, 2): the gap (m) to the nearest of the
+    axis-aligned ``boxes`` (lo, hi); negative by the overlap's depth when it overlaps one; inf with no boxes."""
+    room = np.full(len(cand), np.inf)
+    for blo, bhi in boxes:
+        lo, hi = blo - half, bhi + half  # grown by the footprint: the footprint overlaps iff its centre is inside
+        gap = np.max(np.maximum(lo - cand, cand - hi), axis=1)  # apart when apart along one axis
+        room = np.minimum(room, gap)
+    return room
+
+
+def _grid(centre: np.ndarray, half: np.ndarray, n: int = 9) -> np.ndarray:
+    gu, gv = np.meshgrid(*(np.linspace(centre[k] - half[k], centre[k] + half[k], n) for k in (0, 1)))
+    return np.stack([gu.ravel(), gv.ravel()], axis=1)
+
+
 def release_point(destination: SceneObject, obj: SceneObject | None, clearance: float,
                   aim: np.ndarray | None = None, margin: float = 0.02,
-                  occupants: Sequence[SceneObject] = ()) -> np.ndarray:
+                  occupants: Sequence[SceneObject] = (), room_for: Sequence[SceneObject] = ()) -> np.ndarray:
     """Where the carried object's centroid is released (base frame, m): above the destination's opening.
 
-    xy: ``aim`` (the imagined final point) clamped into the opening shrunk by ``margin`` plus the object's half width
-    (its centre without ``aim``), so the imagination chooses where in the receptacle and the geometry guarantees it is
-    inside. With ``occupants`` (things already lying in the destination) the spot is moved, within the same bounds,
-    to where the carried object's footprint keeps the most room from theirs (up to ``FREE_ROOM_M``; nearer the
-    preferred point among spots with as much room): a second box dropped on the first sticks out of the bin. z: the
-    destination's rim (``top_z``; the opening box's top, or the box's, when it is unknown), or the top of an occupant
-    still under the object's footprint, plus the object's half height (its centroid is that far above its bottom)
-    plus ``clearance``.
+    xy: ``aim`` (the imagined final point) clamped into the opening shrunk by ``margin`` plus the object's half
+    footprint (its centre without ``aim``), so the imagination chooses where in the receptacle and the geometry
+    guarantees it is inside. With ``occupants`` (things already lying in the destination) or ``room_for`` (things the
+    plan brings to it later) the spot is moved, within the same bounds, to where the carried object's footprint keeps
+    the most room from the occupants' (up to ``FREE_ROOM_M``) and, after it, leaves the most room for the largest
+    thing still to come; among spots as good, the one nearer the preferred point. A box set in the middle of a small
+    bin leaves no room for the loaf that follows it; one pushed to a wall does. z: the destination's rim (``top_z``;
+    the opening box's top, or the box's, when it is unknown), or the top of an occupant still under the object's
+    footprint, plus the object's half height (its centroid is that far above its bottom) plus ``clearance``.
     """
     lo, hi = opening_box(destination)
     if destination.top_z is not None:
         hi[2] = destination.top_z
     centre = (lo + hi) / 2
     # Keep the whole object inside, not just its centroid: a release at the edge leaves it on the wall.
-    object_half_xy = float(np.max(obj.extent[:2])) / 2 if obj is not None else 0.0
-    half = np.maximum((hi - lo) / 2 - margin - object_half_xy, 0.0)
-    xy = centre[:2] if aim is None or not np.all(np.isfinite(aim)) else np.clip(aim[:2], centre[:2] - half[:2],
-                                                                              centre[:2] + half[:2])
+    own = _half_xy(obj)
+    half = np.maximum((hi[:2] - lo[:2]) / 2 - margin - own, 0.0)
+    xy = centre[:2] if aim is None or not np.all(np.isfinite(aim)) else np.clip(aim[:2], centre[:2] - half,
+                                                                              centre[:2] + half)
     floor_z = hi[2]
-    if occupants:
-        boxes = [(np.asarray(o.centroid[:2]) - np.asarray(o.extent[:2]) / 2,
-                  np.asarray(o.centroid[:2]) + np.asarray(o.extent[:2]) / 2,
-                  o.top_z if o.top_z is not None else o.centroid[2] + o.extent[2] / 2) for o in occupants]
-        gu, gv = np.meshgrid(*(np.linspace(centre[k] - half[k], centre[k] + half[k], 9) for k in (0, 1)))
-        cand = np.stack([gu.ravel(), gv.ravel()], axis=1)
-        # room between the carried object's footprint (a square of half width object_half_xy) and each occupant's box
-        room = np.full(len(cand), np.inf)
-        for blo, bhi, _ in boxes:
-            gap = np.maximum(np.maximum(blo - cand, cand - bhi), 0.0)
-            outside = np.max(gap, axis=1)  # axis-aligned footprints are apart when apart along one axis
-            inside = np.all((cand >= blo) & (cand <= bhi), axis=1)
-            room = np.minimum(room, np.where(inside, -np.min(np.minimum(cand - blo, bhi - cand), axis=1), outside)
-                              - object_half_xy)
-        score = np.minimum(room, FREE_ROOM_M) - 0.1 * np.linalg.norm(cand - xy, axis=1)
+    boxes = [(np.asarray(o.centroid[:2], float) - _half_xy(o), np.asarray(o.centroid[:2], float) + _half_xy(o),
+              o.top_z if o.top_z is not None else o.centroid[2] + o.extent[2] / 2) for o in occupants]
+    if boxes or room_for:
+        cand = _grid(centre[:2], half)
+        room = _room(cand, own, [(b[0], b[1]) for b in boxes])
+        score = np.minimum(room, FREE_ROOM_M)
+        if room_for:
+            # room left for the largest thing still to come, wherever it then goes in the opening
+            big = max(room_for, key=lambda o: float(np.prod(o.extent[:2])))
+            bhalf = _half_xy(big)
+            later = _grid(centre[:2], np.maximum((hi[:2] - lo[:2]) / 2 - margin - bhalf, 0.0))
+            left = np.array([np.max(_room(later, bhalf, [(b[0], b[1]) for b in boxes] + [(c - own, c + own)]))
+                             for c in cand])
+            score = score + np.minimum(left, FREE_ROOM_M)
+        score = score - 0.1 * np.linalg.norm(cand - xy, axis=1)
         xy = cand[int(np.argmax(score))]
         for blo, bhi, top in boxes:
-            if np.all(xy + object_half_xy > blo + 1e-9) and np.all(xy - object_half_xy < bhi - 1e-9):
+            if np.all(xy + own > blo + 1e-9) and np.all(xy - own < bhi - 1e-9):
                 floor_z = max(floor_z, float(top))
     half_height = float(obj.extent[2]) / 2 if obj is not None else 0.0
     return np.array([xy[0], xy[1], floor_z + half_height + clearance])

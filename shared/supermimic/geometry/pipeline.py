@@ -191,14 +191,17 @@ def trajectory_from_imagination(
     limits: SafetyLimits | None = None,
     ablation: str | None = None,
     params: TrajectoryParams | None = None,
+    room_for: list[str] | None = None,
 ) -> TrajectoryPlan:
     """Imagined video's track and depth -> the execute command for the robot (paper, FDP + Action Executor).
 
     ``depth`` is (T, H, W) metres, ``depth[i]`` being video frame ``depth_indices[i]`` (frame i when None).
     ``ablation`` is None, ``no_path_guidance`` or ``no_fdp`` (which needs neither track nor depth); the planner's
     ablations ``no_hit`` and ``no_parsing`` do not change the geometry and run the full method. ``limits`` are the
-    robot's: the grip point's workspace, minimum height and table height (estimated from the depth when omitted). Raises :class:`TrajectoryError` with
-    ``track_lost``, ``depth_invalid``, ``path_infeasible`` or ``bad_input``.
+    robot's: the grip point's workspace, minimum height and table height (estimated from the depth when omitted).
+    ``room_for``: ids of the scene objects that later subtasks bring to the same destination; the release leaves
+    room for them. Raises :class:`TrajectoryError` with ``track_lost``, ``depth_invalid``, ``path_infeasible`` or
+    ``bad_input``.
     """
     p = params or TrajectoryParams()
     if ablation in PLANNER_ABLATIONS:
@@ -266,12 +269,15 @@ def trajectory_from_imagination(
         aim = path[-1]
 
     occupants = occupants_of(dest, objects, exclude=[obj.id]) if dest is not None else []
-    release = (release_point(dest, obj, p.release_clearance, aim, occupants=occupants) if dest is not None else
+    to_come = [o for o in objects if o.id in set(room_for or ()) and o.id != obj.id]
+    release = (release_point(dest, obj, p.release_clearance, aim, occupants=occupants, room_for=to_come)
+               if dest is not None else
                np.array([aim[0], aim[1], max(aim[2], centroid[2]) + p.release_clearance]) if aim is not None else None)
     if release is None:
         raise TrajectoryError("bad_input", f"destination {subtask.loc!r} is not among the scene objects")
     art["release_object_point"] = release.tolist()
     art["release_occupants"] = [o.id for o in occupants]
+    art["release_room_for"] = [o.id for o in to_come]
 
     if ablation == "no_fdp":
         path, info = static_waypoints(centroid, release, obs_depth, K, T, cells=p.grid_cells,

@@ -326,7 +326,7 @@ class _Plan:
 
 
 def trajectory_double(track, depth, depth_indices, observation, objects, subtask, grasp, *, command_id, limits,
-                      ablation):
+                      ablation, room_for=()):
     """Stands in for ``supermimic.geometry.trajectory_from_imagination`` when that module is not importable: lifts
     the track's last centroid with the depth and the camera pose, nothing more."""
     from supermimic.contracts import ExecuteCommand, GraspPose

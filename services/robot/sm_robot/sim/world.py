@@ -48,6 +48,7 @@ HOME_POS = np.array([0.27, 0.0, 0.48])  # nominal; SimWorld uses the exact forwa
 TOP_DOWN = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])  # grip frame z points down
 HIDDEN_GROUP = 5  # geom group not drawn when the robot is hidden
 DT = 0.05  # control period, s (robosuite control_freq 20 Hz)
+POST_MOTION_SETTLE_S = 0.5  # the arm holds still at home this long after a motion before it reports done
 OSC_STEP = 0.05  # OSC delta action of 1.0 in metres (BASIC config output_max)
 OSC_ROT_STEP = 0.5  # rad
 KI_POS = 3.0  # 1/s, integral gain on the grip point position error
@@ -762,6 +763,10 @@ class SimWorld:
             elif exc.status == "stopped":
                 self.stop_event.clear()
                 self._freeze()
+        if rep.status != "stopped":
+            # a real arm's controller waits a moment at home before reporting done: a ball still rolls, a box still
+            # tips, and the after-image should show where they come to rest (a fixed time, not the simulator's speeds)
+            self.settle(POST_MOTION_SETTLE_S)
         self.record_placements()
         rep.sim_time_s = self.sim_time - t0
         return rep
