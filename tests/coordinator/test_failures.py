@@ -207,3 +207,9 @@ def test_unmatched_step_is_given_up_and_the_rest_planned(coordinator, demo_mp4, 
     assert done["status"] == "succeeded", done["error"]
     assert done["result"] == {"subtasks_succeeded": 2, "M": 3, "task_succeeded": False}
     assert len(world.executions) == 2  # step 1 never moved the robot
+    # every step has its record, the one given up too, with why
+    records = {r["subtask"]["step"]: r for r in done["subtasks"]}
+    assert sorted(records) == [0, 1, 2]
+    assert records[1]["status"] == "failed" and records[1]["attempts"] == 0
+    assert records[1]["reason"].startswith("planning failure: unmatched_objects")
+    assert [records[k]["status"] for k in (0, 2)] == ["succeeded", "succeeded"]

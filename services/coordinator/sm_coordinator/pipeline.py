@@ -113,6 +113,12 @@ async def run_job(ctx: JobContext) -> JobResult:
             if step is None or step in verified + abandoned:
                 raise
             abandoned.append(step)
+            if baseline is not None and 0 <= step < len(baseline.steps):
+                given = baseline.steps[step]
+                given_up = Subtask(index=step, step=step, desc=f"put the {given.object.text} in the {given.destination.text}",
+                                   obj="", loc="", guide="")
+                await _record_subtask(ctx, step, given_up, status="failed", attempts=attempts.get(step, 0),
+                                      reason=f"planning failure: {exc.error.code}: {exc.error.message}")
             continue
         if M is None:
             M = len(baseline.steps) if baseline is not None else len(plan.subtasks)
@@ -497,8 +503,9 @@ def _artifact_bytes(value: object) -> bytes:
 
 async def _init_records(ctx: JobContext, subtasks: list[Subtask], M: int) -> None:
     def mutate(j: JobPublic) -> None:
-        if not j.subtasks:
-            j.subtasks = [SubtaskRecord(subtask=s) for s in subtasks[:M]]
+        have = {r.subtask.step if r.subtask.step is not None else r.subtask.index for r in j.subtasks}
+        j.subtasks += [SubtaskRecord(subtask=s) for s in subtasks[:M]
+                       if (s.step if s.step is not None else s.index) not in have]
 
     await ctx.update(mutate, ("plan", {"M": M, "subtasks": [s.desc for s in subtasks]}))
 
