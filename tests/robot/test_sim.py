@@ -39,6 +39,7 @@ def test_scripted_pick_and_place_from_true_poses_succeeds(world):
     rep = world.pick_and_place(cmd.grasp.position, cmd.grasp.quat, cmd.waypoints)
     world.settle(0.5)
     assert rep.status == "completed" and rep.grasp_detected
+    assert rep.reached  # the grasp pose and the release point; the via points between are passed near, not stopped at
     ok, detail = world.in_destination(step.object, step.destination)
     assert ok, detail
     assert world.evaluate()[0].success

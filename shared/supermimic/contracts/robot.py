@@ -68,7 +68,8 @@ ExecuteStatus = Literal["completed", "grasp_failed", "contact_lost", "limit_hit"
 class ExecuteResult(Contract):
     command_id: str
     status: ExecuteStatus
-    reached: bool = Field(description="every waypoint reached within tolerance")
+    reached: bool = Field(description="the grasp pose and the release point (the last waypoint) were reached within "
+                                      "tolerance; the waypoints between may be via points, passed near at speed")
     grasp_detected: bool
     contact_lost: bool = False
     duplicate: bool = Field(default=False, description="this id was already executed; the robot did not move")

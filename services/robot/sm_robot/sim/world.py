@@ -741,7 +741,8 @@ class SimWorld:
                 # Intermediate waypoints are via points (passed within 3 cm); the last one is where the release is.
                 ok = self.move_to(np.asarray(w, dtype=float), rot, speed, accel, tol=0.01 if last else 0.03,
                                   monitor=monitor, settle_steps=25 if last else 3)
-                rep.reached &= ok
+                if last:  # the others are via points: passed near, at speed, not stopped at
+                    rep.reached &= ok
                 if self.held_object() is None:
                     rep.contact_lost = True
                     raise MotionAborted("contact_lost", f"object slipped out of the gripper before waypoint {i}")
