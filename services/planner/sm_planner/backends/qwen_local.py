@@ -7,6 +7,7 @@ from __future__ import annotations
 import base64
 import io
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,12 @@ class QwenLocalChat:
                                                                         device_map="auto" if torch.cuda.is_available()
                                                                         else None)
         self.model.eval()
-        self.processor = AutoProcessor.from_pretrained(self.path)
+        try:
+            self.processor = AutoProcessor.from_pretrained(self.path)
+        except (AttributeError, ImportError, OSError, TypeError, ValueError):
+            # transformers builds Qwen2.5-VL's processor only with torchvision (for its video processor), which the
+            # CPU images leave out: the same image-and-text steps from the checkpoint's tokenizer and image processor
+            self.processor = ImageTextProcessor(self.path)
 
     def complete(self, messages: list[dict[str, Any]], schema: dict[str, Any], schema_name: str) -> ChatAnswer:
         import torch
@@ -61,3 +67,47 @@ class QwenLocalChat:
         new = out[0, inputs["input_ids"].shape[1]:]
         text = self.processor.decode(new, skip_special_tokens=True)
         return ChatAnswer(text, int(inputs["input_ids"].shape[1]), int(new.shape[0]))
+
+
+class ImageTextProcessor:
+    """What ``Qwen2_5_VLProcessor`` does for images and text, from the checkpoint's tokenizer and image processor
+    (PIL-based without torchvision): the chat template, and each ``<|image_pad|>`` expanded to one token per merged
+    patch of its image (``image_grid_thw`` / merge_size²), which is where the model puts the image's features."""
+
+    image_token = "<|image_pad|>"
+
+    def __init__(self, path: Path):
+        from transformers import AutoImageProcessor, AutoTokenizer
+
+        self.tokenizer = AutoTokenizer.from_pretrained(path)
+        self.image_processor = AutoImageProcessor.from_pretrained(path)
+        template = path / "chat_template.jinja"
+        legacy = path / "chat_template.json"
+        self.chat_template = (self.tokenizer.chat_template or
+                              (template.read_text() if template.is_file() else None) or
+                              (json.loads(legacy.read_text())["chat_template"] if legacy.is_file() else None))
+        if self.chat_template is None:
+            raise ValueError(f"{path} has no chat template (chat_template.jinja or the tokenizer's)")
+
+    def apply_chat_template(self, chat: list[dict[str, Any]], tokenize: bool = False,
+                            add_generation_prompt: bool = True) -> str:
+        return self.tokenizer.apply_chat_template(chat, chat_template=self.chat_template, tokenize=tokenize,
+                                                  add_generation_prompt=add_generation_prompt)
+
+    def __call__(self, text: Sequence[str], images: list[Any] | None = None, return_tensors: str = "pt") -> Any:
+        from transformers import BatchFeature
+
+        texts, features = list(text), {}
+        if images:
+            features = dict(self.image_processor(images=images, return_tensors=return_tensors))
+            per_image = iter((features["image_grid_thw"].prod(-1) // self.image_processor.merge_size ** 2).tolist())
+            hold = "<|sm_image|>"  # so an expanded image is not expanded again by the next replacement
+            for i, t in enumerate(texts):
+                while self.image_token in t:
+                    t = t.replace(self.image_token, hold * int(next(per_image)), 1)
+                texts[i] = t.replace(hold, self.image_token)
+        encoded = self.tokenizer(texts, return_tensors=return_tensors)
+        return BatchFeature({**encoded, **features})
+
+    def decode(self, ids: Any, skip_special_tokens: bool = True) -> str:
+        return self.tokenizer.decode(ids, skip_special_tokens=skip_special_tokens)

@@ -1,0 +1,118 @@
+"""The in-process Qwen2.5-VL transport (``PLANNER_VLM_LOCAL_PATH``) on a tiny randomly initialised checkpoint built
+from a config, with a byte-level tokenizer built in memory: the real loading, prompting and generation code."""
+
+from __future__ import annotations
+
+import base64
+import io
+
+import numpy as np
+import pytest
+from conftest import observation
+from sm_planner.settings import Settings
+from supermimic.contracts import BaselinePlan, ObjectDescriptor, PlanRequest, PlanStep
+from supermimic.service import ServiceError
+from synthetic import robot_scene
+
+SPECIALS = ["<|endoftext|>", "<|im_start|>", "<|im_end|>", "<|vision_start|>", "<|vision_end|>", "<|image_pad|>",
+            "<|video_pad|>"]
+TEMPLATE = ("{% for m in messages %}<|im_start|>{{ m['role'] }}\n{% if m['content'] is string %}{{ m['content'] }}"
+            "{% else %}{% for c in m['content'] %}{% if c['type'] == 'image' %}"
+            "<|vision_start|><|image_pad|><|vision_end|>{% elif c['type'] == 'text' %}{{ c['text'] }}{% endif %}"
+            "{% endfor %}{% endif %}<|im_end|>\n{% endfor %}{% if add_generation_prompt %}<|im_start|>assistant\n"
+            "{% endif %}")
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    pytest.importorskip("transformers")
+    pytest.importorskip("PIL")
+    import torch
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers
+    from transformers import (
+        Qwen2_5_VLConfig,
+        Qwen2_5_VLForConditionalGeneration,
+        Qwen2TokenizerFast,
+        Qwen2VLImageProcessor,
+    )
+
+    path = tmp_path_factory.mktemp("qwen25vl-tiny")
+    bpe = Tokenizer(models.BPE(vocab={c: i for i, c in enumerate(sorted(pre_tokenizers.ByteLevel.alphabet()))},
+                               merges=[]))
+    bpe.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
+    bpe.decoder = decoders.ByteLevel()
+    bpe.add_special_tokens(SPECIALS)
+    tok = Qwen2TokenizerFast(tokenizer_object=bpe, eos_token="<|im_end|>", pad_token="<|endoftext|>")
+    tok.chat_template = TEMPLATE
+    ids = {s: tok.convert_tokens_to_ids(s) for s in SPECIALS}
+    # without torchvision transformers gives its PIL-based image processor under this name
+    image_processor = Qwen2VLImageProcessor(min_pixels=28 * 28, max_pixels=56 * 56)
+    config = Qwen2_5_VLConfig(
+        text_config=dict(vocab_size=len(tok), hidden_size=64, intermediate_size=128, num_hidden_layers=2,
+                         num_attention_heads=4, num_key_value_heads=2, max_position_embeddings=4096,
+                         rope_scaling={"type": "mrope", "mrope_section": [2, 3, 3]}, bos_token_id=None,
+                         eos_token_id=ids["<|im_end|>"], pad_token_id=ids["<|endoftext|>"]),
+        vision_config=dict(depth=2, hidden_size=32, intermediate_size=64, num_heads=2, out_hidden_size=64,
+                           patch_size=14, spatial_merge_size=2, temporal_patch_size=2, window_size=56,
+                           fullatt_block_indexes=[1]),
+        image_token_id=ids["<|image_pad|>"], video_token_id=ids["<|video_pad|>"],
+        vision_start_token_id=ids["<|vision_start|>"], vision_end_token_id=ids["<|vision_end|>"],
+        bos_token_id=None, eos_token_id=ids["<|im_end|>"], pad_token_id=ids["<|endoftext|>"])
+    torch.manual_seed(0)
+    Qwen2_5_VLForConditionalGeneration(config).save_pretrained(path)
+    tok.save_pretrained(path)
+    image_processor.save_pretrained(path)
+    return path
+
+
+def _image_url(h: int = 48, w: int = 64) -> str:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray((np.random.default_rng(0).random((h, w, 3)) * 255).astype(np.uint8)).save(buf, "PNG")
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
+
+
+def test_local_qwen_generates_from_an_image_and_text(checkpoint):
+    from sm_planner.backends.qwen_local import QwenLocalChat
+
+    chat = QwenLocalChat(Settings(backend="foundation", vlm_local_path=str(checkpoint), vlm_max_tokens=16))
+    messages = [{"role": "system", "content": "You plan robot subtasks."},
+                {"role": "user", "content": [{"type": "image_url", "image_url": {"url": _image_url()}},
+                                             {"type": "text", "text": "Which object is red?"}]}]
+    answer = chat.complete(messages, {"type": "object"}, "Answer")
+    assert 1 <= answer.completion_tokens <= 16 and isinstance(answer.text, str)
+    # the image is in the prompt as one token per merged 28 x 28 patch, where the model puts its features
+    proc = chat.processor
+    from PIL import Image
+
+    image = Image.open(io.BytesIO(base64.b64decode(_image_url().split(",", 1)[1]))).convert("RGB")
+    prompt = proc.apply_chat_template([{"role": "user", "content": [{"type": "image"}, {"type": "text", "text": "x"}]}],
+                                      tokenize=False, add_generation_prompt=True)
+    inputs = proc(text=[prompt], images=[image], return_tensors="pt")
+    n_image = int((inputs["input_ids"] == chat.model.config.image_token_id).sum())
+    assert n_image == int(inputs["image_grid_thw"].prod()) // 4 > 0
+    assert answer.prompt_tokens > n_image
+
+
+def test_planner_on_the_local_model_fails_cleanly_on_its_random_answer(checkpoint):
+    """Random weights cannot answer the schema: the repair loop ends in ``vlm_invalid_output`` with the raw text,
+    not a crash."""
+    from sm_planner.backends.foundation import VLMPlanner
+
+    s = Settings(backend="foundation", vlm_local_path=str(checkpoint), vlm_max_tokens=16, vlm_max_repairs=0)
+    planner = VLMPlanner(s)
+    planner.load()
+    rgb, objects, _ = robot_scene(["red", "white"], seed=5)
+    bp = BaselinePlan(source="t", steps=[PlanStep(object=ObjectDescriptor(text="red cube"),
+                                                  destination=ObjectDescriptor(text="white plate"))])
+    with pytest.raises(ServiceError) as err:
+        planner.plan(PlanRequest(baseline=bp, observation=observation(rgb), objects=objects, setting="video"))
+    assert err.value.code == "vlm_invalid_output" and isinstance(err.value.details["raw"], str)
+
+
+def test_a_folder_without_a_checkpoint_names_the_setting(tmp_path):
+    from sm_planner.backends.qwen_local import QwenLocalChat
+
+    with pytest.raises(ValueError, match="PLANNER_VLM_LOCAL_PATH"):
+        QwenLocalChat(Settings(backend="foundation", vlm_local_path=str(tmp_path)))
