@@ -42,10 +42,14 @@ class ArtifactStore:
         check_name(name)
         return f"{namespace}/{name}"
 
+    def _object_key(self, key: str) -> str:
+        """The S3 object key of a store key: under the root URI's prefix."""
+        return f"{self._prefix}/{key}" if self._prefix else key
+
     def put(self, namespace: str, name: str, payload: bytes) -> str:
         key = self._key(namespace, name)
         if self._s3 is not None:
-            full = f"{self._prefix}/{key}" if self._prefix else key
+            full = self._object_key(key)
             self._s3.put_object(Bucket=self._bucket, Key=full, Body=payload)
             return f"s3://{self._bucket}/{full}"
         path = Path(self.root) / key
@@ -58,26 +62,30 @@ class ArtifactStore:
     def get(self, namespace: str, name: str) -> bytes:
         key = self._key(namespace, name)
         if self._s3 is not None:
-            full = f"{self._prefix}/{key}" if self._prefix else key
-            return self._s3.get_object(Bucket=self._bucket, Key=full)["Body"].read()
+            return self._s3.get_object(Bucket=self._bucket, Key=self._object_key(key))["Body"].read()
         return (Path(self.root) / key).read_bytes()
 
     def exists(self, namespace: str, name: str) -> bool:
         key = self._key(namespace, name)
         if self._s3 is not None:
             try:
-                self._s3.head_object(Bucket=self._bucket, Key=f"{self._prefix}/{key}" if self._prefix else key)
+                self._s3.head_object(Bucket=self._bucket, Key=self._object_key(key))
                 return True
-            except Exception:
-                return False
+            except Exception as exc:  # botocore's ClientError; only "not found" means absent
+                code = str(getattr(exc, "response", {}).get("Error", {}).get("Code", ""))
+                if code in ("404", "NoSuchKey", "NotFound"):
+                    return False
+                raise
         return (Path(self.root) / key).is_file()
 
     def list(self, namespace: str) -> list[str]:
         check_name(namespace)
         if self._s3 is not None:
-            prefix = f"{self._prefix}/{namespace}/" if self._prefix else f"{namespace}/"
-            resp = self._s3.list_objects_v2(Bucket=self._bucket, Prefix=prefix)
-            return sorted(o["Key"][len(prefix):] for o in resp.get("Contents", []))
+            prefix = self._object_key(f"{namespace}/")
+            names: list[str] = []
+            for page in self._s3.get_paginator("list_objects_v2").paginate(Bucket=self._bucket, Prefix=prefix):
+                names += [o["Key"][len(prefix):] for o in page.get("Contents", [])]
+            return sorted(names)
         folder = Path(self.root) / namespace
         return sorted(p.name for p in folder.iterdir() if p.is_file() and not p.name.endswith(".tmp")) if folder.is_dir() else []
 
@@ -85,7 +93,7 @@ class ArtifactStore:
         check_name(namespace)
         if self._s3 is not None:
             for name in self.list(namespace):
-                self._s3.delete_object(Bucket=self._bucket, Key=self._key(namespace, name))
+                self._s3.delete_object(Bucket=self._bucket, Key=self._object_key(self._key(namespace, name)))
             return
         folder = Path(self.root) / namespace
         if folder.is_dir():

@@ -20,3 +20,29 @@ def test_local_store_round_trip(tmp_path) -> None:
     assert store.list("job-1") == []
     with pytest.raises(ArtifactNameError):
         store.get("job-1", "../../secret")
+
+
+def test_s3_store_round_trip_under_a_prefix(monkeypatch) -> None:
+    """The S3-compatible store against moto's in-process S3: keys live under the root URI's prefix, and deleting a
+    job's namespace removes its objects only (another job's, and anything outside the prefix, stay)."""
+    boto3 = pytest.importorskip("boto3")
+    moto = pytest.importorskip("moto")
+    for k, v in {"AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test", "AWS_DEFAULT_REGION": "us-east-1"}.items():
+        monkeypatch.setenv(k, v)
+    with moto.mock_aws():
+        s3 = boto3.client("s3")
+        s3.create_bucket(Bucket="artifacts")
+        s3.put_object(Bucket="artifacts", Key="job-1/outside.txt", Body=b"not the store's")
+        store = ArtifactStore("s3://artifacts/supermimic/prod")
+        uri = store.put("job-1", "track.json", b"{}")
+        assert uri == "s3://artifacts/supermimic/prod/job-1/track.json"
+        store.put("job-1", "demo.mp4", b"\x00" * 10)
+        store.put("job-2", "track.json", b"[]")
+        assert store.get("job-1", "track.json") == b"{}"
+        assert store.exists("job-1", "demo.mp4") and not store.exists("job-1", "nope.json")
+        assert store.list("job-1") == ["demo.mp4", "track.json"]
+        store.delete_namespace("job-1")
+        assert store.list("job-1") == [] and store.list("job-2") == ["track.json"]
+        assert s3.get_object(Bucket="artifacts", Key="job-1/outside.txt")["Body"].read() == b"not the store's"
+        with pytest.raises(ArtifactNameError):
+            store.put("job-1", "../escape", b"")
