@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sm_planner.planning import PlanningError, plan_subtasks, select_grasp, verify_placement
 from supermimic.contracts import GraspCandidate, Subtask
-from synthetic import robot_scene
+from synthetic import OBJECTS, robot_scene
 from test_planner_abstraction import parse
 
 NAMES = ["red", "blue", "green", "white", "black", "cyan"]
@@ -66,6 +66,28 @@ def test_a_step_whose_object_is_out_of_view_waits_for_the_others(baseline, demo)
     with pytest.raises(PlanningError) as err:
         plan_subtasks(baseline, rgb, objects, visible)
     assert err.value.code == "unmatched_objects" and err.value.details["step"] == 0
+
+
+def test_an_object_a_finished_step_put_in_place_is_not_taken_for_another(baseline, demo):
+    """The last step's object is out of view, and the block that an earlier, verified step put in place looks just
+    like it: that block is where its own step left it, so it is not planned again as the missing one."""
+    from supermimic.codec import rle_to_mask
+
+    last_obj = demo.sequence[-1][0]
+    other = next(o for o, _ in demo.sequence if o not in (last_obj, demo.sequence[0][0]))
+    rgb, objects, ids = robot_scene([n for n in NAMES if n != last_obj], seed=3)
+    by_name = {ids[o.id]: o for o in objects}
+    rgb = rgb.copy()
+    rgb[rle_to_mask(by_name[other].mask)] = OBJECTS[last_obj]  # the finished block now looks like the missing one
+    steps = list(range(len(demo.sequence)))
+    done = steps[:-1]
+    ref_other = next(baseline.refs(i)[0] for i, (o, _) in enumerate(demo.sequence) if o == other)
+    taken = plan_subtasks(baseline, rgb, objects, done)  # no memory: the look-alike is taken
+    assert [ids[s.obj] for s in taken] == [other]
+    memory = {ref_other: list(by_name[other].centroid)}
+    with pytest.raises(PlanningError) as err:
+        plan_subtasks(baseline, rgb, objects, done, memory)
+    assert err.value.code == "unmatched_objects" and err.value.details["step"] == steps[-1]
 
 
 def _subtask(ids, obj, loc):

@@ -31,6 +31,8 @@ MEMORY_WEIGHT = 0.5
 SHARE_MARGIN = 0.15
 # Verification: an after-object within this distance (m) of where a look-alike non-target lay before is that object.
 STILL_M = 0.03
+# Planning: a scene object this close (m) to where a finished demo object was last seen is that object.
+CLAIM_M = 0.04
 # ... and one whose footprint grew by this fraction of the target's, inside the destination, holds the target too.
 MERGE_FRACTION = 0.5
 
@@ -62,24 +64,29 @@ def object_name(o: SceneObject, desc: AppearanceDescriptor) -> str:
 
 
 def _assign(refs: dict[str, AppearanceDescriptor], pool: list[str], looks: dict[str, AppearanceDescriptor],
-            share: bool = False, penalty: np.ndarray | None = None, share_margin: float | None = None) -> dict:
+            share: bool = False, penalty: np.ndarray | None = None, share_margin: float | None = None,
+            forbid: np.ndarray | None = None) -> dict:
     """Optimal one-to-one assignment of demo refs to scene ids (Hungarian, cost 1 - similarity + ``penalty``). With
     ``share``, refs left over when the pool runs out take their cheapest scene id (two demo refs that are one thing: a
     receptacle whose look changed as it filled, an object moved twice whose second pick was hidden). With
     ``share_margin``, a left-over ref is only given an id that looks like it nearly as well as the ref that owns it
     (within the margin); otherwise it stays unassigned: the thing is most likely out of view (behind a box), not the
-    same thing twice."""
+    same thing twice. A ref is never given an id that ``forbid`` (refs x pool) marks."""
     if not refs or not pool:
         return {}
     names = list(refs)
     sim = np.array([[similarity(refs[r], looks[p]) for p in pool] for r in names])
     cost = 1.0 - sim + (penalty if penalty is not None else 0.0)
+    banned = forbid if forbid is not None else np.zeros(cost.shape, bool)
+    cost = np.where(banned, cost + 10.0, cost)
     rows, cols = linear_sum_assignment(cost)
-    out = {names[r]: (pool[c], float(sim[r, c])) for r, c in zip(rows, cols, strict=True)}
-    owner = {int(c): int(r) for r, c in zip(rows, cols, strict=True)}
+    out = {names[r]: (pool[c], float(sim[r, c])) for r, c in zip(rows, cols, strict=True) if not banned[r, c]}
+    owner = {int(c): int(r) for r, c in zip(rows, cols, strict=True) if not banned[r, c]}
     if share:
         for i, r in enumerate(names):
             if r not in out:
+                if banned[i].all():
+                    continue
                 c = int(np.argmin(cost[i]))
                 if share_margin is not None and c in owner and sim[owner[c], c] - sim[i, c] > share_margin:
                     continue
@@ -108,8 +115,24 @@ class Assignment:
     destinations: dict[str, tuple[str, float]]
 
 
+def _claims(baseline: BaselinePlan, refs: list[str], pool: list[str], by_id: dict[str, SceneObject],
+            memory: dict[str, list[float]], done_steps: list[int]) -> np.ndarray:
+    """refs x pool: True where the scene object lies (within CLAIM_M) where another demo object, all of whose steps
+    are done, was last seen: that object, put there by a verified step (or never moved), is not this ref's."""
+    done = set(done_steps)
+    finished = {r for r in refs if r in memory and
+                all(i in done for i in range(len(baseline.steps)) if baseline.refs(i)[0] == r)}
+    out = np.zeros((len(refs), len(pool)), bool)
+    for j, p in enumerate(pool):
+        xy = np.asarray(by_id[p].centroid, float)[:2]
+        owners = {q for q in finished if np.linalg.norm(xy - np.asarray(memory[q], float)[:2]) <= CLAIM_M}
+        for i, r in enumerate(refs):
+            out[i, j] = bool(owners - {r})
+    return out
+
+
 def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[SceneObject],
-                memory: dict[str, list[float]] | None = None) -> Assignment:
+                memory: dict[str, list[float]] | None = None, done_steps: list[int] | None = None) -> Assignment:
     looks = scene_descriptors(rgb, objects)
     obj_refs: dict[str, AppearanceDescriptor] = {}
     dst_refs: dict[str, AppearanceDescriptor] = {}
@@ -128,7 +151,9 @@ def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[Sc
     by_id, memory = {o.id: o for o in objects}, memory or {}
     pen_o = _memory_penalty(list(obj_refs), movables, by_id, memory, MEMORY_WEIGHT / 2)
     pen_d = _memory_penalty(list(dst_refs), receptacles, by_id, memory, MEMORY_WEIGHT)
-    return Assignment(_assign(obj_refs, movables, looks, share=True, penalty=pen_o, share_margin=SHARE_MARGIN),
+    claimed = _claims(baseline, list(obj_refs), movables, by_id, memory, done_steps or [])
+    return Assignment(_assign(obj_refs, movables, looks, share=True, penalty=pen_o, share_margin=SHARE_MARGIN,
+                              forbid=claimed),
                       _assign(dst_refs, receptacles, looks, share=True, penalty=pen_d))
 
 
@@ -144,7 +169,7 @@ def plan_subtasks(
     ``unmatched_objects`` for the first of them, so the caller can give that step up."""
     if not objects:
         raise PlanningError("no_scene_objects", "perception found no objects in the robot's scene")
-    match = match_scene(baseline, rgb, objects, memory)
+    match = match_scene(baseline, rgb, objects, memory, done_steps)
     by_id = {o.id: o for o in objects}
     looks = scene_descriptors(rgb, objects)
     done = set(done_steps)
