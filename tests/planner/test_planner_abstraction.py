@@ -61,3 +61,39 @@ def test_scene_state_is_hand_free(demo):
     skin = np.all(np.abs(img.astype(int) - (224, 172, 140)) < 12, axis=2)
     assert skin.sum() == 0 and known.mean() > 0.95
     assert np.abs(img[5, 5].astype(int) - TABLE).max() < 8
+
+
+def test_a_landing_in_front_of_an_earlier_plate_is_a_new_destination():
+    """A cube set on the front plate rises, in the image, over the plate behind it, where an earlier step put
+    something: its landing overlaps that plate's region by 40 %, but lies mostly over the plate it was released
+    over, so it is a new destination; set down on the plate behind, it is the same one again."""
+    import numpy as np
+    from sm_planner.abstraction import PickPlaceEvent
+    from sm_planner.appearance import describe_region
+
+    h, w = 240, 320
+    img = np.full((h, w, 3), 150, np.uint8)
+    back, front = np.zeros((h, w), bool), np.zeros((h, w), bool)
+    back[40:100, 100:220], front[100:170, 100:220] = True, True
+    img[back], img[front] = (240, 240, 240), (25, 25, 25)
+
+    def event(k: int, landing: np.ndarray, region: np.ndarray) -> PickPlaceEvent:
+        vs, us = np.nonzero(landing)
+        cube = img.copy()
+        cube[landing] = (200, 30, 30) if k == 0 else (30, 60, 220)
+        return PickPlaceEvent(grasp=100 * k, release=100 * k + 40, source_mask=np.zeros((h, w), bool),
+                              dest_mask=landing, source_px=np.array([20.0, 200.0 + k]),
+                              dest_px=np.array([us.mean(), vs.mean()]), object_desc=describe_region(cube, landing),
+                              dest_desc=describe_region(img, region), dest_region=region,
+                              evidence={"source_seen": False})
+
+    first = np.zeros((h, w), bool)
+    first[60:80, 150:170] = True
+    rising = np.zeros((h, w), bool)
+    rising[88:118, 150:170] = True  # 12 of its 30 rows over the back plate
+    plan = baseline_plan([event(0, first, back), event(1, rising, front)])
+    assert [s.destination.ref for s in plan.steps] == ["d1", "d2"]
+    again = np.zeros((h, w), bool)
+    again[50:70, 180:200] = True
+    plan = baseline_plan([event(0, first, back), event(1, again, back)])
+    assert [s.destination.ref for s in plan.steps] == ["d1", "d1"]

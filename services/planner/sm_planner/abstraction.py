@@ -493,16 +493,19 @@ def baseline_plan(events: list[PickPlaceEvent], source: str = "reference") -> Ba
         else:
             obj_refs = [(r, ev.dest_mask if r == oref else m, d) for r, m, d in obj_refs]
         # receptacles stay put in the demo: landing inside an earlier destination's region is landing in it again
-        # (its look may have changed, as things were put in it)
         # (its look may have changed, as things were put in it); a tall object's pixels rise above the receptacle's
         # in the image, so overlap counts, not the centre
         touching = []
+        # what the hand released over now: a cube set on a plate in front of another plate covers part of that one
+        # in the image, yet lies mostly over its own
+        own = float((ev.dest_region & ev.dest_mask).sum()) if ev.dest_region is not None else 0.0
         for r, _, d, reg in dst_refs:
             if reg is None:
                 continue
             gap = float(cv2.distanceTransform((~reg).astype(np.uint8), cv2.DIST_L2, 3)[ev.dest_mask].min())
             overlap = float((reg & ev.dest_mask).sum())
-            if overlap > 0.25 * ev.dest_mask.sum() or (gap <= 0.01 * diag and similarity(d, ev.dest_desc) > 0.7):
+            if (overlap > 0.25 * ev.dest_mask.sum() and overlap >= own) or \
+                    (gap <= 0.01 * diag and similarity(d, ev.dest_desc) > 0.7):
                 touching.append((-overlap, gap, r))
         # else: landing close to an earlier landing (receptacles are larger than the spread of landings in them)
         close = sorted((float(np.linalg.norm(p - ev.dest_px)), r) for r, p, d, _ in dst_refs
