@@ -25,7 +25,7 @@ from collections import defaultdict
 from dataclasses import asdict
 from pathlib import Path
 
-from supermimic.bench.harness import VLM_SETTINGS, Lane, TrialSpec, run_trial
+from supermimic.bench.harness import VLM_SETTINGS, Lane, TrialSpec, failure_stage, run_trial
 from supermimic.bench.scoring import Trial, failure_causes, per_subtask_rate
 from supermimic.bench.tables import NEEDS_VLM, Cell, markdown_table, table_json
 from supermimic.stack import ROOT, Stack, ensure_api_key
@@ -150,10 +150,18 @@ def main(argv: list[str] | None = None) -> int:
         logs = sorted((args.from_trials / "trials").glob("*.json"))
         if not logs:
             p.error(f"no per-trial logs under {args.from_trials / 'trials'}")
-        logged = [Trial(**json.loads(f.read_text())["trial"]) for f in logs]
+        logged = []
+        for f in logs:
+            rec = json.loads(f.read_text())
+            trial = Trial(**rec["trial"])
+            if "job" in rec:  # the cause again, with the harness's current rules
+                trial.failure_stage = failure_stage(rec["job"], trial.subtask_success)
+            logged.append(trial)
         present = {t.task for t in logged}
         names = [t for t, _ in tasks if t in present] + sorted(present - {t for t, _ in tasks})
-        write_results(args.from_trials, logged, names, args, None, None)
+        previous = args.from_trials / "table.json"
+        run = json.loads(previous.read_text()) if previous.is_file() else {}
+        write_results(args.from_trials, logged, names, args, run.get("wall_s"), run.get("lanes"))
         return 0
 
     out = args.out or ROOT / "results" / time.strftime("%Y%m%d-%H%M%S")
@@ -261,10 +269,11 @@ def write_results(out: Path, trials: list[Trial], tasks: list[str], args: argpar
     per_trial = [t.wall_s for t in trials] or [0.0]
     mean = sum(per_trial) / len(per_trial)
     if wall is not None:
-        md += f"\n\nWall time: {wall / 60:.1f} min for {len(trials)} trials ({mean:.1f} s per trial, {n_lanes} lane(s)).\n"
+        lanes = f", {n_lanes} lane(s)" if n_lanes else ""
+        md += f"\n\nWall time: {wall / 60:.1f} min for {len(trials)} trials ({mean:.1f} s per trial{lanes}).\n"
     else:
         md += f"\n\n{len(trials)} trials rebuilt from their logs ({mean:.1f} s per trial).\n"
-    js["wall_s"], js["trials"] = wall, [asdict(t) for t in trials]
+    js["wall_s"], js["lanes"], js["trials"] = wall, n_lanes, [asdict(t) for t in trials]
     (out / "table.md").write_text(md)
     (out / "table.json").write_text(json.dumps(js, indent=1))
     groups: dict[tuple[str, str, str | None], list[Trial]] = defaultdict(list)

@@ -103,14 +103,37 @@ def run_trial(lane: Lane, spec: TrialSpec, demo_cache: Path, log_dir: Path, time
         stage_s = stage_seconds(http, lane, job["id"], headers) if job["status"] in TERMINAL else {}
     verdicts = [bool(s["success"]) for s in evaluation["subtasks"]]
     err = job.get("error") or {}
-    stage = err.get("stage")
-    if stage is None and not all(verdicts):
-        failed = [s for s in job.get("subtasks", []) if s.get("status") != "succeeded"]
-        reason = (failed[0].get("reason") or "") if failed else ""
-        stage = "verify" if "verif" in reason else ("plan" if not job.get("subtasks") else "execute")
+    stage = failure_stage(job, verdicts)
     trial = Trial(spec.task, spec.setting, spec.ablation, spec.seed, verdicts, job["status"], stage, err.get("code"),
                   wall_s, stage_s)
     log_dir.mkdir(parents=True, exist_ok=True)
     name = f"{spec.task}-{spec.setting}-{spec.ablation or 'full'}-{spec.seed}.json"
     (log_dir / name).write_text(json.dumps({"trial": asdict(trial), "job": job, "evaluation": evaluation}, indent=1))
     return trial
+
+
+# the coordinator's subtask reasons begin with the paper's category ("planning failure: ...")
+_REASON_STAGE = {"planning failure": "plan", "prediction failure": "trajectory", "execution failure": "execute"}
+
+
+def failure_stage(job: dict, verdicts: list[bool]) -> str | None:
+    """The stage to blame for a trial the scorer failed (None when it succeeded), from the job record only:
+    the job's error stage; ``abstract`` when the plan parsed from the demo has fewer steps than the task (a step
+    never planned); else the category of the first failed subtask record's reason; ``verify`` when the job believed
+    every subtask succeeded (its verifier passed an outcome the scorer did not)."""
+    if all(verdicts):
+        return None
+    err = job.get("error") or {}
+    if err.get("stage"):
+        return str(err["stage"])
+    planned = (job.get("result") or {}).get("M")
+    if planned is not None and planned < len(verdicts):
+        return "abstract"
+    for rec in job.get("subtasks", []):
+        if rec.get("status") not in ("succeeded", None):
+            reason = rec.get("reason") or ""
+            for prefix, stage in _REASON_STAGE.items():
+                if reason.startswith(prefix):
+                    return stage
+            return "execute"
+    return "verify" if job.get("subtasks") else "plan"
