@@ -78,16 +78,26 @@ def test_an_object_a_finished_step_put_in_place_is_not_taken_for_another(baselin
     rgb, objects, ids = robot_scene([n for n in NAMES if n != last_obj], seed=3)
     by_name = {ids[o.id]: o for o in objects}
     rgb = rgb.copy()
-    rgb[rle_to_mask(by_name[other].mask)] = OBJECTS[last_obj]  # the finished block now looks like the missing one
+    rgb[rle_to_mask(by_name[other].mask)] = OBJECTS[last_obj]  # the finished block looks just like the missing one
     steps = list(range(len(demo.sequence)))
     done = steps[:-1]
     ref_other = next(baseline.refs(i)[0] for i, (o, _) in enumerate(demo.sequence) if o == other)
-    taken = plan_subtasks(baseline, rgb, objects, done)  # no memory: the look-alike is taken
+    twin = baseline.model_copy(deep=True)  # and so it did in the demo
+    last_look = twin.steps[-1].object.appearance
+    for st in twin.steps:
+        if st.object.ref == ref_other:
+            st.object.appearance = last_look
+    taken = plan_subtasks(twin, rgb, objects, done)  # no memory: the look-alike is taken
     assert [ids[s.obj] for s in taken] == [other]
     memory = {ref_other: list(by_name[other].centroid)}
     with pytest.raises(PlanningError) as err:
-        plan_subtasks(baseline, rgb, objects, done, memory)
+        plan_subtasks(twin, rgb, objects, done, memory)
     assert err.value.code == "unmatched_objects" and err.value.details["step"] == steps[-1]
+    # a thing that looks like the missing object, not like the finished one, is not claimed by where that one lies
+    rgb2, objects2, ids2 = robot_scene(NAMES, seed=3)
+    near = {ids2[o.id]: o for o in objects2}
+    memory2 = {ref_other: list(near[last_obj].centroid)}  # the finished block was seen right where this one is
+    assert [ids2[s.obj] for s in plan_subtasks(baseline, rgb2, objects2, done, memory2)] == [last_obj]
 
 
 def _subtask(ids, obj, loc):

@@ -33,6 +33,7 @@ SHARE_MARGIN = 0.15
 STILL_M = 0.03
 # Planning: a scene object this close (m) to where a finished demo object was last seen is that object.
 CLAIM_M = 0.04
+CLAIM_MARGIN = 0.1
 # ... and one whose footprint grew by this fraction of the target's, inside the destination, holds the target too.
 MERGE_FRACTION = 0.5
 
@@ -115,19 +116,27 @@ class Assignment:
     destinations: dict[str, tuple[str, float]]
 
 
-def _claims(baseline: BaselinePlan, refs: list[str], pool: list[str], by_id: dict[str, SceneObject],
-            memory: dict[str, list[float]], done_steps: list[int]) -> np.ndarray:
+def _claims(baseline: BaselinePlan, refs: dict[str, AppearanceDescriptor], pool: list[str],
+            by_id: dict[str, SceneObject], looks: dict[str, AppearanceDescriptor], memory: dict[str, list[float]],
+            done_steps: list[int]) -> np.ndarray:
     """refs x pool: True where the scene object lies (within CLAIM_M) where another demo object, all of whose steps
-    are done, was last seen: that object, put there by a verified step (or never moved), is not this ref's."""
+    are done, was last seen, and looks about as much like that one as like this ref (within CLAIM_MARGIN) or more:
+    it is that object, put there
+    by a verified step (or never moved), not this ref's. (A green cylinder beside the blue cube just verified on the
+    same plate is not claimed by the cube: it looks like itself.)"""
     done = set(done_steps)
-    finished = {r for r in refs if r in memory and
+    names = list(refs)
+    finished = {r for r in names if r in memory and
                 all(i in done for i in range(len(baseline.steps)) if baseline.refs(i)[0] == r)}
-    out = np.zeros((len(refs), len(pool)), bool)
+    out = np.zeros((len(names), len(pool)), bool)
     for j, p in enumerate(pool):
         xy = np.asarray(by_id[p].centroid, float)[:2]
-        owners = {q for q in finished if np.linalg.norm(xy - np.asarray(memory[q], float)[:2]) <= CLAIM_M}
-        for i, r in enumerate(refs):
-            out[i, j] = bool(owners - {r})
+        owners = [q for q in finished if np.linalg.norm(xy - np.asarray(memory[q], float)[:2]) <= CLAIM_M]
+        if not owners:
+            continue
+        owner_sim = max(similarity(refs[q], looks[p]) for q in owners)
+        for i, r in enumerate(names):
+            out[i, j] = any(q != r for q in owners) and owner_sim >= similarity(refs[r], looks[p]) - CLAIM_MARGIN
     return out
 
 
@@ -151,7 +160,7 @@ def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[Sc
     by_id, memory = {o.id: o for o in objects}, memory or {}
     pen_o = _memory_penalty(list(obj_refs), movables, by_id, memory, MEMORY_WEIGHT / 2)
     pen_d = _memory_penalty(list(dst_refs), receptacles, by_id, memory, MEMORY_WEIGHT)
-    claimed = _claims(baseline, list(obj_refs), movables, by_id, memory, done_steps or [])
+    claimed = _claims(baseline, obj_refs, movables, by_id, looks, memory, done_steps or [])
     return Assignment(_assign(obj_refs, movables, looks, share=True, penalty=pen_o, share_margin=SHARE_MARGIN,
                               forbid=claimed),
                       _assign(dst_refs, receptacles, looks, share=True, penalty=pen_d))
