@@ -22,3 +22,23 @@ def test_failure_stage_blames_what_the_job_record_shows() -> None:
         assert failure_stage(job([ok3[0], ("failed", reason), ok3[0]]), [True, False, True]) == stage
     # the job believed every subtask succeeded: its verifier passed what the scorer did not
     assert failure_stage(job(ok3), [True, False, True]) == "verify"
+
+
+def test_table_two_full_row_uses_the_ablation_seeds() -> None:
+    """Table II's full row is the main row on the seeds the ablations ran, so each row compares like with like."""
+    import argparse
+
+    from supermimic.bench.__main__ import build_tables
+    from supermimic.bench.scoring import Trial
+
+    def trial(seed: int, ok: bool, ablation: str | None = None) -> Trial:
+        return Trial("meal_prep", "video", ablation, seed, [True, ok])
+
+    trials = [trial(1000, True), trial(1001, True), trial(1002, False), trial(1003, False),
+              trial(1000, False, "no_fdp"), trial(1001, True, "no_fdp")]
+    args = argparse.Namespace(quick=False, settings=["video"], ablations=["no_fdp"], vlm=False, n=4, ablation_n=2)
+    _, js = build_tables(trials, ["meal_prep"], args)
+    main = js["settings"]["Super-Mimic (video)"]["meal_prep"]
+    full, no_fdp = js["ablations"]["full"]["meal_prep"], js["ablations"]["no_fdp"]["meal_prep"]
+    assert (main["TSR"], main["N"]) == (50.0, 4)
+    assert (full["TSR"], full["N"]) == (100.0, 2) and (no_fdp["TSR"], no_fdp["N"]) == (50.0, 2)

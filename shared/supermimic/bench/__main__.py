@@ -105,7 +105,13 @@ def build_tables(trials: list[Trial], tasks: list[str], args: argparse.Namespace
                 main_rows[label][task] = Cell([], unavailable=NEEDS_VLM)
             else:
                 main_rows[label][task] = Cell(groups.get((task, setting, None), []))
-    ablation_rows: dict[str, dict[str, Cell]] = {"full": {t: Cell(groups.get((t, "video", None), [])) for t in tasks}}
+    # Table II compares like with like: its full row is the main row on the seeds the ablations ran (all of them
+    # when no ablation ran)
+    abl_seeds = {t: {x.seed for (task, _, ab), xs in groups.items() if task == t and ab is not None for x in xs}
+                 for t in tasks}
+    ablation_rows: dict[str, dict[str, Cell]] = {"full": {
+        t: Cell([x for x in groups.get((t, "video", None), []) if not abl_seeds[t] or x.seed in abl_seeds[t]])
+        for t in tasks}}
     for ablation in ([] if args.quick else args.ablations):
         ablation_rows[ablation] = {
             t: Cell([], unavailable=NEEDS_VLM) if ablation == "no_hit" and not args.vlm
