@@ -29,12 +29,13 @@ MEMORY_WEIGHT = 0.5
 # A demo object left over by the one-to-one matching (fewer things in view than demo objects) shares a scene object
 # only if it looks within this much as like it as the demo object that owns it; otherwise it is out of view for now.
 SHARE_MARGIN = 0.15
-# Verification: an after-object within this distance (m) of where a look-alike non-target lay before is that object.
-STILL_M = 0.03
-# Planning: a scene object this close (m) to where a finished demo object was last seen is that object.
+# A scene object this close (m) to where a finished demo object was last seen, and looking about as much like it
+# (within CLAIM_MARGIN) as like the one sought, is that finished object.
 CLAIM_M = 0.04
 CLAIM_MARGIN = 0.1
-# ... and one whose footprint grew by this fraction of the target's, inside the destination, holds the target too.
+# Verification: an after-object within this distance (m) of where a look-alike non-target lay before is that object;
+# one whose footprint grew by MERGE_FRACTION of the target's, inside the destination, holds the target too.
+STILL_M = 0.03
 MERGE_FRACTION = 0.5
 
 
@@ -121,9 +122,8 @@ def _claims(baseline: BaselinePlan, refs: dict[str, AppearanceDescriptor], pool:
             done_steps: list[int]) -> np.ndarray:
     """refs x pool: True where the scene object lies (within CLAIM_M) where another demo object, all of whose steps
     are done, was last seen, and looks about as much like that one as like this ref (within CLAIM_MARGIN) or more:
-    it is that object, put there
-    by a verified step (or never moved), not this ref's. (A green cylinder beside the blue cube just verified on the
-    same plate is not claimed by the cube: it looks like itself.)"""
+    it is that object, put there by a verified step (or never moved), not this ref's. (A green cylinder beside the
+    blue cube just verified on the same plate is not claimed by the cube: it looks like itself.)"""
     done = set(done_steps)
     names = list(refs)
     finished = {r for r in names if r in memory and
@@ -271,14 +271,14 @@ def verify_placement(
     # Only the target was moved: an after-object lying where a look-alike other object lay before is that object
     # (the cereal box already in the bin is not the loaf just put in).
     target_look = looks_b[subtask.obj]
-    still: dict[str, SceneObject] = {}  # after id -> the before object it still is
+    still: dict[str, tuple[SceneObject, SceneObject]] = {}  # after id -> (that after object, the before one it is)
     for c in (o for o in objects_after if not _kind(o)):
         sim_t = similarity(target_look, looks_a[c.id])
         for b in objects_before:
             if b.id != subtask.obj and not _kind(b) and \
                     float(np.linalg.norm(np.subtract(c.centroid, b.centroid))) <= STILL_M and \
                     similarity(looks_b[b.id], looks_a[c.id]) >= sim_t:
-                still[c.id] = b
+                still[c.id] = (c, b)
                 break
     target_hit = _refind(before[subtask.obj], target_look, _like(before[subtask.obj]), looks_a,
                          ({dest.id} if dest else set()) | set(still), prefer_still=False)
@@ -299,8 +299,7 @@ def verify_placement(
         # Set down touching a look-alike already in the destination, the two segment as one: that one's footprint
         # grew by at least half the target's, inside the destination, and the target is seen nowhere else.
         t_area = float(np.prod(before[subtask.obj].extent[:2]))
-        for cid, b in still.items():
-            c_after = next(o for o in objects_after if o.id == cid)
+        for cid, (c_after, b) in still.items():
             xy = np.asarray(c_after.centroid[:2], float)
             grown = float(np.prod(c_after.extent[:2])) - float(np.prod(b.extent[:2]))
             if np.all(xy >= lo[:2] - margin_m) and np.all(xy <= hi[:2] + margin_m) and grown >= MERGE_FRACTION * t_area:
