@@ -501,11 +501,15 @@ def _artifact_bytes(value: object) -> bytes:
     return json.dumps(value, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)).encode()
 
 
+def _step_key(sub: Subtask) -> int:
+    """What a job record is keyed by: the baseline step, or the plan index when the plan has no baseline."""
+    return sub.step if sub.step is not None else sub.index
+
+
 async def _init_records(ctx: JobContext, subtasks: list[Subtask], M: int) -> None:
     def mutate(j: JobPublic) -> None:
-        have = {r.subtask.step if r.subtask.step is not None else r.subtask.index for r in j.subtasks}
-        j.subtasks += [SubtaskRecord(subtask=s) for s in subtasks[:M]
-                       if (s.step if s.step is not None else s.index) not in have]
+        have = {_step_key(r.subtask) for r in j.subtasks}
+        j.subtasks += [SubtaskRecord(subtask=s) for s in subtasks[:M] if _step_key(s) not in have]
 
     await ctx.update(mutate, ("plan", {"M": M, "subtasks": [s.desc for s in subtasks]}))
 
@@ -513,7 +517,7 @@ async def _init_records(ctx: JobContext, subtasks: list[Subtask], M: int) -> Non
 async def _record_subtask(ctx: JobContext, step: int, sub: Subtask, status: str, attempts: int,
                           timings: dict[str, float] | None = None, reason: str | None = None) -> None:
     def mutate(j: JobPublic) -> None:
-        records = {(r.subtask.step if r.subtask.step is not None else r.subtask.index): r for r in j.subtasks}
+        records = {_step_key(r.subtask): r for r in j.subtasks}
         rec = records.get(step)
         if rec is None:
             rec = SubtaskRecord(subtask=sub)

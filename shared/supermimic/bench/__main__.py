@@ -43,12 +43,12 @@ def plan_matrix(args: argparse.Namespace, tasks: list[tuple[str, str]]) -> list[
         for setting in settings:
             if setting in VLM_SETTINGS and not args.vlm:
                 continue
-            for i in getattr(args, "trials", None) or range(args.n):
+            for i in args.trials or range(args.n):
                 specs.append(TrialSpec(name, ref, setting, None, seed=1000 + i, demo_seed=5000 + i))
         for ablation in ablations:
             if ablation == "no_hit" and not args.vlm:
                 continue
-            for i in getattr(args, "trials", None) or range(args.ablation_n):
+            for i in args.trials or range(args.ablation_n):
                 specs.append(TrialSpec(name, ref, "video", ablation, seed=1000 + i, demo_seed=5000 + i))
     # main rows first, then seed by seed across tasks: a run cut short still covers every cell evenly
     order = {name: k for k, (name, _) in enumerate(tasks)}

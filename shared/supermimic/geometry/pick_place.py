@@ -73,14 +73,15 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
               o.top_z if o.top_z is not None else o.centroid[2] + o.extent[2] / 2) for o in occupants]
     if boxes or room_for:
         cand = _grid(centre[:2], half)
-        room = _room(cand, own, [(b[0], b[1]) for b in boxes])
+        rects = [(b[0], b[1]) for b in boxes]
+        room = _room(cand, own, rects)
         score = np.minimum(room, FREE_ROOM_M)
         if room_for:
             # room left for the largest thing still to come, wherever it then goes in the opening
             big = max(room_for, key=lambda o: float(np.prod(o.extent[:2])))
             bhalf = _half_xy(big)
             later = _grid(centre[:2], np.maximum((hi[:2] - lo[:2]) / 2 - margin - bhalf, 0.0))
-            left = np.array([np.max(_room(later, bhalf, [(b[0], b[1]) for b in boxes] + [(c - own, c + own)]))
+            left = np.array([np.max(_room(later, bhalf, rects + [(c - own, c + own)]))
                              for c in cand])
             score = score + np.minimum(left, FREE_ROOM_M)
         score = score - 0.1 * np.linalg.norm(cand - xy, axis=1)
