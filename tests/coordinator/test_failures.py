@@ -138,7 +138,7 @@ def test_service_4xx_is_not_retried_and_fails_the_stage(coordinator, demo_mp4, w
     assert done["status"] == "failed"
     err = done["error"]
     assert err == {"code": "invalid_request", "stage": "grasp", "service": "perception", "retryable": False,
-                   "message": err["message"]}
+                   "message": err["message"], "details": {}}
     assert "fewer than 50 valid depth points" in err["message"]
     assert world.calls["grasps"] == 1  # not retried
 
@@ -148,10 +148,13 @@ def test_attempt_level_refusal_fails_the_attempt_not_the_job(coordinator, demo_m
     world.reject_grasps = "insufficient_points"
     job = coordinator.submit(demo_mp4).json()
     done = coordinator.wait(job["id"])
-    assert done["status"] == "succeeded" and done["error"] is None
-    assert done["result"] == {"subtasks_succeeded": 0, "M": 1, "task_succeeded": False}
+    # the job ran to its end but did not do its one step: it failed, and says which step and why
+    assert done["status"] == "failed" and done["error"]["code"] == "subtasks_failed"
+    assert done["result"] == {"subtasks_succeeded": 0, "M": 1, "task_succeeded": False, "not_done": [0],
+                              "coverage": None}
     record = done["subtasks"][0]
     assert record["status"] == "failed" and "insufficient_points" in record["reason"]
+    assert [d["step"] for d in done["error"]["details"]["steps"]] == [0]
     assert world.calls["grasps"] == record["attempts"] == 2  # each attempt asked once, none retried
 
 
@@ -204,8 +207,11 @@ def test_unmatched_step_is_given_up_and_the_rest_planned(coordinator, demo_mp4, 
     world.M = 3
     world.unmatched_step = 1
     done = coordinator.wait(coordinator.submit(demo_mp4).json()["id"])
-    assert done["status"] == "succeeded", done["error"]
-    assert done["result"] == {"subtasks_succeeded": 2, "M": 3, "task_succeeded": False}
+    assert done["status"] == "failed" and done["error"]["code"] == "subtasks_failed"
+    assert done["result"] == {"subtasks_succeeded": 2, "M": 3, "task_succeeded": False, "not_done": [1],
+                              "coverage": None}
+    (missing,) = done["error"]["details"]["steps"]
+    assert missing["step"] == 1 and missing["reason"].startswith("planning failure: unmatched_objects")
     assert len(world.executions) == 2  # step 1 never moved the robot
     # every step has its record, the one given up too, with why
     records = {r["subtask"]["step"]: r for r in done["subtasks"]}
@@ -213,3 +219,25 @@ def test_unmatched_step_is_given_up_and_the_rest_planned(coordinator, demo_mp4, 
     assert records[1]["status"] == "failed" and records[1]["attempts"] == 0
     assert records[1]["reason"].startswith("planning failure: unmatched_objects")
     assert [records[k]["status"] for k in (0, 2)] == ["succeeded", "succeeded"]
+
+
+def test_a_plan_that_misses_a_demo_event_is_not_a_success(coordinator, demo_mp4, world):
+    # every planned step is verified, but the demo showed a change no step accounts for: the parse lost a step
+    world.M = 1
+    world.unexplained = [[40.0, 30.0]]
+    done = coordinator.wait(coordinator.submit(demo_mp4).json()["id"])
+    assert done["status"] == "failed" and done["error"]["code"] == "plan_incomplete"
+    assert done["error"]["stage"] == "abstract"
+    assert done["result"]["subtasks_succeeded"] == 1 and done["result"]["task_succeeded"] is False
+    assert done["result"]["coverage"]["unexplained"] == [[40.0, 30.0]]
+
+
+def test_the_verifier_is_given_the_robots_report_and_the_record_keeps_its_checks(coordinator, demo_mp4, world):
+    world.M = 1
+    world.verify_failures = 1
+    done = coordinator.wait(coordinator.submit(demo_mp4).json()["id"])
+    assert done["status"] == "succeeded", done["error"]  # the retry was verified
+    assert len(world.verify_executions) == 2
+    assert all(e is not None and e["command_id"].endswith((":0:1", ":0:2")) for e in world.verify_executions)
+    (record,) = done["subtasks"]
+    assert [c["name"] for c in record["checks"]] == ["grip", "placement"] and record["checks"][1]["passed"]

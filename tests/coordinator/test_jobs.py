@@ -17,7 +17,8 @@ def test_job_end_to_end(coordinator, demo_mp4, world):
 
     done = coordinator.wait(job["id"])
     assert done["status"] == "succeeded", done["error"]
-    assert done["result"] == {"subtasks_succeeded": 2, "M": 2, "task_succeeded": True}
+    assert done["result"] == {"subtasks_succeeded": 2, "M": 2, "task_succeeded": True, "not_done": [],
+                              "coverage": None}
     assert [s["status"] for s in done["subtasks"]] == ["succeeded", "succeeded"]
     assert all(s["attempts"] == 1 and "execute" in s["timings"] for s in done["subtasks"])
     assert done["progress"]["percent"] == 100.0
@@ -126,6 +127,10 @@ def test_attempts_run_out_counts_partial_success(coordinator, demo_mp4, world):
     world.verify_failures = 1
     job = coordinator.submit(demo_mp4, options=json.dumps({"max_attempts_per_subtask": 1})).json()
     done = coordinator.wait(job["id"])
-    assert done["status"] == "succeeded"  # the job ran; the task did not fully succeed
-    assert done["result"] == {"subtasks_succeeded": 1, "M": 2, "task_succeeded": False}
+    # the job ran to its end, but a step was not done: it failed, with the result and the step that failed
+    assert done["status"] == "failed" and done["error"]["code"] == "subtasks_failed"
+    assert done["result"] == {"subtasks_succeeded": 1, "M": 2, "task_succeeded": False, "not_done": [0],
+                              "coverage": None}
+    (step,) = done["error"]["details"]["steps"]
+    assert step["step"] == 0 and step["status"] == "failed" and step["attempts"] == 1
     assert [s["status"] for s in done["subtasks"]] == ["failed", "succeeded"]

@@ -215,3 +215,57 @@ def test_memory_of_where_things_were_seen_decides_between_lookalikes(baseline, d
     assert plan({"white": "white", "black": "black"}) == want
     swap = {"white": "black", "black": "white"}
     assert plan(swap) == [(o, swap.get(d, d)) for o, d in want]
+
+
+def _report(ids, before, dest, **kw):
+    """The robot's report of a motion that released over ``dest``'s centre, with a held grip, unless overridden."""
+    from supermimic.contracts import ExecuteResult
+
+    inv = {v: k for k, v in ids.items()}
+    centre = next(o for o in before if o.id == inv[dest]).centroid
+    fields = dict(command_id="j:0:1", status="completed", reached=True, grasp_detected=True, grip_width_closed=0.04,
+                  grip_width_min_carry=0.039, release_position=[centre[0], centre[1], centre[2] + 0.1])
+    return ExecuteResult(**{**fields, **kw})
+
+
+def test_verify_step_passes_only_when_the_robot_and_the_images_agree():
+    from sm_planner.planning import verify_step
+
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, _ = robot_scene(NAMES, seed=3, placed={"red": "white"})
+    good = _report(ids_b, before, "white")
+    v = verify_step(st, rgb_b, rgb_a, before, after, holding_after=False, execution=good)
+    assert v.success, v.reason
+    assert [c.name for c in v.checks] == ["at_rest", "execution", "grip", "release", "absence", "placement"]
+    assert all(c.passed for c in v.checks)
+    # the same images, but the fingers closed on nothing during the carry (the object slipped): not verified
+    slipped = _report(ids_b, before, "white", grip_width_min_carry=0.0005)
+    v = verify_step(st, rgb_b, rgb_a, before, after, holding_after=False, execution=slipped)
+    assert not v.success and v.reason.startswith("grip:")
+    # released over another receptacle: the images may have mistaken a look-alike, the arm knows where it let go
+    elsewhere = _report(ids_b, before, "black")
+    v = verify_step(st, rgb_b, rgb_a, before, after, holding_after=False, execution=elsewhere)
+    assert not v.success and v.reason.startswith("release:")
+    # the robot said the motion did not complete
+    aborted = _report(ids_b, before, "white", status="contact_lost", message="slipped")
+    v = verify_step(st, rgb_b, rgb_a, before, after, holding_after=False, execution=aborted)
+    assert not v.success and v.reason.startswith("execution:")
+    # still held after the motion
+    v = verify_step(st, rgb_b, rgb_a, before, after, holding_after=True, execution=good)
+    assert not v.success and v.reason.startswith("at_rest:")
+
+
+def test_verify_step_fails_a_target_still_lying_where_it_was():
+    """Absence is its own evidence: a red thing in the destination (say a look-alike the images took for the target)
+    does not verify the step while the target still lies at its old place."""
+    from sm_planner.planning import verify_step
+
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"red": "white"})
+    red_before = next(o for o in before if ids_b[o.id] == "red")
+    stay = red_before.model_copy(update={"id": "still-there"})
+    v = verify_step(st, rgb_b, rgb_b, before, after + [stay], holding_after=False,
+                    execution=_report(ids_b, before, "white"))
+    assert not v.success and v.reason.startswith("absence:"), v.reason

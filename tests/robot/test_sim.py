@@ -119,3 +119,27 @@ def test_a_step_that_a_later_step_supersedes_is_scored_when_it_was_achieved():
     assert verdicts()[1] and verdicts()[5]
     w.reset(2)
     assert verdicts() == [False] * 8  # reset clears the record
+
+
+def test_the_scorer_records_each_motion_what_it_achieved_and_what_it_knocked_about(world):
+    """Per motion: the task steps that hold after it, whether it advanced the task, the object held, and the other
+    objects it displaced by more than 3 cm. The robot's report carries its proprioception."""
+    world.reset(1)
+    first, second = world.task.sequence[:2]
+    cmd = scripted_command(world, first.object, first.destination)
+    rep = world.pick_and_place(cmd.grasp.position, cmd.grasp.quat, cmd.waypoints, label="j:0:1")
+    assert rep.status == "completed"
+    assert rep.grip_width_closed > 0.01 and rep.grip_width_min_carry > 0.01  # an object between the fingers
+    assert np.linalg.norm(np.subtract(rep.release_position[:2], cmd.waypoints[-1][:2])) < 0.02
+    (m1,) = world.motion_evaluations()
+    assert (m1.command_id, m1.achieved, m1.advanced, m1.moved, m1.displaced) == ("j:0:1", [0], True, first.object, [])
+    assert world.off_table() == []
+    # the next carry sweeps through a third object at grasp height: it is knocked about, and recorded so
+    victim = next(o for o in world.object_names if o not in (first.object, second.object))
+    vp = world.object_pose(victim)[0]
+    cmd2 = scripted_command(world, second.object, second.destination)
+    sweep = [[vp[0], vp[1], cmd2.grasp.position[2] + 0.01], *cmd2.waypoints]
+    world.pick_and_place(cmd2.grasp.position, cmd2.grasp.quat, sweep, label="j:1:1")
+    m2 = world.motion_evaluations()[1]
+    assert m2.moved == second.object and victim in m2.displaced and first.object not in m2.displaced
+    assert set(world.off_table()) <= {victim}  # a ball swept hard enough rolls off the table: counted too

@@ -157,6 +157,10 @@ def test_execute_drives_the_expected_calls_in_sdk_units(robot):
     first_motion = arm.names().index("set_gripper_position")
     assert arm.names()[:first_motion].count("get_inverse_kinematics") == 7  # approach, grasp, lift, 2 waypoints, retreat, home
     assert res.final_state is not None and res.final_state.ee_position == pytest.approx([0.30, 0.0, 0.38])
+    # proprioception for the verifier: the grip after closing and through the carry, and where it let go
+    assert res.grip_width_closed is not None and res.grip_width_min_carry is not None
+    assert 0 < res.grip_width_min_carry <= res.grip_width_closed
+    assert res.release_position == pytest.approx([0.40, 0.30, 0.10])
 
 
 def test_max_speed_is_capped_by_the_safety_layer(robot):

@@ -15,7 +15,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel
 from supermimic.artifacts import ArtifactStore
 from supermimic.client import ServiceClient, ServiceRejected, ServiceUnavailable
-from supermimic.contracts import JobError, JobOptions, JobPublic, Stage
+from supermimic.contracts import JobError, JobOptions, JobPublic, JobResult, Stage
 
 from .settings import Settings
 from .store import JobStore
@@ -28,9 +28,9 @@ INLINE_CHECKPOINT_BYTES = 32 * 1024  # larger stage outputs (observations, depth
 class JobFailed(Exception):
     """Ends the job as ``failed`` with this structured error."""
 
-    def __init__(self, error: JobError, details: dict | None = None):
+    def __init__(self, error: JobError, details: dict | None = None, result: JobResult | None = None):
         super().__init__(error.message)
-        self.error, self.details = error, details or {}
+        self.error, self.details, self.result = error, details or {}, result
 
 
 class JobCancelled(Exception):
@@ -180,5 +180,5 @@ class JobContext:
             except ServiceRejected as exc:
                 raise JobFailed(JobError(
                     code=exc.code or "service_rejected", message=f"{service} {exc.call}: {exc.message}",
-                    stage=self.stage_name, retryable=False, service=service,
+                    stage=self.stage_name, retryable=False, service=service, details=exc.details or {},
                 ), exc.details) from exc

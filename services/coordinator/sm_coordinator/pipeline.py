@@ -50,6 +50,7 @@ from supermimic.contracts import (
     SubtaskRecord,
     Track2D,
     TrackRequest,
+    VerifyCheck,
     VerifyRequest,
     VerifyResult,
     Video,
@@ -82,6 +83,7 @@ class Attempt(BaseModel):
     reason: str
     executed: bool = False
     object_after: SceneObject | None = None  # the target as re-found after the motion, when verified
+    checks: list[VerifyCheck] = []  # the verifier's evidence
 
 
 # ================================================================ the job
@@ -145,7 +147,8 @@ async def run_job(ctx: JobContext) -> JobResult:
             abandoned.append(step)
         done = len(verified) + len(abandoned)
         status = "succeeded" if outcome.success else ("failed" if step in abandoned else "pending")
-        await _record_subtask(ctx, step, sub, status=status, attempts=attempt, timings=timings, reason=outcome.reason)
+        await _record_subtask(ctx, step, sub, status=status, attempts=attempt, timings=timings, reason=outcome.reason,
+                              checks=outcome.checks)
         await ctx.progress(DEMO_SHARE + (100 - DEMO_SHARE) * done / max(M, 1), 100.0, f"subtask {step}: {outcome.reason}")
         if not outcome.success:
             replans += 1
@@ -156,7 +159,39 @@ async def run_job(ctx: JobContext) -> JobResult:
             before, objects = after, objects_after  # plan again from the new observation
     M = M or 0
     await _close_records(ctx)
-    return JobResult(subtasks_succeeded=len(verified), M=M, task_succeeded=M > 0 and len(verified) == M)
+    return judge_outcome(ctx.job, baseline, verified, M)
+
+
+def judge_outcome(job: JobPublic, baseline: BaselinePlan | None, verified: Sequence[int], M: int) -> JobResult:
+    """The job's honest outcome. It succeeded only when every step of its plan was verified done and the plan accounts
+    for every change the demo shows; otherwise it fails with a code, the steps not done and the check that failed."""
+    coverage = baseline.coverage if baseline is not None else None
+    not_done = sorted(set(range(M)) - set(verified))
+    result = JobResult(subtasks_succeeded=len(set(verified)), M=M, not_done=not_done, coverage=coverage,
+                       task_succeeded=M > 0 and not not_done and (coverage is None or coverage.complete))
+    if M == 0:
+        raise JobFailed(JobError(code="empty_plan", message="the plan has no step", stage="plan"), result=result)
+    if not_done:
+        records = {_step_key(r.subtask): r for r in job.subtasks}
+        steps = []
+        for k in not_done:
+            rec = records.get(k)
+            failed = next((c.name for c in rec.checks if not c.passed), None) if rec else None
+            steps.append({"step": k, "desc": rec.subtask.desc if rec else None, "status": rec.status if rec else
+                          "skipped", "attempts": rec.attempts if rec else 0, "reason": rec.reason if rec else None,
+                          "failed_check": failed})
+        raise JobFailed(JobError(
+            code="subtasks_failed", stage="verify",
+            message=f"{len(not_done)} of {M} steps not verified done: " + "; ".join(
+                f"step {d['step']} ({d['status']}): {d['reason'] or 'never attempted'}" for d in steps),
+            details={"steps": steps}), result=result)
+    if coverage is not None and not coverage.complete:
+        raise JobFailed(JobError(
+            code="plan_incomplete", stage="abstract",
+            message=(f"every planned step was verified, but the demo shows {len(coverage.unexplained)} change(s) no "
+                     f"step accounts for (at px {coverage.unexplained}): the parse missed an event"),
+            details=coverage.model_dump()), result=result)
+    return result
 
 
 # A service's 4xx with one of these codes says this attempt cannot go on (a refused waypoint, a segment too sparse
@@ -210,10 +245,11 @@ async def _attempt(ctx: JobContext, p: str, sub: Subtask, step: int, attempt: in
     result = await execute(ctx, p, plan.command, timings)
     after = await observe(ctx, f"{p}-after", timings)
     objects_after = await segment(ctx, f"{p}-after-obj", after, timings)
-    verdict = await verify(ctx, p, before, after, objects, objects_after, sub, timings)
+    verdict = await verify(ctx, p, before, after, objects, objects_after, sub, result, timings)
     reason = verdict.reason if verdict.success else f"execution failure: {result.status}: {verdict.reason}"
     found = _find(objects_after, verdict.object_id_after) if verdict.object_id_after else None
-    return Attempt(success=verdict.success, reason=reason, executed=True, object_after=found), after, objects_after
+    return (Attempt(success=verdict.success, reason=reason, executed=True, object_after=found, checks=verdict.checks),
+            after, objects_after)
 
 
 # ================================================================ 1. watch (HIT)
@@ -406,9 +442,11 @@ async def execute(ctx: JobContext, p: str, command: ExecuteCommand, timings: dic
 
 
 async def verify(ctx: JobContext, p: str, before: Observation, after: Observation, objects_before: list[SceneObject],
-                 objects_after: list[SceneObject], sub: Subtask, timings: dict[str, float]) -> VerifyResult:
+                 objects_after: list[SceneObject], sub: Subtask, execution: ExecuteResult | None,
+                 timings: dict[str, float]) -> VerifyResult:
+    """The verifier weighs the images and the robot's report of the motion (``execution``: grip widths, release)."""
     request = VerifyRequest(before=before, after=after, objects_before=objects_before, objects_after=objects_after,
-                            subtask=sub)
+                            subtask=sub, execution=execution)
     return await ctx.stage(f"{p}-verify", "verify", VerifyResult, lambda: ctx.call(
         "planner", "POST", "/v1/verify", request, VerifyResult, key=f"{p}-verify"), timings)
 
@@ -515,7 +553,8 @@ async def _init_records(ctx: JobContext, subtasks: list[Subtask], M: int) -> Non
 
 
 async def _record_subtask(ctx: JobContext, step: int, sub: Subtask, status: str, attempts: int,
-                          timings: dict[str, float] | None = None, reason: str | None = None) -> None:
+                          timings: dict[str, float] | None = None, reason: str | None = None,
+                          checks: list[VerifyCheck] | None = None) -> None:
     def mutate(j: JobPublic) -> None:
         records = {_step_key(r.subtask): r for r in j.subtasks}
         rec = records.get(step)
@@ -527,10 +566,13 @@ async def _record_subtask(ctx: JobContext, step: int, sub: Subtask, status: str,
             rec.timings = timings
         if reason is not None:
             rec.reason = reason
+        if checks is not None:
+            rec.checks = checks
         j.attempts = sum(r.attempts for r in j.subtasks)
 
     await ctx.update(mutate, ("subtask", {"step": step, "status": status, "attempts": attempts, "reason": reason,
-                                          "desc": sub.desc, "timings": timings or {}}))
+                                          "desc": sub.desc, "timings": timings or {},
+                                          "checks": [c.model_dump() for c in checks or []]}))
 
 
 async def _close_records(ctx: JobContext) -> None:

@@ -156,7 +156,7 @@ class Worker:
         except JobCancelled:
             await self._finish(job.id, "cancelled")
         except JobFailed as exc:
-            await self._finish(job.id, "failed", error=exc.error)
+            await self._finish(job.id, "failed", error=exc.error, result=exc.result)
         except TimeoutError:
             await self._finish(job.id, "failed", error=JobError(
                 code="deadline_exceeded", message=f"job ran past its deadline of {ctx.options.deadline_s} s",

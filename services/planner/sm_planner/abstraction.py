@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from supermimic.contracts import AppearanceDescriptor, BaselinePlan, HandFrame, ObjectDescriptor, PlanStep
+from supermimic.contracts import AppearanceDescriptor, BaselinePlan, HandFrame, ObjectDescriptor, PlanCoverage, PlanStep
 
 from sm_planner.appearance import colour_name, describe_region, similarity
 
@@ -457,7 +457,8 @@ def _grown(region: np.ndarray | None, px: int = 5) -> np.ndarray | None:
     return cv2.dilate(region.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)) > 0
 
 
-def baseline_plan(events: list[PickPlaceEvent], source: str = "reference") -> BaselinePlan:
+def baseline_plan(events: list[PickPlaceEvent], source: str = "reference",
+                  coverage: PlanCoverage | None = None) -> BaselinePlan:
     """Events -> ordered plan steps, with demo identities: an object picked where an earlier step put something down
     is that same object; a destination whose landing falls in an earlier destination's region (or next to an earlier
     landing) is that same receptacle."""
@@ -524,4 +525,53 @@ def baseline_plan(events: list[PickPlaceEvent], source: str = "reference") -> Ba
                 keyframe_refs=[ev.grasp, ev.release],
             )
         )
-    return BaselinePlan(steps=steps, source=source)
+    return BaselinePlan(steps=steps, source=source, coverage=coverage)
+
+
+@dataclass(frozen=True)
+class CoverageParams:
+    """How the plan is checked against the whole demo (``plan_coverage``)."""
+
+    diff_threshold: float = 40.0  # summed |ΔRGB| above which a pixel changed between the demo's start and end
+    min_area_of_step: float = 0.25  # a change smaller than this share of the steps' median landing is noise, not a thing
+    explained_overlap: float = 0.3  # share of a change that steps' sources and landings must cover to explain it
+    grow_frac: float = 0.02  # sources and landings are grown by this fraction of the image diagonal (rims, shading)
+
+
+def plan_coverage(frames: list[DemoImage], keyframes: list[int], events: list[PickPlaceEvent],
+                  params: CoverageParams = CoverageParams()) -> PlanCoverage:
+    """Check the parsed events against independent evidence: the hand-free scene at the demo's start against the one
+    at its end. Every thing that vanished or appeared between them must lie under some event's source or landing;
+    one that does not is an event the parse missed. Keyframes no event uses are reported beside it."""
+    import cv2
+
+    frames = prepare_frames(frames)
+    ks = sorted(set(int(k) for k in keyframes))
+    used = {k for ev in events for k in (ev.grasp, ev.release)}
+    unpaired = [k for k in ks if k not in used]
+    base = PlanCoverage(complete=True, keyframes=len(ks), keyframes_unpaired=unpaired, implied_steps=len(ks) // 2)
+    if not events or len(frames) < 2:
+        return base
+    first, last = frames[0].index, frames[-1].index
+    start, known_s = scene_state(frames, first, backwards=False, bound=ks[0] if ks else None)
+    end, known_e = scene_state(frames, last, backwards=True, bound=ks[-1] if ks else None)
+    diag = float(np.hypot(*start.shape[:2]))
+    delta = np.abs(start.astype(np.int16) - end.astype(np.int16)).sum(axis=2)
+    change = (delta > params.diff_threshold) & known_s & known_e
+    k = max(3, int(round(diag / 250)))
+    change = cv2.morphologyEx(change.astype(np.uint8), cv2.MORPH_OPEN, np.ones((k, k), np.uint8)).astype(bool)
+    landing = float(np.median([ev.dest_mask.sum() for ev in events]))
+    comps = _components(change, min_area=max(20, int(params.min_area_of_step * landing)))
+    explained = np.zeros_like(change)
+    for ev in events:
+        explained |= ev.source_mask | ev.dest_mask
+    explained = _grown(explained, px=max(2, int(params.grow_frac * diag)))
+    unexplained = []
+    for c in comps:
+        if not (_stands_out(start, c, known_s) or _stands_out(end, c, known_e)):
+            continue  # a change of light, not a thing
+        if float((c & explained).sum()) >= params.explained_overlap * float(c.sum()):
+            continue
+        vs, us = np.nonzero(c)
+        unexplained.append([round(float(us.mean()) + 0.5, 1), round(float(vs.mean()) + 0.5, 1)])
+    return base.model_copy(update={"complete": not unexplained, "unexplained": unexplained})

@@ -71,7 +71,7 @@ def robot_scene(task: str, seed: int):
 def run_demo(task: str, seed: int, cache_dir: str, hands_mode: str, settings) -> dict[str, Any]:
     from sm_robot.demo.render import cached_demo
 
-    from sm_planner.abstraction import DemoImage, baseline_plan, find_events
+    from sm_planner.abstraction import DemoImage, baseline_plan, find_events, plan_coverage
     from sm_planner.keyframes import select_keyframes, wrist_array
     from sm_planner.planning import PlanningError, plan_subtasks
 
@@ -84,8 +84,9 @@ def run_demo(task: str, seed: int, cache_dir: str, hands_mode: str, settings) ->
                           settings.keyframe_min_gap, diagonal_px=diag, max_interp_gap=settings.keyframe_max_interp_gap)
     truth = sorted([s.grasp for s in info.subtasks] + [s.release for s in info.subtasks])
     t1 = time.perf_counter()
-    events = find_events([DemoImage(i, f, h) for i, (f, h) in enumerate(zip(frames, hands, strict=True))], kf.indices)
-    plan = baseline_plan(events)
+    demo = [DemoImage(i, f, h) for i, (f, h) in enumerate(zip(frames, hands, strict=True))]
+    events = find_events(demo, kf.indices)
+    plan = baseline_plan(events, coverage=plan_coverage(demo, kf.indices, events))
     t2 = time.perf_counter()
     world, rgb, _, objects, masks = robot_scene(task, seed)
     try:
@@ -102,6 +103,7 @@ def run_demo(task: str, seed: int, cache_dir: str, hands_mode: str, settings) ->
         "kf": keyframe_scores(kf.indices, truth), "events": len(events), "sequence": got, "want": want,
         "exact": got == want, "steps_right": sum(a == b for a, b in zip(got, want, strict=False)),
         "error": error, "objects": len(objects),
+        "flagged": not plan.coverage.complete, "unexplained": plan.coverage.unexplained,
         "time": {"keyframes": t1 - t0, "abstract": t2 - t1, "plan": t3 - t2},
     }
 
@@ -284,6 +286,7 @@ def main() -> None:
     ap.add_argument("--hands", choices=["sidecar", "mediapipe"], default="sidecar")
     ap.add_argument("--skip-demos", action="store_true", help="only latency and VLM request sizes")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--skip-latency", action="store_true", help="only the demo tables")
     args = ap.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
@@ -319,6 +322,19 @@ def main() -> None:
             print(f"| {task} | {len(rs)} | {sum(r['exact'] for r in rs) / max(len(rs), 1):.0%} | {steps:.0%} | "
                   f"{statistics.mean(r['time']['abstract'] for r in rs):.2f} | "
                   f"{statistics.mean(r['time']['plan'] for r in rs):.2f} |")
+        print("\n### Plan coverage: the parse checked against the demo's start and end scenes\n")
+        print("| task | demos | parse short (events < steps) | short and flagged | flagged but not short |")
+        print("| --- | --- | --- | --- | --- |")
+        for task in args.tasks:
+            rs = [r for r in results if r["task"] == task]
+            short = [r for r in rs if r["events"] < len(r["want"])]
+            print(f"| {task} | {len(rs)} | {len(short)} | {sum(r['flagged'] for r in short)} | "
+                  f"{sum(r['flagged'] for r in rs if r not in short)} |")
+    if args.skip_latency:
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump({"results": results}, fh, indent=1, default=str)
+        return
     print("\n### Mean latency per endpoint (reference backend, in-process HTTP, 320x240 scene)\n")
     print("| endpoint | mean ms |")
     print("| --- | --- |")

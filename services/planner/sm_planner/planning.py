@@ -16,7 +16,16 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from supermimic.codec import rle_to_mask
-from supermimic.contracts import AppearanceDescriptor, BaselinePlan, GraspCandidate, SceneObject, Subtask
+from supermimic.contracts import (
+    AppearanceDescriptor,
+    BaselinePlan,
+    ExecuteResult,
+    GraspCandidate,
+    SceneObject,
+    Subtask,
+    VerifyCheck,
+    VerifyResult,
+)
 
 from sm_planner.appearance import colour_name, describe_region, similarity
 
@@ -37,6 +46,22 @@ CLAIM_MARGIN = 0.1
 # one whose footprint grew by MERGE_FRACTION of the target's, inside the destination, holds the target too.
 STILL_M = 0.03
 MERGE_FRACTION = 0.5
+
+
+
+
+@dataclass(frozen=True)
+class VerifyParams:
+    """The verifier's tolerances. It passes a step only when every independent piece of evidence agrees: a false
+    success is the one error the loop cannot recover from, a false failure costs a retry."""
+
+    margin_m: float = 0.02  # tolerance around a destination's opening volume, m (segmentation noise at 1 m range)
+    release_margin_m: float = 0.03  # the grip point at release may lie this far outside the opening in x/y, m
+    min_hold_width_m: float = 0.004  # finger opening above which something is between the fingers, m (closed ~0)
+    still_m: float = STILL_M  # an after-object this close (m) to where an object lay before lies still
+    absent_similarity: float = 0.5  # a thing at the target's old place looking this much like it is the target
+    merge_fraction: float = MERGE_FRACTION  # footprint growth (of the target's) that says the target merged in
+    min_match_similarity: float = MIN_MATCH_SIMILARITY  # below this the target is not re-found
 
 
 class PlanningError(Exception):
@@ -237,6 +262,83 @@ def _refind(target: SceneObject, look: AppearanceDescriptor, candidates: list[Sc
     return best
 
 
+def destination_volume(dest: SceneObject) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) corners of where a thing put in ``dest`` rests, base frame, m: its opening volume, or without one
+    its footprint and a band 10 cm above its top."""
+    if dest.opening is not None:
+        return np.asarray(dest.opening.min, float), np.asarray(dest.opening.max, float)
+    top = dest.top_z if dest.top_z is not None else dest.centroid[2] + dest.extent[2] / 2
+    lo = np.subtract(dest.centroid, np.divide(dest.extent, 2))
+    hi = np.add(dest.centroid, np.divide(dest.extent, 2))
+    hi[2] = top + 0.10
+    return lo, hi
+
+
+def motion_checks(execution: ExecuteResult | None, dest: SceneObject, holding_after: bool,
+                  params: VerifyParams) -> list[VerifyCheck]:
+    """The robot's own evidence (proprioception, which any real arm has): the motion completed, the fingers closed
+    on something and kept it through the carry, they opened over the destination, and nothing is held now."""
+    checks = [VerifyCheck(name="at_rest", passed=not holding_after,
+                          detail="the gripper holds nothing" if not holding_after else
+                          "the gripper is still holding something: the object is not at rest")]
+    if execution is None:
+        return checks
+    ok = execution.status == "completed"
+    checks.append(VerifyCheck(name="execution", passed=ok, detail=f"the robot reported {execution.status}"
+                              + (f": {execution.message}" if execution.message else "")))
+    closed, carry = execution.grip_width_closed, execution.grip_width_min_carry
+    if closed is not None:
+        narrowest = min(closed, carry) if carry is not None else closed
+        held = narrowest > params.min_hold_width_m
+        checks.append(VerifyCheck(name="grip", passed=held, detail=(
+            f"fingers closed to {closed * 1000:.1f} mm and stayed at or above {narrowest * 1000:.1f} mm while carrying"
+            f" (nothing between them below {params.min_hold_width_m * 1000:.1f} mm)")))
+    if execution.release_position is not None:
+        lo, hi = destination_volume(dest)
+        xy = np.asarray(execution.release_position[:2], float)
+        off = np.maximum(lo[:2] - params.release_margin_m - xy, 0) + np.maximum(xy - hi[:2] - params.release_margin_m, 0)
+        checks.append(VerifyCheck(name="release", passed=not off.any(), detail=(
+            f"released {float(np.linalg.norm(off)) * 1000:.0f} mm outside destination {dest.id}'s opening"
+            if off.any() else f"released over destination {dest.id}'s opening")))
+    elif ok:
+        checks.append(VerifyCheck(name="release", passed=False, detail="the motion completed without a release point"))
+    return checks
+
+
+def absence_check(target: SceneObject, look: AppearanceDescriptor, objects_after: list[SceneObject],
+                  looks_after: dict[str, AppearanceDescriptor], params: VerifyParams) -> VerifyCheck:
+    """The target is gone from where it was: nothing that looks like it lies at its old place."""
+    for c in objects_after:
+        if c.is_receptacle or c.opening is not None:
+            continue
+        dist = float(np.linalg.norm(np.subtract(c.centroid, target.centroid)))
+        sim = similarity(look, looks_after[c.id])
+        if dist <= params.still_m and sim >= params.absent_similarity:
+            return VerifyCheck(name="absence", passed=False, detail=(
+                f"{c.id} lies where the target lay ({dist * 1000:.0f} mm away) and looks like it ({sim:.2f})"))
+    return VerifyCheck(name="absence", passed=True, detail="nothing like the target lies where it was")
+
+
+def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.ndarray | None,
+                objects_before: list[SceneObject], objects_after: list[SceneObject], holding_after: bool,
+                execution: ExecuteResult | None = None, params: VerifyParams = VerifyParams()) -> VerifyResult:
+    """Verify one subtask on independent evidence: the robot's (``motion_checks``), the target's absence from its old
+    place, and its re-found position in the destination (``verify_placement``). Success only when all agree."""
+    ok, reason, target = verify_placement(subtask, rgb_before, rgb_after, objects_before, objects_after,
+                                          holding_after=False, margin_m=params.margin_m, params=params)
+    before = {o.id: o for o in objects_before}
+    checks = motion_checks(execution, before[subtask.loc], holding_after, params)
+    look = scene_descriptors(rgb_before, [before[subtask.obj]])[subtask.obj]
+    checks.append(absence_check(before[subtask.obj], look, objects_after, scene_descriptors(rgb_after, objects_after),
+                                params))
+    checks.append(VerifyCheck(name="placement", passed=ok, detail=reason))
+    failed = [c for c in checks if not c.passed]
+    if not failed:
+        return VerifyResult(success=True, reason=reason, object_id_after=target, checks=checks)
+    return VerifyResult(success=False, reason=f"{failed[0].name}: {failed[0].detail}", object_id_after=target,
+                        checks=checks)
+
+
 def verify_placement(
     subtask: Subtask,
     rgb_before: np.ndarray | None,
@@ -245,6 +347,7 @@ def verify_placement(
     objects_after: list[SceneObject],
     holding_after: bool,
     margin_m: float = 0.02,
+    params: VerifyParams = VerifyParams(),
 ) -> tuple[bool, str, str | None]:
     """Success when the target, re-found after the motion, rests inside the re-found destination's opening volume."""
     before = {o.id: o for o in objects_before}
@@ -276,7 +379,7 @@ def verify_placement(
         sim_t = similarity(target_look, looks_a[c.id])
         for b in objects_before:
             if b.id != subtask.obj and not _kind(b) and \
-                    float(np.linalg.norm(np.subtract(c.centroid, b.centroid))) <= STILL_M and \
+                    float(np.linalg.norm(np.subtract(c.centroid, b.centroid))) <= params.still_m and \
                     similarity(looks_b[b.id], looks_a[c.id]) >= sim_t:
                 still[c.id] = (c, b)
                 break
@@ -286,23 +389,15 @@ def verify_placement(
         return False, "the gripper is still holding something: the object is not at rest", None
     if dest is None:
         return False, "the destination was not found after the motion", None
-    opening = dest.opening
-    if opening is None:
-        # no opening volume: the destination's footprint and a band above its top
-        top = dest.top_z if dest.top_z is not None else dest.centroid[2] + dest.extent[2] / 2
-        lo = np.subtract(dest.centroid, np.divide(dest.extent, 2))
-        hi = np.add(dest.centroid, np.divide(dest.extent, 2))
-        lo[2], hi[2] = lo[2], top + 0.10
-    else:
-        lo, hi = np.asarray(opening.min, float), np.asarray(opening.max, float)
-    if target_hit is None or target_hit[1] < MIN_MATCH_SIMILARITY:
+    lo, hi = destination_volume(dest)
+    if target_hit is None or target_hit[1] < params.min_match_similarity:
         # Set down touching a look-alike already in the destination, the two segment as one: that one's footprint
         # grew by at least half the target's, inside the destination, and the target is seen nowhere else.
         t_area = float(np.prod(before[subtask.obj].extent[:2]))
         for cid, (c_after, b) in still.items():
             xy = np.asarray(c_after.centroid[:2], float)
             grown = float(np.prod(c_after.extent[:2])) - float(np.prod(b.extent[:2]))
-            if np.all(xy >= lo[:2] - margin_m) and np.all(xy <= hi[:2] + margin_m) and grown >= MERGE_FRACTION * t_area:
+            if np.all(xy >= lo[:2] - margin_m) and np.all(xy <= hi[:2] + margin_m) and grown >= params.merge_fraction * t_area:
                 return True, (f"target merged with {cid} inside destination {dest.id}: its footprint grew by "
                               f"{grown / t_area:.0%} of the target's"), cid
         return False, "the target object was not found after the motion", None

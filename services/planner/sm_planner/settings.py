@@ -27,6 +27,12 @@ class Settings(ServiceSettings):
 
     # Reference verifier / grasp choice.
     verify_margin_m: float = Field(default=0.02, ge=0, description="tolerance around a destination's opening, m")
+    verify_release_margin_m: float = Field(default=0.03, ge=0,
+                                           description="the grip point at release may lie this far outside the "
+                                                       "destination's opening in x/y, m")
+    verify_min_hold_width_m: float = Field(default=0.004, ge=0,
+                                           description="finger opening above which something is between the "
+                                                       "fingers, m")
     max_gripper_width: float = Field(default=0.085, gt=0, description="widest feasible grasp, m")
 
     # Foundation backend: a VLM behind an OpenAI-compatible chat API (vLLM in production).
@@ -41,3 +47,10 @@ class Settings(ServiceSettings):
     vlm_image_max_side: int = Field(default=768, ge=64, description="images are downscaled to this longest side")
     # Optional in-process VLM (transformers Qwen2.5-VL) instead of an HTTP server.
     vlm_local_path: str | None = Field(default=None, description="local Qwen2.5-VL checkpoint folder")
+
+    def verify_params(self):
+        """The verifier's named tolerances, built from these settings in this one place."""
+        from sm_planner.planning import VerifyParams
+
+        return VerifyParams(margin_m=self.verify_margin_m, release_margin_m=self.verify_release_margin_m,
+                            min_hold_width_m=self.verify_min_hold_width_m)

@@ -26,13 +26,19 @@ from dataclasses import asdict
 from pathlib import Path
 
 from supermimic.bench.harness import VLM_SETTINGS, Lane, TrialSpec, failure_stage, run_trial
-from supermimic.bench.scoring import Trial, failure_causes, per_subtask_rate
+from supermimic.bench.scoring import Trial, VerifierConfusion, failure_causes, per_subtask_rate
 from supermimic.bench.tables import NEEDS_VLM, Cell, markdown_table, table_json
 from supermimic.stack import ROOT, Stack, ensure_api_key
 
 TASKS = ["meal_prep", "tidy_up", "irregular_traversal"]
 SETTINGS = ["video", "short_language", "video_constraints", "skill_generalization"]
 ABLATIONS = ["no_fdp", "no_path_guidance", "no_hit", "no_parsing"]
+TUNING_SEED_BASE = 1000  # the block every fix was debugged on; judge changes on another (--seed-base 2000)
+DEMO_SEED_OFFSET = 4000  # trial i's demo is rendered from seed_base + 4000 + i: another layout than the robot's
+
+
+def seed_base(args: argparse.Namespace) -> int:
+    return getattr(args, "seed_base", TUNING_SEED_BASE)
 
 
 def plan_matrix(args: argparse.Namespace, tasks: list[tuple[str, str]]) -> list[TrialSpec]:
@@ -44,12 +50,14 @@ def plan_matrix(args: argparse.Namespace, tasks: list[tuple[str, str]]) -> list[
             if setting in VLM_SETTINGS and not args.vlm:
                 continue
             for i in args.trials or range(args.n):
-                specs.append(TrialSpec(name, ref, setting, None, seed=1000 + i, demo_seed=5000 + i))
+                specs.append(TrialSpec(name, ref, setting, None, seed=args.seed_base + i,
+                                       demo_seed=args.seed_base + DEMO_SEED_OFFSET + i))
         for ablation in ablations:
             if ablation == "no_hit" and not args.vlm:
                 continue
             for i in args.trials or range(args.ablation_n):
-                specs.append(TrialSpec(name, ref, "video", ablation, seed=1000 + i, demo_seed=5000 + i))
+                specs.append(TrialSpec(name, ref, "video", ablation, seed=args.seed_base + i,
+                                       demo_seed=args.seed_base + DEMO_SEED_OFFSET + i))
     # main rows first, then seed by seed across tasks: a run cut short still covers every cell evenly
     order = {name: k for k, (name, _) in enumerate(tasks)}
     return sorted(specs, key=lambda s: (s.ablation is not None, s.seed, order[s.task]))
@@ -119,7 +127,8 @@ def build_tables(trials: list[Trial], tasks: list[str], args: argparse.Namespace
             for t in tasks
         }
     md = [
-        markdown_table(f"Table I: settings (simulation, reference backends, N={args.n})", "method", main_rows, tasks),
+        markdown_table(f"Table I: settings (simulation, reference backends, N={args.n}, robot seeds "
+                       f"{seed_base(args)}–{seed_base(args) + args.n - 1})", "method", main_rows, tasks),
         "",
         markdown_table(f"Table II: ablations (setting video, N={args.ablation_n})", "variant", ablation_rows, tasks),
     ]
@@ -136,7 +145,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--settings", default=",".join(SETTINGS))
     p.add_argument("--ablations", default=",".join(ABLATIONS))
     p.add_argument("--trials", type=lambda v: [int(x) for x in v.split(",")], default=None, metavar="I,J,...",
-                   help="only these trial indices (robot seed 1000+i, demo seed 5000+i), e.g. to rerun failures")
+                   help="only these trial indices (robot seed base+i, demo seed base+4000+i), e.g. to rerun failures")
+    p.add_argument("--seed-base", type=int, default=TUNING_SEED_BASE,
+                   help=f"robot seed of trial 0 ({TUNING_SEED_BASE}: the tuning block; 2000+: held out)")
     p.add_argument("--quick", action="store_true", help="2 trials of Meal Prep, setting video")
     p.add_argument("--vlm", action="store_true", help="a VLM is configured: run the language settings too")
     p.add_argument("--lanes", type=int, default=1, help="parallel stacks, each with its own simulator")
@@ -267,11 +278,31 @@ def stage_table(trials: list[Trial], tasks: list[str]) -> str:
     return "\n".join(lines)
 
 
+def honesty_table(trials: list[Trial], tasks: list[str]) -> str:
+    """Does the job know when it failed? The verifier against the scorer per executed attempt, jobs that ended
+    ``succeeded`` with a step not done, and collateral damage, per task (every setting and ablation pooled)."""
+    lines = ["**Honesty and collateral damage (every trial; the verifier per executed attempt against the scorer)**", "",
+             "| task | trials | attempts | verified, done | verified, not done (false success) | failed, done | "
+             "failed, not done | false-success rate | jobs `succeeded` with a step not done | trials displacing a "
+             "non-target | objects off the table |",
+             "|" + " --- |" * 11]
+    for task in tasks:
+        group = [t for t in trials if t.task == task]
+        if not group:
+            continue
+        c = VerifierConfusion.of(group)
+        lines.append(f"| {task} | {len(group)} | {c.attempts} | {c.true_success} | {c.false_success} | "
+                     f"{c.false_failure} | {c.true_failure} | {c.false_success_rate:.1f} % | "
+                     f"{sum(t.false_success for t in group)} | {sum(bool(t.displaced) for t in group)} | "
+                     f"{sum(len(t.off_table) for t in group)} |")
+    return "\n".join(lines)
+
+
 def write_results(out: Path, trials: list[Trial], tasks: list[str], args: argparse.Namespace, wall: float | None,
                   n_lanes: int | None) -> None:
     """table.md, table.json and the plots under ``out``; ``wall`` None when rebuilt from logs."""
     md, js = build_tables(trials, tasks, args)
-    md += "\n\n" + stage_table(trials, tasks)
+    md += "\n\n" + honesty_table(trials, tasks) + "\n\n" + stage_table(trials, tasks)
     per_trial = [t.wall_s for t in trials] or [0.0]
     mean = sum(per_trial) / len(per_trial)
     if wall is not None:
@@ -280,6 +311,12 @@ def write_results(out: Path, trials: list[Trial], tasks: list[str], args: argpar
     else:
         md += f"\n\n{len(trials)} trials rebuilt from their logs ({mean:.1f} s per trial).\n"
     js["wall_s"], js["lanes"], js["trials"] = wall, n_lanes, [asdict(t) for t in trials]
+    js["seed_base"] = seed_base(args)
+    js["honesty"] = {task: {**asdict(VerifierConfusion.of(g)), "false_success_rate": VerifierConfusion.of(g).false_success_rate,
+                            "jobs_false_success": sum(t.false_success for t in g),
+                            "trials_displacing": sum(bool(t.displaced) for t in g),
+                            "objects_off_table": sum(len(t.off_table) for t in g)}
+                     for task in tasks if (g := [t for t in trials if t.task == task])}
     (out / "table.md").write_text(md)
     (out / "table.json").write_text(json.dumps(js, indent=1))
     groups: dict[tuple[str, str, str | None], list[Trial]] = defaultdict(list)

@@ -53,18 +53,41 @@ def demo_for(task_ref: str, demo_seed: int, cache_dir: Path) -> Path:
     return Path(getattr(info, "video_path", info))
 
 
-def stage_seconds(http: httpx.Client, lane: Lane, job_id: str, headers: dict[str, str]) -> dict[str, float]:
-    """Seconds per pipeline stage (watch, plan, every subtask stage, ...) summed from a finished job's events."""
+def job_events(http: httpx.Client, lane: Lane, job_id: str, headers: dict[str, str]) -> list[dict]:
+    """A finished job's whole event stream."""
     from sm_coordinator.cli import parse_sse
 
-    out: dict[str, float] = {}
     with http.stream("GET", f"{lane.coordinator_url}/v1/jobs/{job_id}/events", headers=headers) as resp:
         if resp.status_code >= 400:
-            return out
-        for ev in parse_sse(resp.iter_lines()):
-            if ev.get("event") == "stage_finished":
-                d = ev["data"]
-                out[d["stage"]] = round(out.get(d["stage"], 0.0) + float(d["seconds"]), 3)
+            return []
+        return list(parse_sse(resp.iter_lines()))
+
+
+def stage_seconds(events: list[dict]) -> dict[str, float]:
+    """Seconds per pipeline stage (watch, plan, every subtask stage, ...) summed from a job's events."""
+    out: dict[str, float] = {}
+    for ev in events:
+        if ev.get("event") == "stage_finished":
+            d = ev["data"]
+            out[d["stage"]] = round(out.get(d["stage"], 0.0) + float(d["seconds"]), 3)
+    return out
+
+
+def verifier_verdicts(job_id: str, events: list[dict], motions: list[dict]) -> list[tuple[bool, bool]]:
+    """(verifier passed, scorer says the motion advanced the task) for every executed attempt of the job: the robot's
+    motion record is keyed by the command id ``{job}:{step}:{attempt}``, the verifier's verdict is the subtask event
+    that closed that attempt."""
+    verdict: dict[tuple[int, int], bool] = {}
+    for ev in events:
+        d = ev.get("data") or {}
+        if ev.get("event") == "subtask" and d.get("status") in ("succeeded", "failed", "pending"):
+            verdict[(int(d["step"]), int(d["attempts"]))] = d["status"] == "succeeded"
+    out = []
+    for m in motions:
+        job, _, rest = str(m.get("command_id", "")).partition(":")
+        step, _, attempt = rest.partition(":")
+        if job == job_id and step.isdigit() and attempt.isdigit() and (int(step), int(attempt)) in verdict:
+            out.append((verdict[(int(step), int(attempt))], bool(m["advanced"])))
     return out
 
 
@@ -100,18 +123,21 @@ def run_trial(lane: Lane, spec: TrialSpec, demo_cache: Path, log_dir: Path, time
             job = http.get(f"{lane.coordinator_url}/v1/jobs/{job['id']}", headers=headers).json()
         evaluation = http.get(f"{lane.robot_url}/v1/sim/evaluation").json()
         wall_s = time.monotonic() - t0
-        stage_s = stage_seconds(http, lane, job["id"], headers) if job["status"] in TERMINAL else {}
+        events = job_events(http, lane, job["id"], headers) if job["status"] in TERMINAL else []
     verdicts = [bool(s["success"]) for s in evaluation["subtasks"]]
     err = job.get("error") or {}
     stage = failure_stage(job, verdicts)
     trial = Trial(spec.task, spec.setting, spec.ablation, spec.seed, verdicts, job["status"], stage, err.get("code"),
-                  wall_s, stage_s)
+                  wall_s, stage_seconds(events), verifier_verdicts(job["id"], events, evaluation.get("motions", [])),
+                  list(evaluation.get("displaced", [])), list(evaluation.get("off_table", [])))
     log_dir.mkdir(parents=True, exist_ok=True)
     name = f"{spec.task}-{spec.setting}-{spec.ablation or 'full'}-{spec.seed}.json"
     (log_dir / name).write_text(json.dumps({"trial": asdict(trial), "job": job, "evaluation": evaluation}, indent=1))
     return trial
 
 
+# the job's own verdict that some step was not done: the blame lies with the step records, not the verdict's stage
+OUTCOME_CODES = {"subtasks_failed", "plan_incomplete"}
 # the coordinator's subtask reasons begin with the paper's category ("planning failure: ...")
 _REASON_STAGE = {"planning failure": "plan", "prediction failure": "trajectory", "execution failure": "execute"}
 
@@ -124,7 +150,9 @@ def failure_stage(job: dict, verdicts: list[bool]) -> str | None:
     if all(verdicts):
         return None
     err = job.get("error") or {}
-    if err.get("stage"):
+    if err.get("code") == "plan_incomplete":
+        return "abstract"
+    if err.get("stage") and err.get("code") not in OUTCOME_CODES:
         return str(err["stage"])
     planned = (job.get("result") or {}).get("M")
     if planned is not None and planned < len(verdicts):

@@ -43,6 +43,15 @@ class Trial:
     failure_code: str | None = None
     wall_s: float = 0.0
     stage_s: dict[str, float] = field(default_factory=dict)
+    # The verifier against the scorer, per executed attempt: (verifier passed it, the motion advanced the task).
+    verdicts: list[tuple[bool, bool]] = field(default_factory=list)
+    displaced: list[str] = field(default_factory=list)  # non-target objects some motion moved by > the limit
+    off_table: list[str] = field(default_factory=list)  # objects that left the table
+
+    @property
+    def false_success(self) -> bool:
+        """The job said ``succeeded`` and the scorer found a step not done: the worst outcome."""
+        return self.job_status == "succeeded" and not self.succeeded
 
     @property
     def M(self) -> int:
@@ -87,3 +96,28 @@ def per_subtask_rate(trials: list[Trial]) -> list[float]:
 
 def failure_causes(trials: list[Trial]) -> Counter:
     return Counter(c for t in trials if (c := t.failure_cause) is not None)
+
+
+@dataclass(frozen=True)
+class VerifierConfusion:
+    """The verifier's verdicts against the scorer's over executed attempts. A false success (passed, not done) is the
+    error the loop cannot recover from; a false failure costs a retry."""
+
+    true_success: int = 0
+    false_success: int = 0
+    false_failure: int = 0
+    true_failure: int = 0
+
+    @classmethod
+    def of(cls, trials: list[Trial]) -> VerifierConfusion:
+        c = Counter((v, truth) for t in trials for v, truth in t.verdicts)
+        return cls(c[(True, True)], c[(True, False)], c[(False, True)], c[(False, False)])
+
+    @property
+    def attempts(self) -> int:
+        return self.true_success + self.false_success + self.false_failure + self.true_failure
+
+    @property
+    def false_success_rate(self) -> float:
+        """Percent of all executed attempts."""
+        return 100.0 * self.false_success / self.attempts if self.attempts else 0.0

@@ -7,7 +7,7 @@ from typing import Any, Literal
 from pydantic import Field
 
 from .common import Ablation, Contract, Setting
-from .planner import Subtask
+from .planner import PlanCoverage, Subtask, VerifyCheck
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelling", "cancelled"]
 Stage = Literal[
@@ -31,6 +31,7 @@ class JobError(Contract):
     stage: Stage | None = None
     retryable: bool = False
     service: str | None = None
+    details: dict[str, Any] = Field(default_factory=dict, description="structured, per code (e.g. the steps not done)")
 
 
 class JobProgress(Contract):
@@ -45,12 +46,15 @@ class SubtaskRecord(Contract):
     attempts: int = 0
     timings: dict[str, float] = Field(default_factory=dict, description="seconds per stage, last attempt")
     reason: str | None = None
+    checks: list[VerifyCheck] = Field(default_factory=list, description="the verifier's evidence, last attempt")
 
 
 class JobResult(Contract):
     subtasks_succeeded: int
     M: int = Field(description="subtasks in the plan")
-    task_succeeded: bool
+    task_succeeded: bool = Field(description="every step of the plan verified done, and the plan covers the demo")
+    not_done: list[int] = Field(default_factory=list, description="plan steps not verified done")
+    coverage: PlanCoverage | None = Field(default=None, description="the plan checked against the demo")
 
 
 class JobPublic(Contract):

@@ -8,7 +8,7 @@ from pydantic import Field
 
 from .common import Ablation, Blob, Contract, Setting, Vec3
 from .perception import AppearanceDescriptor, GraspCandidate, HandFrame, SceneObject, Video, WristTrack
-from .robot import Observation
+from .robot import ExecuteResult, Observation
 
 
 class KeyframesRequest(Contract):
@@ -66,9 +66,26 @@ class PlanStep(Contract):
     keyframe_refs: list[int] = Field(default_factory=list)
 
 
+class PlanCoverage(Contract):
+    """Does the plan account for everything the demo shows? Independent evidence beside the parsed steps.
+
+    ``unexplained`` are places (demo pixels, u, v) where the scene at the end of the demo differs from the scene at its
+    start and no step's source or landing covers the change: an event the parse missed. ``keyframes_unpaired`` are
+    keyframes no step uses; each pick-and-place shows as a grasp and a release keyframe, so
+    ``implied_steps = len(keyframes) // 2`` is what the keyframes alone suggest (a hint: a pause mid-carry also
+    makes a keyframe)."""
+
+    complete: bool = Field(description="no unexplained change between the start and the end of the demo")
+    unexplained: list[list[float]] = Field(default_factory=list, description="centres of unexplained changes, px")
+    keyframes: int = 0
+    keyframes_unpaired: list[int] = Field(default_factory=list)
+    implied_steps: int = 0
+
+
 class BaselinePlan(Contract):
     steps: list[PlanStep]
     source: str = Field(description="backend that produced it")
+    coverage: PlanCoverage | None = Field(default=None, description="how the plan was checked against the demo")
 
     def refs(self, i: int) -> tuple[str, str]:
         """The demo identities (object ref, destination ref) of step ``i``; a step without refs is its own."""
@@ -113,11 +130,25 @@ class VerifyRequest(Contract):
     objects_before: list[SceneObject] = Field(default_factory=list)
     objects_after: list[SceneObject]
     subtask: Subtask
+    execution: ExecuteResult | None = Field(
+        default=None, description="the robot's report of the motion (proprioception: grip widths, release point)")
+
+
+VerifyCheckName = Literal["execution", "grip", "release", "at_rest", "absence", "destination", "placement"]
+
+
+class VerifyCheck(Contract):
+    """One independent piece of evidence the verifier weighed. A step is verified only when every check passed."""
+
+    name: VerifyCheckName
+    passed: bool
+    detail: str = ""
 
 
 class VerifyResult(Contract):
     success: bool
     reason: str
+    checks: list[VerifyCheck] = Field(default_factory=list, description="the evidence, in the order it was weighed")
     object_id_after: str | None = Field(default=None, description="the target as re-segmented after the motion")
 
 

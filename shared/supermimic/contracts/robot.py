@@ -77,6 +77,14 @@ class ExecuteResult(Contract):
     duration_s: float = Field(default=0.0, description="wall time of the motion")
     sim_time_s: float | None = None
     final_state: RobotState | None = None
+    # Proprioception along the motion: what a real arm reports, and what the verifier weighs besides the images.
+    grip_width_closed: float | None = Field(default=None, ge=0.0,
+                                            description="finger opening right after closing on the object, m")
+    grip_width_min_carry: float | None = Field(default=None, ge=0.0,
+                                               description="smallest finger opening seen while carrying, m (a slip "
+                                                           "closes the fingers)")
+    release_position: Vec3 | None = Field(default=None, description="grip point when the fingers opened, base "
+                                                                    "frame, m (None when the motion never released)")
 
 
 class ResetRequest(Contract):
@@ -93,12 +101,28 @@ class SubtaskEvaluation(Contract):
     detail: str = ""
 
 
+class MotionEvaluation(Contract):
+    """The scorer's record of one executed motion: what it achieved and what it disturbed."""
+
+    command_id: str
+    achieved: list[int] = Field(description="task steps whose predicate held right after this motion")
+    advanced: bool = Field(description="this motion achieved a task step not held before it and undid none")
+    moved: str | None = Field(default=None, description="the object the gripper held during the motion, if any")
+    displaced: list[str] = Field(default_factory=list,
+                                 description="other objects this motion moved by more than the displacement limit")
+
+
 class Evaluation(Contract):
     """Benchmark scorer's view. Served only when scoring is enabled; the pipeline never reads it."""
 
     task: str
     seed: int
     subtasks: list[SubtaskEvaluation]
+    motions: list[MotionEvaluation] = Field(default_factory=list, description="one per executed motion, in order")
+    displaced: list[str] = Field(default_factory=list,
+                                 description="objects that some motion displaced while not holding them (> limit)")
+    off_table: list[str] = Field(default_factory=list, description="objects no longer on the table or in a receptacle")
+    displacement_limit_m: float = 0.03
 
 
 class SafetyLimits(Contract):

@@ -35,6 +35,7 @@ from supermimic.contracts import (
     ObjectDescriptor,
     ObjectsResponse,
     Observation,
+    PlanCoverage,
     PlanResponse,
     PlanStep,
     RobotState,
@@ -45,6 +46,7 @@ from supermimic.contracts import (
     Track2D,
     TrackFrame,
     Transform,
+    VerifyCheck,
     VerifyResult,
     Video,
     WristTrack,
@@ -68,6 +70,8 @@ class World:
     verify_failures: int = 0  # this many verifications fail before the rest succeed
     reject_grasps: str | None = None  # /v1/grasps answers 422 with this error code
     unmatched_step: int | None = None  # /v1/plan answers 422 unmatched_objects for this step while it is not done
+    unexplained: list[list[float]] = field(default_factory=list)  # demo changes the baseline plan does not cover
+    verify_executions: list[dict] = field(default_factory=list)  # the robot reports the verifier was given
     executions: list[str] = field(default_factory=list)  # command ids that really moved the robot
     duplicates: list[str] = field(default_factory=list)
     results: dict[str, ExecuteResult] = field(default_factory=dict)
@@ -83,9 +87,10 @@ class World:
     def reset(self) -> None:
         fresh = World()
         for name in ("M", "execute_delay_s", "generation_never_ends", "verify_failures", "reject_grasps",
-                     "unmatched_step"):
+                     "unmatched_step", "unexplained"):
             setattr(self, name, getattr(fresh, name))
         with self.lock:
+            self.verify_executions.clear()
             self.executions.clear()
             self.duplicates.clear()
             self.results.clear()
@@ -209,7 +214,9 @@ def planner_app(world: World) -> FastAPI:
     async def abstract(request: Request) -> BaselinePlan:
         await request.body()
         world.count("abstract")
-        return BaselinePlan(source="double", steps=[
+        coverage = PlanCoverage(complete=not world.unexplained, unexplained=world.unexplained, keyframes=2,
+                                implied_steps=1) if world.unexplained else None
+        return BaselinePlan(source="double", coverage=coverage, steps=[
             PlanStep(object=ObjectDescriptor(text=f"thing {i}"), destination=ObjectDescriptor(text="bowl"))
             for i in range(world.M)])
 
@@ -235,12 +242,16 @@ def planner_app(world: World) -> FastAPI:
 
     @app.post("/v1/verify")
     async def verify(request: Request) -> VerifyResult:
-        await request.body()
+        body = await request.json()
         world.count("verify")
         with world.lock:
             fail = world.verify_failures > 0
             world.verify_failures -= 1 if fail else 0
-        return VerifyResult(success=not fail, reason="not in the bowl" if fail else "in the bowl")
+            world.verify_executions.append(body.get("execution"))
+        checks = [VerifyCheck(name="grip", passed=True, detail="held"),
+                  VerifyCheck(name="placement", passed=not fail, detail="not in the bowl" if fail else "in the bowl")]
+        return VerifyResult(success=not fail, reason="placement: not in the bowl" if fail else "in the bowl",
+                            checks=checks)
 
     return app
 

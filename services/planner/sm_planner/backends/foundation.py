@@ -31,6 +31,7 @@ from supermimic.contracts import (
     SelectGraspRequest,
     SelectGraspResponse,
     Subtask,
+    VerifyCheck,
     VerifyRequest,
     VerifyResult,
 )
@@ -38,7 +39,7 @@ from supermimic.service import ServiceError
 
 from sm_planner.appearance import colour_name
 from sm_planner.marks import data_url, draw_grasps, draw_marks
-from sm_planner.planning import scene_descriptors
+from sm_planner.planning import motion_checks, scene_descriptors
 from sm_planner.prompts import load_prompt
 from sm_planner.settings import Settings
 
@@ -345,7 +346,14 @@ class VLMPlanner:
 
         images = [draw_marks(before_rgb, req.objects_before), draw_marks(after_rgb, req.objects_after)]
         a = self.ask("verify", text, images, VerifyAnswer, check)
-        return VerifyResult(success=a.success, reason=a.reason, object_id_after=a.object_id_after)
+        # The VLM judges the images; the robot's own evidence is weighed beside it, never overruled by it.
+        dest = next((o for o in req.objects_before if o.id == st.loc), None)
+        checks = motion_checks(req.execution, dest, req.after.robot_state.holding, self.settings.verify_params()) \
+            if dest is not None else []
+        checks.append(VerifyCheck(name="placement", passed=a.success, detail=a.reason))
+        failed = [c for c in checks if not c.passed]
+        reason = a.reason if not failed else f"{failed[0].name}: {failed[0].detail}"
+        return VerifyResult(success=not failed, reason=reason, object_id_after=a.object_id_after, checks=checks)
 
     def select_grasp(self, req: SelectGraspRequest) -> SelectGraspResponse:
         rgb = blob_image(req.observation.rgb)

@@ -16,10 +16,10 @@ from supermimic.contracts import (
 )
 from supermimic.service import ServiceError
 
-from sm_planner.abstraction import DemoImage, baseline_plan, find_events
+from sm_planner.abstraction import DemoImage, baseline_plan, find_events, plan_coverage
 from sm_planner.backends import setting_requires_vlm
 from sm_planner.keyframes import select_keyframes
-from sm_planner.planning import PlanningError, plan_subtasks, select_grasp, verify_placement
+from sm_planner.planning import PlanningError, plan_subtasks, select_grasp, verify_step
 from sm_planner.settings import Settings
 
 
@@ -81,7 +81,7 @@ class ReferencePlanner:
                 "the keyframes yield no pick-and-place event (no grasp-release pair with a visible change)",
                 {"keyframes": keyframes, "frames": [f.index for f in frames], "mode": req.mode},
             )
-        return baseline_plan(events, source=self.name)
+        return baseline_plan(events, source=self.name, coverage=plan_coverage(frames, keyframes, events))
 
     def plan(self, req: PlanRequest) -> PlanResponse:
         if req.setting != "video" or req.ablation == "no_hit":
@@ -97,18 +97,11 @@ class ReferencePlanner:
 
     def verify(self, req: VerifyRequest) -> VerifyResult:
         try:
-            ok, reason, target = verify_placement(
-                req.subtask,
-                blob_image(req.before.rgb),
-                blob_image(req.after.rgb),
-                req.objects_before,
-                req.objects_after,
-                holding_after=req.after.robot_state.holding,
-                margin_m=self.settings.verify_margin_m,
-            )
+            return verify_step(req.subtask, blob_image(req.before.rgb), blob_image(req.after.rgb), req.objects_before,
+                               req.objects_after, holding_after=req.after.robot_state.holding,
+                               execution=req.execution, params=self.settings.verify_params())
         except PlanningError as exc:
             raise planning_error(exc) from exc
-        return VerifyResult(success=ok, reason=reason, object_id_after=target)
 
     def select_grasp(self, req: SelectGraspRequest) -> SelectGraspResponse:
         try:

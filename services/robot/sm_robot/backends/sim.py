@@ -20,7 +20,7 @@ from supermimic.contracts import (
 from supermimic.service import ServiceError
 
 from sm_robot.robot import Robot
-from sm_robot.sim.world import SimWorld
+from sm_robot.sim.world import DISPLACEMENT_LIMIT_M, SimWorld
 
 
 class SimRobot(Robot):
@@ -67,13 +67,15 @@ class SimRobot(Robot):
                 rep = self.world.pick_and_place(cmd.grasp.position, cmd.grasp.quat, cmd.waypoints,
                                                 approach_height=cmd.approach_height, lift_height=cmd.lift_height,
                                                 retreat_height=cmd.retreat_height, speed=speed, accel=accel,
-                                                monitor=self._monitor)
+                                                monitor=self._monitor, label=cmd.command_id)
             finally:
                 self._moving = False
             state = self.world.robot_state()
         return ExecuteResult(command_id=cmd.command_id, status=rep.status, reached=rep.reached,
                              grasp_detected=rep.grasp_detected, contact_lost=rep.contact_lost, message=rep.message,
-                             duration_s=time.perf_counter() - t0, sim_time_s=rep.sim_time_s, final_state=state)
+                             duration_s=time.perf_counter() - t0, sim_time_s=rep.sim_time_s, final_state=state,
+                             grip_width_closed=rep.grip_width_closed, grip_width_min_carry=rep.grip_width_min_carry,
+                             release_position=rep.release_position)
 
     def stop(self) -> None:
         self.world.stop_event.set()
@@ -107,7 +109,10 @@ class SimRobot(Robot):
 
     def _evaluation(self) -> Evaluation:
         with self._lock:
-            return Evaluation(task=self.world.task.name, seed=self.world.seed, subtasks=self.world.evaluate())
+            motions = self.world.motion_evaluations()
+            return Evaluation(task=self.world.task.name, seed=self.world.seed, subtasks=self.world.evaluate(),
+                              motions=motions, displaced=sorted({o for m in motions for o in m.displaced}),
+                              off_table=self.world.off_table(), displacement_limit_m=DISPLACEMENT_LIMIT_M)
 
     def joint_limits(self) -> np.ndarray:
         return self.world.joint_limits

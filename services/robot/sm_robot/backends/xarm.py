@@ -219,7 +219,8 @@ class XArm7Robot(Robot):
     def execute(self, cmd: ExecuteCommand) -> ExecuteResult:
         """approach -> grasp -> lift -> waypoints -> release -> retreat -> home, each a blocking linear move."""
         t0 = time.perf_counter()
-        result = dict(status="completed", reached=True, grasp_detected=False, contact_lost=False, message="")
+        result: dict[str, Any] = dict(status="completed", reached=True, grasp_detected=False, contact_lost=False,
+                                      message="")
         plan: dict[str | int, list[float]] | None = None
         self._moving = True  # from here a stop() keeps its flag set until this command returns
         try:
@@ -298,15 +299,19 @@ class XArm7Robot(Robot):
         result["reached"] &= self._move("grasp", poses["grasp"], slow)
         self._gripper(0.0, closed=True)
         result["grasp_detected"] = self._holding()
+        result["grip_width_closed"] = result["grip_width_min_carry"] = self.gripper_width()
         self._move("lift", poses["lift"], slow)
         if not self._holding():
             raise MotionAborted("grasp_failed", f"gripper closed to {self.gripper_width() * 1000:.1f} mm: "
                                 "nothing between the fingers after closing and lifting")
         for i in range(len(cmd.waypoints)):
             result["reached"] &= self._move(i, poses[i], speed)
+            result["grip_width_min_carry"] = min(result["grip_width_min_carry"], self.gripper_width())
             if not self._holding():
                 result["contact_lost"] = True
                 raise MotionAborted("contact_lost", f"gripper closed fully: object lost before waypoint {i}")
+        pose = self._read("get_position", self.arm.get_position(is_radian=True))
+        result["release_position"] = pose_from_sdk(pose, self.calib.arm.grip_in_tcp_quat)[0].tolist()
         self._gripper(cmd.release_width, closed=False)
         self._move("retreat", poses["retreat"], slow)
         if "home" in poses:

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from sm_robot.sim.gl import select_gl
 from sm_robot.tasks.spec import TaskSpec, footprint_radius, load_task
-from supermimic.contracts import Box3D, CameraIntrinsics, RobotState, SubtaskEvaluation
+from supermimic.contracts import Box3D, CameraIntrinsics, MotionEvaluation, RobotState, SubtaskEvaluation
 
 # Camera across the table from the robot, looking down at the workspace (like an Orbbec Femto Bolt on a tripod).
 CAMERA_EYE_BASE = np.array([1.10, 0.0, 0.62])  # relative to the base origin; z relative to the table surface
@@ -130,6 +130,14 @@ class MotionReport:
     message: str = ""
     sim_time_s: float = 0.0
     log: list[str] = field(default_factory=list)
+    grip_width_closed: float | None = None  # finger opening right after closing, m
+    grip_width_min_carry: float | None = None  # smallest opening while carrying, m
+    release_position: list[float] | None = None  # grip point when the fingers opened, base frame, m
+
+
+# Scorer's collateral-damage rules (the pipeline never sees them).
+DISPLACEMENT_LIMIT_M = 0.03  # an object a motion did not hold that moved more than this was knocked about
+OFF_TABLE_DROP_M = 0.02  # an object whose centre is this far below the table surface has left the table
 
 
 class MotionAborted(Exception):
@@ -275,6 +283,7 @@ class SimWorld:
         self.robot_hidden = False
         self.stop_event = threading.Event()
         self._placements: list[dict[str, str | None]] = []  # scorer's record: where each object rests after each motion
+        self._motions: list[dict] = []
         self._grip_cmd = -1.0
         self._integral = np.zeros(3)
         self._substeps = int(round(self.env.control_timestep / self.env.model_timestep))
@@ -337,6 +346,7 @@ class SimWorld:
         self.seed = seed
         self.sim_time0 = float(self.data.time)
         self._placements = []
+        self._motions = []  # scorer's per-motion record: label, held object, positions before/after
         layout = sample_layout(self.task, self.task.scene_seed(seed, self.scene))
         for rec in self.task.receptacles:
             x, y, _ = layout[rec.name]
@@ -490,20 +500,18 @@ class SimWorld:
         """Scorer's record, taken after every motion: where each object came to rest."""
         self._placements.append({o: self.placement(o) for o in self.object_names})
 
-    def evaluate(self) -> list[SubtaskEvaluation]:
-        """Each subtask's success predicate. For the scorer ONLY.
+    def object_positions(self) -> dict[str, np.ndarray]:
+        return {o: self.object_pose(o)[0] for o in self.object_names}
 
-        An object's last step in the sequence is judged on the current state: it must still be there now. An earlier
-        step of an object that the sequence moves again (Irregular Traversal) cannot hold at the end, so it is judged
-        on the record of where the object rested after each motion: matched in the sequence's order, a step counts if
-        the object came to rest in its destination after the object's previous credited step."""
+    def _credited(self, placements: list[dict[str, str | None]]) -> dict[int, int]:
+        """Sequence index -> the motion (1-based) after which it was achieved, matched in the sequence's order: a step
+        counts if its object came to rest in its destination after the object's previous credited step."""
         seq = self.task.sequence
-        last = {step.object: i for i, step in enumerate(seq)}
-        credited: dict[int, int] = {}  # sequence index -> motion number it was achieved after
+        credited: dict[int, int] = {}
         for obj in {step.object for step in seq}:
             chain = [i for i, step in enumerate(seq) if step.object == obj]  # the last step too, for the order
             j, prev = 0, None
-            for n, snap in enumerate(self._placements, start=1):
+            for n, snap in enumerate(placements, start=1):
                 rec = snap.get(obj)
                 if rec == prev:  # not moved (or moved within the same receptacle): nothing new achieved
                     continue
@@ -514,6 +522,44 @@ class SimWorld:
                     j = hit + 1
                     if j == len(chain):
                         break
+        return credited
+
+    def _achieved(self, n: int) -> set[int]:
+        """Task steps that hold right after motion ``n`` (0: before any): an object's last step must hold then, an
+        earlier step of an object moved again counts once achieved at its turn."""
+        if n == 0:
+            return set()
+        seq = self.task.sequence
+        last = {step.object: i for i, step in enumerate(seq)}
+        now = self._placements[n - 1]
+        return {i for i in self._credited(self._placements[:n])
+                if i != last[seq[i].object] or now.get(seq[i].object) == seq[i].destination}
+
+    def motion_evaluations(self) -> list[MotionEvaluation]:
+        out, before = [], set()
+        for n, m in enumerate(self._motions, start=1):
+            achieved = self._achieved(n)
+            displaced = sorted(o for o, p in m["after"].items() if o != m["moved"] and
+                               float(np.linalg.norm(p - m["before"][o])) > DISPLACEMENT_LIMIT_M)
+            out.append(MotionEvaluation(command_id=m["label"], achieved=sorted(achieved),
+                                        advanced=bool(achieved - before) and before <= achieved, moved=m["moved"],
+                                        displaced=displaced))
+            before = achieved
+        return out
+
+    def off_table(self) -> list[str]:
+        return sorted(o for o in self.object_names if self.object_pose(o)[0][2] < self.table_z - OFF_TABLE_DROP_M)
+
+    def evaluate(self) -> list[SubtaskEvaluation]:
+        """Each subtask's success predicate. For the scorer ONLY.
+
+        An object's last step in the sequence is judged on the current state: it must still be there now. An earlier
+        step of an object that the sequence moves again (Irregular Traversal) cannot hold at the end, so it is judged
+        on the record of where the object rested after each motion: matched in the sequence's order, a step counts if
+        the object came to rest in its destination after the object's previous credited step."""
+        seq = self.task.sequence
+        last = {step.object: i for i, step in enumerate(seq)}
+        credited = self._credited(self._placements)
         out = []
         for i, step in enumerate(seq):
             if i == last[step.object]:
@@ -711,7 +757,7 @@ class SimWorld:
 
     def pick_and_place(self, grasp_pos, grasp_quat, waypoints, approach_height: float = 0.10, lift_height: float = 0.12,
                        retreat_height: float = 0.10, speed: float = 0.4, accel: float = 2.0,
-                       monitor: Callable[[SimWorld], str | None] | None = None) -> MotionReport:
+                       monitor: Callable[[SimWorld], str | None] | None = None, label: str = "") -> MotionReport:
         """approach -> grasp -> lift -> follow waypoints -> release -> retreat -> home, with OSC; the fingers close on
         the object through contact. ``monitor(world)`` runs every control step and returns a limit violation or None.
         """
@@ -721,6 +767,7 @@ class SimWorld:
         rot = quat_to_mat(grasp_quat)
         approach_dir = rot[:, 2]  # grip frame z points from the gripper into the object
         held: str | None = None
+        start = self.object_positions()  # scorer's record only
         try:
             self._grip_cmd = -1.0
             self._integral[:] = 0
@@ -732,6 +779,7 @@ class SimWorld:
             self.set_gripper(True, steps=14, monitor=monitor)
             held = self.held_object()
             rep.grasp_detected = held is not None
+            rep.grip_width_closed = rep.grip_width_min_carry = self.finger_width()
             lift = g + np.array([0, 0, lift_height])
             self.move_to(lift, rot, speed, accel, tol=0.02, monitor=monitor, settle_steps=5)
             if self.held_object() is None:
@@ -743,9 +791,11 @@ class SimWorld:
                                   monitor=monitor, settle_steps=25 if last else 3)
                 if last:  # the others are via points: passed near, at speed, not stopped at
                     rep.reached &= ok
+                rep.grip_width_min_carry = min(rep.grip_width_min_carry or np.inf, self.finger_width())
                 if self.held_object() is None:
                     rep.contact_lost = True
                     raise MotionAborted("contact_lost", f"object slipped out of the gripper before waypoint {i}")
+            rep.release_position = self.ee_pose()[0].tolist()
             self.set_gripper(False, steps=10, monitor=monitor)
             p, _ = self.ee_pose()
             self.move_to(p + np.array([0, 0, retreat_height]), rot, speed, accel, tol=0.02, monitor=monitor,
@@ -769,6 +819,11 @@ class SimWorld:
             # tips, and the after-image should show where they come to rest (a fixed time, not the simulator's speeds)
             self.settle(POST_MOTION_SETTLE_S)
         self.record_placements()
+        moved = held
+        if moved is None and start:  # nothing held: the object the grasp was aimed at
+            near = min(start, key=lambda o: float(np.linalg.norm(start[o] - g)))
+            moved = near if float(np.linalg.norm(start[near] - g)) < 0.10 else None
+        self._motions.append({"label": label, "moved": moved, "before": start, "after": self.object_positions()})
         rep.sim_time_s = self.sim_time - t0
         return rep
 
