@@ -269,3 +269,21 @@ def test_verify_step_fails_a_target_still_lying_where_it_was():
     v = verify_step(st, rgb_b, rgb_b, before, after + [stay], holding_after=False,
                     execution=_report(ids_b, before, "white"))
     assert not v.success and v.reason.startswith("absence:"), v.reason
+
+
+def test_verify_step_takes_a_target_hidden_in_the_destination_only_on_the_robots_evidence():
+    """Not re-found after the motion: with the grip held through the carry and the release over the opening, it lies
+    hidden in the destination; without that evidence (the fingers closed on nothing) it is not verified."""
+    from sm_planner.planning import verify_step
+
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"red": "white"})
+    hidden = [o for o in after if ids_a[o.id] != "red"]
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=_report(ids_b, before, "white"))
+    assert v.success and "hidden" in v.reason, v.reason
+    slipped = _report(ids_b, before, "white", grip_width_min_carry=0.0)
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=slipped)
+    assert not v.success
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=None)
+    assert not v.success and "not found" in v.reason

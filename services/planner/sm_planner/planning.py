@@ -262,6 +262,9 @@ def _refind(target: SceneObject, look: AppearanceDescriptor, candidates: list[Sc
     return best
 
 
+NOT_FOUND = "the target object was not found after the motion"
+
+
 def destination_volume(dest: SceneObject) -> tuple[np.ndarray, np.ndarray]:
     """(min, max) corners of where a thing put in ``dest`` rests, base frame, m: its opening volume, or without one
     its footprint and a band 10 cm above its top."""
@@ -331,6 +334,13 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
     look = scene_descriptors(rgb_before, [before[subtask.obj]])[subtask.obj]
     checks.append(absence_check(before[subtask.obj], look, objects_after, scene_descriptors(rgb_after, objects_after),
                                 params))
+    if not ok and reason == NOT_FOUND and execution is not None and all(c.passed for c in checks) and \
+            {c.name for c in checks} >= {"execution", "grip", "release"}:
+        # Not seen anywhere, yet the arm held it through the carry and let go over the opening, and it is gone from
+        # where it was: it lies in the destination out of the camera's view (behind a wall, under another thing).
+        # Seen anywhere else, it would have been re-found there and failed.
+        ok, reason = True, (f"the target is hidden in destination {subtask.loc}: not seen after the motion, but held "
+                            f"through the carry, released over the opening and gone from where it was")
     checks.append(VerifyCheck(name="placement", passed=ok, detail=reason))
     failed = [c for c in checks if not c.passed]
     if not failed:
@@ -400,7 +410,7 @@ def verify_placement(
             if np.all(xy >= lo[:2] - margin_m) and np.all(xy <= hi[:2] + margin_m) and grown >= params.merge_fraction * t_area:
                 return True, (f"target merged with {cid} inside destination {dest.id}: its footprint grew by "
                               f"{grown / t_area:.0%} of the target's"), cid
-        return False, "the target object was not found after the motion", None
+        return False, NOT_FOUND, None
     target = target_hit[0]
     c = np.asarray(target.centroid, float)
     inside = bool(np.all(c >= lo - margin_m) and np.all(c <= hi + margin_m))
