@@ -8,9 +8,11 @@ that name the service and the call.
 from __future__ import annotations
 
 import asyncio
+import json
 import random
 import time
 import uuid
+from collections.abc import Iterable, Iterator
 from typing import Any, TypeVar
 
 import httpx
@@ -152,3 +154,19 @@ def _error_fields(resp: httpx.Response) -> tuple[str | None, str, dict[str, Any]
     if isinstance(body, dict) and "detail" in body:
         return None, str(body["detail"]), {}
     return None, f"HTTP {resp.status_code}", {}
+
+
+def parse_sse(lines: Iterable[str]) -> Iterator[dict[str, Any]]:
+    """Server-Sent Events -> ``{id, event, data}`` dicts (``data`` parsed as JSON), one per blank-line-ended event."""
+    current: dict[str, Any] = {}
+    for line in lines:
+        if not line:
+            if "data" in current:
+                yield current
+            current = {}
+        elif line.startswith("id: "):
+            current["id"] = line[4:]
+        elif line.startswith("event: "):
+            current["event"] = line[7:]
+        elif line.startswith("data: "):
+            current["data"] = json.loads(line[6:])

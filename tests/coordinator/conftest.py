@@ -92,7 +92,7 @@ class Coordinator:
 
     def events(self, job_id: str, last_event_id: str | None = None) -> list[dict]:
         """Every SSE event of the job until the stream ends (it ends after the terminal event)."""
-        from sm_coordinator.cli import parse_sse
+        from supermimic.client import parse_sse
 
         headers = {"Last-Event-ID": last_event_id} if last_event_id else {}
         with self.http.stream("GET", f"/v1/jobs/{job_id}/events", headers=headers, timeout=60) as resp:

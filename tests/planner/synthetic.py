@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from sm_planner.appearance import describe_region
+from supermimic.appearance import describe_region
 from supermimic.codec import mask_to_rle
 from supermimic.contracts import Box3D, HandFrame, SceneObject
 

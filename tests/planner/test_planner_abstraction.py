@@ -69,7 +69,7 @@ def test_a_landing_in_front_of_an_earlier_plate_is_a_new_destination():
     over, so it is a new destination; set down on the plate behind, it is the same one again."""
     import numpy as np
     from sm_planner.abstraction import PickPlaceEvent
-    from sm_planner.appearance import describe_region
+    from supermimic.appearance import describe_region
 
     h, w = 240, 320
     img = np.full((h, w, 3), 150, np.uint8)

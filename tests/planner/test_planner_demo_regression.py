@@ -69,7 +69,7 @@ def parsed(meal_prep_two):
 
 
 def test_each_step_moves_its_own_object(parsed):
-    from sm_planner.appearance import colour_name
+    from supermimic.appearance import colour_name
 
     plan, info = parsed
     assert [tuple(x) for x in info.sequence] == [("lemon", "fruit_bowl"), ("red_ball", "fruit_bowl")]

@@ -13,7 +13,6 @@ import json
 import os
 import sys
 import time
-from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +20,7 @@ import httpx
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from supermimic.client import parse_sse
 
 console = Console()
 TERMINAL = {"succeeded", "failed", "cancelled"}
@@ -108,22 +108,6 @@ def _sse(http: httpx.Client, job_id: str, last_id: str | None):
         if resp.status_code >= 400:
             _check(httpx.Response(resp.status_code, content=resp.read()))
         yield from parse_sse(resp.iter_lines())
-
-
-def parse_sse(lines: Iterable[str]) -> Iterator[dict[str, Any]]:
-    """Server-Sent Events -> ``{id, event, data}`` dicts (``data`` parsed as JSON), one per blank-line-ended event."""
-    current: dict[str, Any] = {}
-    for line in lines:
-        if not line:
-            if "data" in current:
-                yield current
-            current = {}
-        elif line.startswith("id: "):
-            current["id"] = line[4:]
-        elif line.startswith("event: "):
-            current["event"] = line[7:]
-        elif line.startswith("data: "):
-            current["data"] = json.loads(line[6:])
 
 
 def print_result(job: dict[str, Any], wall_s: float, base_url: str) -> None:

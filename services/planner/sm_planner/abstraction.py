@@ -16,9 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from supermimic.appearance import colour_name, describe_region, similarity
 from supermimic.contracts import AppearanceDescriptor, BaselinePlan, HandFrame, ObjectDescriptor, PlanCoverage, PlanStep
-
-from sm_planner.appearance import colour_name, describe_region, similarity
 
 # With the wrist only (no landmarks) the hand's extent is assumed: the demonstrator's arm enters from below the image
 # (a person across the table, or an egocentric view), from a shoulder at SHOULDER_GUESS (fractions of width, height),

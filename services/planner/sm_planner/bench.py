@@ -144,7 +144,7 @@ def latency(settings, reps: int = 5) -> dict[str, float]:
     mask[50:70, 50:70] = True
     plate = np.zeros((h, w), bool)
     plate[130:190, 210:290] = True
-    from sm_planner.appearance import describe_region
+    from supermimic.appearance import describe_region
 
     def so(i, m, rec):
         return SceneObject(id=f"obj_{i}", mask=mask_to_rle(m), box=[0, 0, 1, 1], centroid=[0.4, 0.1 * i, 0.02],

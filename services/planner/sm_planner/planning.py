@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from supermimic.appearance import colour_name, describe_region, similarity
 from supermimic.codec import rle_to_mask
 from supermimic.contracts import (
     AppearanceDescriptor,
@@ -26,8 +27,6 @@ from supermimic.contracts import (
     VerifyCheck,
     VerifyResult,
 )
-
-from sm_planner.appearance import colour_name, describe_region, similarity
 
 GUIDE_TEMPLATE = "a robot arm picks up the {obj} and places it in the {loc}"
 MIN_MATCH_SIMILARITY = 0.35

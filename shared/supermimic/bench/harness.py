@@ -55,7 +55,7 @@ def demo_for(task_ref: str, demo_seed: int, cache_dir: Path) -> Path:
 
 def job_events(http: httpx.Client, lane: Lane, job_id: str, headers: dict[str, str]) -> list[dict]:
     """A finished job's whole event stream."""
-    from sm_coordinator.cli import parse_sse
+    from supermimic.client import parse_sse
 
     with http.stream("GET", f"{lane.coordinator_url}/v1/jobs/{job_id}/events", headers=headers) as resp:
         if resp.status_code >= 400:

@@ -18,6 +18,7 @@ from typing import Any, Protocol, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from supermimic.appearance import colour_name
 from supermimic.client import ServiceCallError, ServiceClient, ServiceUnavailable
 from supermimic.codec import blob_image
 from supermimic.contracts import (
@@ -37,7 +38,6 @@ from supermimic.contracts import (
 )
 from supermimic.service import ServiceError
 
-from sm_planner.appearance import colour_name
 from sm_planner.marks import data_url, draw_grasps, draw_marks
 from sm_planner.planning import motion_checks, scene_descriptors
 from sm_planner.prompts import load_prompt

@@ -1,5 +1,8 @@
 """Appearance descriptors and their similarity: how an object of the demo is found again in the robot's scene.
 
+One descriptor for every service: perception describes the objects it segments with it, and the planner describes the
+demo's regions and re-describes scene objects with it, so both sides of a match are computed the same way.
+
 The descriptor follows ``AppearanceDescriptor``: an L1-normalised hue-saturation histogram (OpenCV HSV, hue 0-180,
 saturation 0-256), the mean RGB, the pixel area and the box aspect. Similarity leans on colour, since demo and robot
 cameras differ in distance (area) and viewpoint (aspect).
@@ -10,13 +13,16 @@ from __future__ import annotations
 import colorsys
 
 import numpy as np
+
 from supermimic.contracts import AppearanceDescriptor
 
-HIST_BINS = (12, 4)
+HIST_BINS = (12, 4)  # hue x saturation; coarse on purpose so lighting changes between scenes do not dominate
 
 
-def describe_region(image: np.ndarray, mask: np.ndarray, bins: tuple[int, int] = HIST_BINS) -> AppearanceDescriptor:
-    """Descriptor of the pixels of ``image`` (H, W, 3 RGB uint8) under the boolean ``mask``."""
+def describe_region(image: np.ndarray, mask: np.ndarray, bins: tuple[int, int] = HIST_BINS,
+                    extent_m: list[float] | None = None) -> AppearanceDescriptor:
+    """Descriptor of the pixels of ``image`` (H, W, 3 RGB uint8) under the boolean ``mask``; ``extent_m`` is the
+    object's metric size when the caller knows it (perception, from depth)."""
     import cv2
 
     m = np.asarray(mask, dtype=bool)
@@ -25,7 +31,8 @@ def describe_region(image: np.ndarray, mask: np.ndarray, bins: tuple[int, int] =
     area = int(m.sum())
     if area == 0:
         return AppearanceDescriptor(
-            hist=[0.0] * (bins[0] * bins[1]), hist_bins=list(bins), mean_rgb=[0.0, 0.0, 0.0], area_px=0.0, aspect=1.0
+            hist=[0.0] * (bins[0] * bins[1]), hist_bins=list(bins), mean_rgb=[0.0, 0.0, 0.0], area_px=0.0, aspect=1.0,
+            extent_m=extent_m,
         )
     hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV)
     hist = cv2.calcHist([hsv], [0, 1], m.astype(np.uint8), list(bins), [0, 180, 0, 256]).ravel()
@@ -39,6 +46,7 @@ def describe_region(image: np.ndarray, mask: np.ndarray, bins: tuple[int, int] =
         mean_rgb=[float(x) for x in mean_rgb],
         area_px=float(area),
         aspect=float(w / h),
+        extent_m=extent_m,
     )
 
 
