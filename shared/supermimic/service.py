@@ -29,6 +29,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, G
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from supermimic.codec import CodecError
+from supermimic.contracts.errors import CommonCode
 from supermimic.settings import ServiceSettings
 
 request_id_var: contextvars.ContextVar[str] = contextvars.ContextVar("request_id", default="-")
@@ -51,7 +52,7 @@ class BackendMissing(ServiceError):
     """The configured backend cannot serve this call. Answered with 501, never with a fake success."""
 
     def __init__(self, what: str, hint: str = ""):
-        super().__init__(501, "backend_missing", f"{what} is not available{': ' + hint if hint else ''}")
+        super().__init__(501, CommonCode.BACKEND_MISSING, f"{what} is not available{': ' + hint if hint else ''}")
 
 
 def error_response(status: int, code: str, message: str, details: dict[str, Any] | None = None) -> JSONResponse:
@@ -145,7 +146,7 @@ class _BodyTooLarge(Exception):
 
 
 def _too_large(limit: int) -> JSONResponse:
-    return error_response(413, "payload_too_large", f"request body exceeds the upload limit of {limit} bytes")
+    return error_response(413, CommonCode.PAYLOAD_TOO_LARGE, f"request body exceeds the upload limit of {limit} bytes")
 
 
 # ---------------------------------------------------------------- app factory
@@ -232,7 +233,7 @@ def create_service_app(
         try:
             if settings.service_token and request.url.path.startswith("/v1"):
                 if request.headers.get(SERVICE_TOKEN_HEADER) != settings.service_token:
-                    response: Response = error_response(401, "unauthorized", "missing or invalid service token")
+                    response: Response = error_response(401, CommonCode.UNAUTHORIZED, "missing or invalid service token")
                 else:
                     response = await call_next(request)
             else:
@@ -256,11 +257,11 @@ def create_service_app(
             for e in exc.errors()
         ]
         first = errors[0] if errors else {"loc": "", "msg": "invalid request"}
-        return error_response(422, "invalid_request", f"{first['loc']}: {first['msg']}", {"errors": errors})
+        return error_response(422, CommonCode.INVALID_REQUEST, f"{first['loc']}: {first['msg']}", {"errors": errors})
 
     @app.exception_handler(CodecError)
     async def _codec(_: Request, exc: CodecError) -> JSONResponse:
-        return error_response(400, "bad_payload", str(exc))
+        return error_response(400, CommonCode.BAD_PAYLOAD, str(exc))
 
     @app.exception_handler(ServiceError)
     async def _service(_: Request, exc: ServiceError) -> JSONResponse:
@@ -292,5 +293,5 @@ def get_backend(request: Request) -> Any:
     state: ServiceState = request.app.state.service
     if not state.ready:
         reason = state.load_error or "backend is still loading"
-        raise ServiceError(503, "not_ready", reason)
+        raise ServiceError(503, CommonCode.NOT_READY, reason)
     return state.backend

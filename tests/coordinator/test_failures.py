@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import redis
 from conftest import worker_process
+from supermimic.contracts.errors import CommonCode, PerceptionCode
 
 
 def _job_keys(url: str) -> list[bytes]:
@@ -132,7 +133,7 @@ def test_short_language_job_skips_the_demo(coordinator, world):
 
 
 def test_service_4xx_is_not_retried_and_fails_the_stage(coordinator, demo_mp4, world):
-    world.reject_grasps = "invalid_request"
+    world.reject_grasps = CommonCode.INVALID_REQUEST
     job = coordinator.submit(demo_mp4).json()
     done = coordinator.wait(job["id"])
     assert done["status"] == "failed"
@@ -145,7 +146,7 @@ def test_service_4xx_is_not_retried_and_fails_the_stage(coordinator, demo_mp4, w
 
 def test_attempt_level_refusal_fails_the_attempt_not_the_job(coordinator, demo_mp4, world):
     world.M = 1
-    world.reject_grasps = "insufficient_points"
+    world.reject_grasps = PerceptionCode.INSUFFICIENT_POINTS
     job = coordinator.submit(demo_mp4).json()
     done = coordinator.wait(job["id"])
     # the job ran to its end but did not do its one step: it failed, and says which step and why

@@ -17,6 +17,7 @@ from pydantic import ValidationError
 from supermimic import codec
 from supermimic.artifacts import ArtifactNameError, ArtifactStore, check_name
 from supermimic.contracts import JobList, JobOptions, JobPublic
+from supermimic.contracts.errors import CommonCode, CoordinatorCode
 from supermimic.service import ServiceError
 
 from .settings import Settings
@@ -46,7 +47,7 @@ def require_key(request: Request, authorization: Annotated[str | None, Header()]
     keys = request.app.state.coordinator_settings.keys()
     scheme, _, token = (authorization or "").partition(" ")
     if scheme.lower() != "bearer" or not any(secrets.compare_digest(token.strip(), k) for k in keys):
-        raise ServiceError(401, "unauthorized", "missing or invalid API key: send 'Authorization: Bearer <key>'")
+        raise ServiceError(401, CommonCode.UNAUTHORIZED, "missing or invalid API key: send 'Authorization: Bearer <key>'")
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
@@ -94,7 +95,7 @@ async def submit_job(
         job, created = await store.create(job, idempotency_key, body_hash)
     except IdempotencyConflict as exc:
         await asyncio.to_thread(artifacts.delete_namespace, new_id)
-        raise ServiceError(409, "idempotency_conflict", "this Idempotency-Key was used with a different request",
+        raise ServiceError(409, CommonCode.IDEMPOTENCY_CONFLICT, "this Idempotency-Key was used with a different request",
                            {"job_id": exc.job_id}) from exc
     if not created:
         await asyncio.to_thread(artifacts.delete_namespace, new_id)
@@ -105,41 +106,41 @@ def check_submission(settings: Settings, setting: str, payload: bytes | None, in
                      ablation: str | None, options: str | None) -> JobOptions:
     """Is the request consistent? Setting, ablation and options; the video itself is checked by ``check_video``."""
     if setting not in SETTINGS:
-        raise ServiceError(422, "invalid_setting", f"setting must be one of {', '.join(SETTINGS)}", {"setting": setting})
+        raise ServiceError(422, CoordinatorCode.INVALID_SETTING, f"setting must be one of {', '.join(SETTINGS)}", {"setting": setting})
     if ablation is not None and ablation not in ABLATIONS:
-        raise ServiceError(422, "invalid_ablation", f"ablation must be one of {', '.join(ABLATIONS)}",
+        raise ServiceError(422, CoordinatorCode.INVALID_ABLATION, f"ablation must be one of {', '.join(ABLATIONS)}",
                            {"ablation": ablation})
     needs_video = setting != "short_language" and ablation != "no_hit"
     if needs_video and payload is None:
-        raise ServiceError(422, "video_required", f"setting {setting!r} needs a demo video (field 'video')")
+        raise ServiceError(422, CoordinatorCode.VIDEO_REQUIRED, f"setting {setting!r} needs a demo video (field 'video')")
     if setting in ("short_language", "video_constraints", "skill_generalization") and not instruction:
-        raise ServiceError(422, "instruction_required", f"setting {setting!r} needs an instruction")
+        raise ServiceError(422, CommonCode.INSTRUCTION_REQUIRED, f"setting {setting!r} needs an instruction")
     if ablation == "no_hit" and not instruction:
-        raise ServiceError(422, "instruction_required", "ablation 'no_hit' replaces the video by an instruction")
+        raise ServiceError(422, CommonCode.INSTRUCTION_REQUIRED, "ablation 'no_hit' replaces the video by an instruction")
     try:
         return JobOptions.model_validate_json(options) if options else JobOptions()
     except ValidationError as exc:
         errors = [{"loc": ".".join(map(str, e["loc"])), "msg": e["msg"]} for e in exc.errors()]
         first = errors[0] if errors else {"loc": "", "msg": "invalid"}
-        raise ServiceError(422, "invalid_options", f"options.{first['loc']}: {first['msg']}", {"errors": errors}) from exc
+        raise ServiceError(422, CoordinatorCode.INVALID_OPTIONS, f"options.{first['loc']}: {first['msg']}", {"errors": errors}) from exc
 
 
 def check_video(settings: Settings, payload: bytes) -> None:
     """The demo must decode, have 2+ frames and a duration within the limits (size is the upload limit, 413)."""
     if not payload:
-        raise ServiceError(400, "invalid_video", "video is empty (0 bytes)")
+        raise ServiceError(400, CoordinatorCode.INVALID_VIDEO, "video is empty (0 bytes)")
     try:
         frames, fps = codec.decode_video(payload, max_frames=settings.max_video_frames + 1)
     except codec.CodecError as exc:
-        raise ServiceError(400, "invalid_video", f"video could not be decoded: {exc}") from exc
+        raise ServiceError(400, CoordinatorCode.INVALID_VIDEO, f"video could not be decoded: {exc}") from exc
     n = len(frames)
     if n < 2:
-        raise ServiceError(400, "invalid_video", f"video has {n} frame(s); at least 2 are needed", {"frames": n})
+        raise ServiceError(400, CoordinatorCode.INVALID_VIDEO, f"video has {n} frame(s); at least 2 are needed", {"frames": n})
     if n > settings.max_video_frames:
-        raise ServiceError(400, "video_too_long", f"video has more than {settings.max_video_frames} frames")
+        raise ServiceError(400, CoordinatorCode.VIDEO_TOO_LONG, f"video has more than {settings.max_video_frames} frames")
     duration = n / fps if fps > 0 else 0.0
     if duration > settings.max_video_s or duration < settings.min_video_s:
-        raise ServiceError(400, "invalid_duration", f"video lasts {duration:.1f} s; allowed "
+        raise ServiceError(400, CoordinatorCode.INVALID_DURATION, f"video lasts {duration:.1f} s; allowed "
                            f"{settings.min_video_s}-{settings.max_video_s} s", {"duration_s": duration})
 
 
@@ -155,9 +156,9 @@ async def list_jobs(
     limit: Annotated[int, Query(ge=1, le=200)] = 20,
 ) -> JobList:
     if status is not None and status not in ("queued", "running", "succeeded", "failed", "cancelling", "cancelled"):
-        raise ServiceError(422, "invalid_status", f"unknown status {status!r}")
+        raise ServiceError(422, CoordinatorCode.INVALID_STATUS, f"unknown status {status!r}")
     if cursor is not None and not cursor.isdigit():
-        raise ServiceError(422, "invalid_cursor", "cursor must come from a previous page's next_cursor")
+        raise ServiceError(422, CoordinatorCode.INVALID_CURSOR, "cursor must come from a previous page's next_cursor")
     jobs, nxt = await store.list(status, int(cursor or 0), limit)
     return JobList(items=jobs, next_cursor=str(nxt) if nxt is not None else None)
 
@@ -172,7 +173,7 @@ async def cancel_job(job_id: str, settings: SettingsDep, store: StoreDep) -> JSO
     """Cooperative: a queued job ends at once; a running one stops at the next stage boundary."""
     job = await _job(store, job_id)
     if job.status in TERMINAL:
-        raise ServiceError(409, "job_finished", f"job is already {job.status}", {"status": job.status})
+        raise ServiceError(409, CoordinatorCode.JOB_FINISHED, f"job is already {job.status}", {"status": job.status})
     await store.request_cancel(job_id)
 
     def mutate(j: JobPublic) -> None:
@@ -197,7 +198,7 @@ async def job_events(
     await _job(store, job_id)
     after = last_event_id or "0-0"
     if not _stream_id(after):
-        raise ServiceError(400, "invalid_last_event_id", "Last-Event-ID must be an id this stream sent")
+        raise ServiceError(400, CoordinatorCode.INVALID_LAST_EVENT_ID, "Last-Event-ID must be an id this stream sent")
 
     async def stream():
         cursor, last_beat = after, time.monotonic()
@@ -235,10 +236,10 @@ async def get_artifact(job_id: str, name: str, store: StoreDep, artifacts: Artif
     try:
         check_name(name)
     except ArtifactNameError as exc:
-        raise ServiceError(400, "invalid_artifact_name", str(exc), {"name": name}) from exc
+        raise ServiceError(400, CoordinatorCode.INVALID_ARTIFACT_NAME, str(exc), {"name": name}) from exc
     await _job(store, job_id)
     if not await asyncio.to_thread(artifacts.exists, job_id, name):
-        raise ServiceError(404, "artifact_not_found", f"job {job_id} has no artifact {name!r}")
+        raise ServiceError(404, CoordinatorCode.ARTIFACT_NOT_FOUND, f"job {job_id} has no artifact {name!r}")
     payload = await asyncio.to_thread(artifacts.get, job_id, name)
     media = mimetypes.guess_type(name)[0] or "application/octet-stream"
     return Response(payload, media_type=media)
@@ -250,7 +251,7 @@ async def get_artifact(job_id: str, name: str, store: StoreDep, artifacts: Artif
 async def _job(store: JobStore, job_id: str) -> JobPublic:
     job = await store.get(job_id) if job_id.isalnum() else None
     if job is None:
-        raise ServiceError(404, "job_not_found", f"no job {job_id!r}")
+        raise ServiceError(404, CoordinatorCode.JOB_NOT_FOUND, f"no job {job_id!r}")
     return job
 
 

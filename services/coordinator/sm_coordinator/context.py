@@ -16,6 +16,7 @@ from pydantic import BaseModel
 from supermimic.artifacts import ArtifactStore
 from supermimic.client import ServiceClient, ServiceRejected, ServiceUnavailable
 from supermimic.contracts import JobError, JobOptions, JobPublic, JobResult, Stage
+from supermimic.contracts.errors import CoordinatorCode
 
 from .settings import Settings
 from .store import JobStore
@@ -172,13 +173,13 @@ class JobContext:
             except ServiceUnavailable as exc:
                 if time.monotonic() + delay >= budget_end:
                     raise JobFailed(JobError(
-                        code="service_unavailable", message=f"{service} is unavailable: {exc.call}: {exc.message}",
+                        code=CoordinatorCode.SERVICE_UNAVAILABLE, message=f"{service} is unavailable: {exc.call}: {exc.message}",
                         stage=self.stage_name, retryable=True, service=service,
                     )) from exc
                 await asyncio.sleep(delay)
                 delay = min(2.0, delay * 2)
             except ServiceRejected as exc:
                 raise JobFailed(JobError(
-                    code=exc.code or "service_rejected", message=f"{service} {exc.call}: {exc.message}",
+                    code=exc.code or CoordinatorCode.SERVICE_REJECTED, message=f"{service} {exc.call}: {exc.message}",
                     stage=self.stage_name, retryable=False, service=service, details=exc.details or {},
                 ), exc.details) from exc

@@ -56,6 +56,7 @@ from supermimic.contracts import (
     Video,
     WristTrack,
 )
+from supermimic.contracts.errors import Category, CoordinatorCode, TrajectoryError, UnmatchedDetails, meaning
 
 from .context import JobCancelled, JobContext, JobFailed
 
@@ -170,7 +171,7 @@ def judge_outcome(job: JobPublic, baseline: BaselinePlan | None, verified: Seque
     result = JobResult(subtasks_succeeded=len(set(verified)), M=M, not_done=not_done, coverage=coverage,
                        task_succeeded=M > 0 and not not_done and (coverage is None or coverage.complete))
     if M == 0:
-        raise JobFailed(JobError(code="empty_plan", message="the plan has no step", stage="plan"), result=result)
+        raise JobFailed(JobError(code=CoordinatorCode.EMPTY_PLAN, message="the plan has no step", stage="plan"), result=result)
     if not_done:
         records = {_step_key(r.subtask): r for r in job.subtasks}
         steps = []
@@ -181,40 +182,33 @@ def judge_outcome(job: JobPublic, baseline: BaselinePlan | None, verified: Seque
                           "skipped", "attempts": rec.attempts if rec else 0, "reason": rec.reason if rec else None,
                           "failed_check": failed})
         raise JobFailed(JobError(
-            code="subtasks_failed", stage="verify",
+            code=CoordinatorCode.SUBTASKS_FAILED, stage="verify",
             message=f"{len(not_done)} of {M} steps not verified done: " + "; ".join(
                 f"step {d['step']} ({d['status']}): {d['reason'] or 'never attempted'}" for d in steps),
             details={"steps": steps}), result=result)
     if coverage is not None and not coverage.complete:
         raise JobFailed(JobError(
-            code="plan_incomplete", stage="abstract",
+            code=CoordinatorCode.PLAN_INCOMPLETE, stage="abstract",
             message=(f"every planned step was verified, but the demo shows {len(coverage.unexplained)} change(s) no "
                      f"step accounts for (at px {coverage.unexplained}): the parse missed an event"),
             details=coverage.model_dump()), result=result)
     return result
 
 
-# A service's 4xx with one of these codes says this attempt cannot go on (a refused waypoint, a segment too sparse
-# to grasp), not that the job is broken: the attempt fails and the loop replans from a new observation.
-ATTEMPT_FAILURE_CODES = {
-    "waypoint_out_of_limits": "execution", "insufficient_points": "execution", "no_feasible_grasp": "execution",
-    "track_lost": "prediction", "depth_invalid": "prediction",
-}
-
-
 async def attempt_subtask(ctx: JobContext, p: str, sub: Subtask, step: int, attempt: int, before: Observation,
                           objects: list[SceneObject], limits: SafetyLimits, timings: dict[str, float],
                           ablation: str | None, *, room_for: Sequence[str] = (),
                           ) -> tuple[Attempt, Observation | None, list[SceneObject] | None]:
-    """One attempt at τ; an attempt-level service refusal becomes a failed attempt (see ATTEMPT_FAILURE_CODES).
+    """One attempt at τ. A refusal whose declared category is ``attempt`` (a refused waypoint, a segment too sparse to
+    grasp, a lost track) fails this attempt, not the job: the loop replans from a new observation.
     ``room_for``: ids of the objects later subtasks bring to the same destination."""
     try:
         return await _attempt(ctx, p, sub, step, attempt, before, objects, limits, timings, ablation, room_for)
     except JobFailed as exc:
-        cause = ATTEMPT_FAILURE_CODES.get(exc.error.code)
-        if cause is None:
+        m = meaning(exc.error.code)
+        if m.category is not Category.ATTEMPT:
             raise
-        return Attempt(success=False, reason=f"{cause} failure: {exc.error.code}: {exc.error.message}"), None, None
+        return Attempt(success=False, reason=f"{m.cause} failure: {exc.error.code}: {exc.error.message}"), None, None
 
 
 async def _attempt(ctx: JobContext, p: str, sub: Subtask, step: int, attempt: int, before: Observation,
@@ -358,7 +352,8 @@ async def _await_generation(ctx: JobContext, gen: Generation) -> Generation:
         await asyncio.sleep(ctx.settings.generation_poll_s)
         gen = await ctx.call("videogen", "GET", f"/v1/generations/{gen.id}", None, Generation)
     if gen.status != "succeeded":
-        raise JobFailed(JobError(code=f"generation_{gen.status}", message=f"videogen: {gen.error or gen.status}",
+        code = CoordinatorCode.GENERATION_CANCELLED if gen.status == "cancelled" else CoordinatorCode.GENERATION_FAILED
+        raise JobFailed(JobError(code=code, message=f"videogen: {gen.error or gen.status}",
                                  stage="imagine", service="videogen"))
     return gen
 
@@ -399,7 +394,7 @@ async def choose_grasp(ctx: JobContext, p: str, obs: Observation, obj: SceneObje
         SelectGraspRequest(observation=obs, candidates=grasps.candidates, subtask=sub), SelectGraspResponse,
         key=f"{p}-select"), timings)
     if not 0 <= choice.index < len(grasps.candidates):
-        raise JobFailed(JobError(code="bad_grasp_choice", message=f"planner chose grasp {choice.index} of "
+        raise JobFailed(JobError(code=CoordinatorCode.BAD_GRASP_CHOICE, message=f"planner chose grasp {choice.index} of "
                                  f"{len(grasps.candidates)}", stage="grasp", service="planner"))
     return grasps.candidates[choice.index]
 
@@ -419,11 +414,12 @@ async def trajectory(ctx: JobContext, p: str, track: Track2D | None, depth: np.n
                 trajectory_from_imagination, track, depth, depth_indices, obs, objects, sub, grasp,
                 command_id=command_id, limits=limits, ablation=ablation, room_for=list(room_for),
             )
-        except Exception as exc:
-            if type(exc).__name__ != "TrajectoryError":
-                raise
+        except TrajectoryError as exc:
+            if meaning(exc.code).category is not Category.ATTEMPT:
+                # bad_input: the geometry was called wrongly, a defect, not a property of the scene
+                raise JobFailed(JobError(code=exc.code, message=str(exc), stage="trajectory")) from exc
             # track_lost, depth_invalid, path_infeasible: this attempt failed; a new one imagines again
-            return TrajectoryOutcome(error_code=getattr(exc, "code", "trajectory_error"), message=str(exc))
+            return TrajectoryOutcome(error_code=exc.code, message=str(exc))
         files = {f"{p}-trajectory.json": _artifact_bytes(plan.artifacts),
                  f"{p}-command.json": plan.command.model_dump_json().encode()}
         if overlay_png is not None:
@@ -476,7 +472,7 @@ def _geometry(path: str):
         module = importlib.import_module(module_name)
         return getattr(module, name), getattr(module, "overlay_png", None)
     except (ImportError, AttributeError) as exc:
-        raise JobFailed(JobError(code="geometry_unavailable", message=f"cannot load {path}: {exc}",
+        raise JobFailed(JobError(code=CoordinatorCode.GEOMETRY_UNAVAILABLE, message=f"cannot load {path}: {exc}",
                                  stage="trajectory")) from exc
 
 
@@ -508,11 +504,13 @@ def _decode_depth(video: DepthVideo) -> tuple[np.ndarray, list[int]]:
 
 
 def _unmatched_step(exc: JobFailed) -> int | None:
-    """The baseline step of a planner ``unmatched_objects`` refusal, from the service's error details."""
-    if exc.error.code != "unmatched_objects":
+    """The baseline step of a refusal whose declared category is ``step`` (nothing in view matches it)."""
+    if meaning(exc.error.code).category is not Category.STEP:
         return None
-    step = exc.details.get("step")
-    return step if isinstance(step, int) else None
+    try:
+        return UnmatchedDetails.model_validate(exc.details).step
+    except ValueError:
+        return None
 
 
 def _demo_frames(frames: np.ndarray, hands: WristTrack, indices: list[int]) -> list[DemoFrame]:

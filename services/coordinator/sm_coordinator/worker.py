@@ -19,6 +19,7 @@ from redis.exceptions import ResponseError
 from redis.exceptions import TimeoutError as RedisTimeoutError
 from supermimic.artifacts import ArtifactStore
 from supermimic.contracts import JobError, JobPublic
+from supermimic.contracts.errors import CoordinatorCode
 
 from .context import JobCancelled, JobContext, JobFailed, ServiceClients
 from .pipeline import run_job
@@ -90,7 +91,7 @@ class Worker:
         deliveries = int(pending[0]["times_delivered"]) if pending else 1
         if deliveries > self.settings.max_deliveries:
             await self._finish(job_id, "failed", error=JobError(
-                code="too_many_deliveries",
+                code=CoordinatorCode.TOO_MANY_DELIVERIES,
                 message=f"job was delivered {deliveries} times (limit {self.settings.max_deliveries}); "
                         "its workers kept dying, so it was moved to the dead-letter list",
                 stage=job.stage, retryable=True))
@@ -159,14 +160,14 @@ class Worker:
             await self._finish(job.id, "failed", error=exc.error, result=exc.result)
         except TimeoutError:
             await self._finish(job.id, "failed", error=JobError(
-                code="deadline_exceeded", message=f"job ran past its deadline of {ctx.options.deadline_s} s",
+                code=CoordinatorCode.DEADLINE_EXCEEDED, message=f"job ran past its deadline of {ctx.options.deadline_s} s",
                 stage=ctx.stage_name, retryable=True))
         except (RedisConnectionError, RedisTimeoutError):
             raise  # not the job's fault: leave it pending, it is reclaimed after the lease
         except Exception as exc:
             log.exception("job crashed", extra={"fields": {"job": job.id}})
             await self._finish(job.id, "failed", error=JobError(
-                code="internal_error", message=f"{type(exc).__name__}: {exc}", stage=ctx.stage_name))
+                code=CoordinatorCode.INTERNAL_ERROR, message=f"{type(exc).__name__}: {exc}", stage=ctx.stage_name))
         else:
             await self._finish(job.id, "succeeded", result=result)
 

@@ -23,6 +23,7 @@ from supermimic.contracts import (
     TrackRequest,
     WristTrack,
 )
+from supermimic.contracts.errors import PerceptionCode
 from supermimic.service import ServiceError, get_backend
 
 from .backends import Perception
@@ -35,16 +36,16 @@ NPZ = "application/x-npz"
 def decode_observation(obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     rgb, depth = blob_image(obs.rgb), blob_depth(obs.depth)
     if rgb.shape[:2] != depth.shape:
-        raise ServiceError(422, "size_mismatch", f"rgb is {rgb.shape[:2]} but depth is {depth.shape}",
+        raise ServiceError(422, PerceptionCode.SIZE_MISMATCH, f"rgb is {rgb.shape[:2]} but depth is {depth.shape}",
                            {"rgb": list(rgb.shape[:2]), "depth": list(depth.shape)})
     if (obs.K.height, obs.K.width) != depth.shape:
-        raise ServiceError(422, "size_mismatch", f"K is for {obs.K.height}x{obs.K.width}, images are {depth.shape}")
+        raise ServiceError(422, PerceptionCode.SIZE_MISMATCH, f"K is for {obs.K.height}x{obs.K.width}, images are {depth.shape}")
     return rgb, depth, obs.K.matrix(), obs.T_base_cam.as_array()
 
 
 def decode_mask(rle: MaskRLE, shape: tuple[int, int], field: str) -> np.ndarray:
     if tuple(rle.size) != tuple(shape):
-        raise ServiceError(422, "mask_size_mismatch", f"{field} is {rle.size[0]}x{rle.size[1]} but the frames are "
+        raise ServiceError(422, PerceptionCode.MASK_SIZE_MISMATCH, f"{field} is {rle.size[0]}x{rle.size[1]} but the frames are "
                            f"{shape[0]}x{shape[1]}", {"mask": list(rle.size), "frame": list(shape)})
     return rle_to_mask(rle)
 
@@ -73,16 +74,16 @@ async def depth(req: DepthRequest, p: PerceptionDep) -> DepthVideo:
     frames = video_frames(req.video)
     t, h, w, _ = frames.shape
     if (req.K.height, req.K.width) != (h, w):
-        raise ServiceError(422, "size_mismatch", f"K is for {req.K.height}x{req.K.width}, frames are {h}x{w}")
+        raise ServiceError(422, PerceptionCode.SIZE_MISMATCH, f"K is for {req.K.height}x{req.K.width}, frames are {h}x{w}")
     reference = blob_depth(req.reference_depth) if req.reference_depth is not None else None
     if reference is not None and reference.shape != (h, w):
-        raise ServiceError(422, "size_mismatch", f"reference_depth is {reference.shape}, frames are {(h, w)}")
+        raise ServiceError(422, PerceptionCode.SIZE_MISMATCH, f"reference_depth is {reference.shape}, frames are {(h, w)}")
     if req.track is not None and (req.track.height, req.track.width) != (h, w):
-        raise ServiceError(422, "size_mismatch", f"track is for {req.track.height}x{req.track.width}, frames {h}x{w}")
+        raise ServiceError(422, PerceptionCode.SIZE_MISMATCH, f"track is for {req.track.height}x{req.track.width}, frames {h}x{w}")
     indices = list(range(t)) if req.frames is None else req.frames
     bad = [i for i in indices if not 0 <= i < t]
     if bad or not indices:
-        raise ServiceError(422, "bad_frames", f"frame indices must be in [0, {t}) and not empty", {"bad": bad[:10]})
+        raise ServiceError(422, PerceptionCode.BAD_FRAMES, f"frame indices must be in [0, {t}) and not empty", {"bad": bad[:10]})
     res = await run_in_threadpool(p.depth.depth, frames, req.K.matrix(), reference, req.track, indices)
     payload = encode_npz(depth=res.depth.astype(np.float32), indices=np.asarray(res.indices, np.int32))
     return DepthVideo(depth=Blob.from_bytes(payload, NPZ), indices=res.indices, scale=res.scale, shift=res.shift)

@@ -18,6 +18,7 @@ from supermimic.contracts import (
     VerifyRequest,
     VerifyResult,
 )
+from supermimic.contracts.errors import CommonCode, PlannerCode
 from supermimic.service import ServiceError, get_backend
 
 from sm_planner.keyframes import select_keyframes, wrist_array
@@ -35,7 +36,7 @@ def keyframes(req: KeyframesRequest, request: Request) -> Keyframes:
     s = _settings(request)
     track = req.track
     if track.width <= 0 or track.height <= 0:
-        raise ServiceError(422, "invalid_request", "track width and height must be positive")
+        raise ServiceError(422, CommonCode.INVALID_REQUEST, "track width and height must be positive")
     res = select_keyframes(
         wrist_array(track.frames),
         fps=track.fps,
@@ -57,7 +58,7 @@ def abstract(req: AbstractRequest, backend: BackendDep) -> BaselinePlan:
 def plan(req: PlanRequest, request: Request, backend: BackendDep) -> PlanResponse:
     limit = _settings(request).max_instruction_chars
     if req.instruction is not None and len(req.instruction) > limit:
-        raise ServiceError(422, "instruction_too_long", f"instruction has {len(req.instruction)} characters, the "
+        raise ServiceError(422, PlannerCode.INSTRUCTION_TOO_LONG, f"instruction has {len(req.instruction)} characters, the "
                            f"limit is {limit}", {"limit": limit, "length": len(req.instruction)})
     return backend.plan(req)
 

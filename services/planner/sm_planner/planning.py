@@ -27,6 +27,7 @@ from supermimic.contracts import (
     VerifyCheck,
     VerifyResult,
 )
+from supermimic.contracts.errors import PlannerCode, UnmatchedDetails
 
 GUIDE_TEMPLATE = "a robot arm picks up the {obj} and places it in the {loc}"
 MIN_MATCH_SIMILARITY = 0.35
@@ -172,7 +173,7 @@ def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[Sc
     for i, s in enumerate(baseline.steps):
         oref, dref = baseline.refs(i)
         if s.object.appearance is None or s.destination.appearance is None:
-            raise PlanningError("baseline_unusable", f"baseline step {i} has no appearance to match", {"step": i})
+            raise PlanningError(PlannerCode.BASELINE_UNUSABLE, f"baseline step {i} has no appearance to match", {"step": i})
         obj_refs.setdefault(oref, s.object.appearance)
         dst_refs.setdefault(dref, s.destination.appearance)
     receptacles = [o.id for o in objects if o.is_receptacle or o.opening is not None]
@@ -201,7 +202,7 @@ def plan_subtasks(
     box is seen once the box has moved); only when no remaining step can be planned does it raise
     ``unmatched_objects`` for the first of them, so the caller can give that step up."""
     if not objects:
-        raise PlanningError("no_scene_objects", "perception found no objects in the robot's scene")
+        raise PlanningError(PlannerCode.NO_SCENE_OBJECTS, "perception found no objects in the robot's scene")
     match = match_scene(baseline, rgb, objects, memory, done_steps)
     by_id = {o.id: o for o in objects}
     looks = scene_descriptors(rgb, objects)
@@ -218,9 +219,9 @@ def plan_subtasks(
         if missing or weak:
             # not in view now (hidden behind another object, say): planned again after the others have moved
             unseen.append(PlanningError(
-                "unmatched_objects",
+                PlannerCode.UNMATCHED_OBJECTS,
                 f"step {i}: no object in the robot's scene looks like the demo's {s.object.text} / {s.destination.text}",
-                {"step": i, "missing": missing, "weak": weak},
+                UnmatchedDetails(step=i, missing=missing, weak=weak).model_dump(),
             ))
             continue
         obj_id, loc_id = match.objects[oref][0], match.destinations[dref][0]
@@ -362,7 +363,7 @@ def verify_placement(
     before = {o.id: o for o in objects_before}
     if subtask.obj not in before or subtask.loc not in before:
         missing = [x for x in (subtask.obj, subtask.loc) if x not in before]
-        raise PlanningError("unknown_object", f"subtask refers to ids not in objects_before: {missing}",
+        raise PlanningError(PlannerCode.UNKNOWN_OBJECT, f"subtask refers to ids not in objects_before: {missing}",
                             {"missing": missing, "known": sorted(before)})
     if not objects_after:
         return False, "nothing was segmented after the motion", None
@@ -435,7 +436,7 @@ def select_grasp(candidates: list[GraspCandidate], max_width: float) -> tuple[in
     """The best-scoring feasible candidate: collision-free and within the gripper's opening."""
     feasible = [i for i, c in enumerate(candidates) if c.collision_free and 0 <= c.width <= max_width]
     if not feasible:
-        raise PlanningError("no_feasible_grasp", "no candidate is collision-free and within the gripper's opening",
+        raise PlanningError(PlannerCode.NO_FEASIBLE_GRASP, "no candidate is collision-free and within the gripper's opening",
                             {"max_width": max_width, "count": len(candidates)})
     best = max(feasible, key=lambda i: candidates[i].quality)
     return best, f"highest quality ({candidates[best].quality:.3f}) of {len(feasible)} feasible candidates"

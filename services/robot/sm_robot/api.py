@@ -15,6 +15,7 @@ from supermimic.contracts import (
     RobotState,
     SafetyLimits,
 )
+from supermimic.contracts.errors import CommonCode
 from supermimic.service import ServiceError, get_backend
 
 from sm_robot.backends import RobotService
@@ -67,8 +68,8 @@ async def reset(body: ResetRequest, robot: RobotDep) -> RobotState:
 @router.get("/sim/evaluation", response_model=Evaluation)
 async def evaluation(request: Request, robot: RobotDep) -> Evaluation:
     if not request.app.state.settings.scoring:
-        raise ServiceError(404, "not_found", "scoring is disabled (start the service with ROBOT_SCORING=true)")
+        raise ServiceError(404, CommonCode.NOT_FOUND, "scoring is disabled (start the service with ROBOT_SCORING=true)")
     evaluate = getattr(robot.inner, "evaluation", None)
     if evaluate is None:
-        raise ServiceError(404, "not_found", "evaluation exists only in simulation")
+        raise ServiceError(404, CommonCode.NOT_FOUND, "evaluation exists only in simulation")
     return await asyncio.to_thread(evaluate)

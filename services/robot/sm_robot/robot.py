@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 from supermimic.contracts import ExecuteCommand, ExecuteResult, Observation, RobotState, SafetyLimits
+from supermimic.contracts.errors import RobotCode
 from supermimic.service import ServiceError
 
 
@@ -42,7 +43,7 @@ class Robot(ABC):
 
     def reset(self, task: str, seed: int, scene: str = "robot") -> None:
         """Re-lay the scene (simulation only)."""
-        raise ServiceError(409, "reset_unsupported", "reset is only available in simulation")
+        raise ServiceError(409, RobotCode.RESET_UNSUPPORTED, "reset is only available in simulation")
 
     def joint_limits(self) -> np.ndarray | None:
         """(n, 2) joint ranges in radians, or None when unknown."""
@@ -51,7 +52,7 @@ class Robot(ABC):
 
 class WaypointOutOfLimits(ServiceError):
     def __init__(self, index: int | str, limit: str, value, bound):
-        super().__init__(422, "waypoint_out_of_limits", f"waypoint {index} violates {limit}: {value} (limit {bound})",
+        super().__init__(422, RobotCode.WAYPOINT_OUT_OF_LIMITS, f"waypoint {index} violates {limit}: {value} (limit {bound})",
                          {"waypoint": index, "limit": limit, "value": value, "bound": bound})
 
 
@@ -116,7 +117,7 @@ class SafetyLayer(Robot):
         g = cmd.grasp
         self.check_point("grasp", g.position)
         if np.linalg.norm(g.quat) < 1e-6:
-            raise ServiceError(422, "invalid_grasp", "grasp quaternion has zero norm", {"field": "grasp.quat"})
+            raise ServiceError(422, RobotCode.INVALID_GRASP, "grasp quaternion has zero norm", {"field": "grasp.quat"})
         if g.width > self._limits.max_gripper_width + 1e-9:
             raise WaypointOutOfLimits("grasp", "max_gripper_width", g.width, self._limits.max_gripper_width)
         pre = list(np.asarray(g.position) + [0, 0, cmd.approach_height])
@@ -146,20 +147,20 @@ class SafetyLayer(Robot):
         self.check_command(command)
         if not self._exec_lock.acquire(blocking=False):
             if command.command_id != self._executing:
-                raise ServiceError(409, "busy", "another command is executing",
+                raise ServiceError(409, RobotCode.BUSY, "another command is executing",
                                    {"command_id": command.command_id, "executing": self._executing})
             # the same command sent again while it runs (a client's retry): wait for it and answer with its result
             with self._exec_lock:
                 seen = self.fence.get(command.command_id)
             if seen is None:
-                raise ServiceError(409, "in_progress", "this command id was interrupted", {"command_id": command.command_id})
+                raise ServiceError(409, RobotCode.IN_PROGRESS, "this command id was interrupted", {"command_id": command.command_id})
             return seen.model_copy(update={"duplicate": True})
         self._executing = command.command_id
         try:
             if not self.fence.claim(command.command_id):
                 seen = self.fence.get(command.command_id)
                 if seen is None:
-                    raise ServiceError(409, "in_progress", "this command id is executing or was interrupted",
+                    raise ServiceError(409, RobotCode.IN_PROGRESS, "this command id is executing or was interrupted",
                                        {"command_id": command.command_id})
                 return seen.model_copy(update={"duplicate": True})
             speed = min(command.max_speed or self._limits.max_speed, self._limits.max_speed)

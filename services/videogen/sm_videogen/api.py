@@ -8,6 +8,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Depends, Header, Query, Request, Response
 from fastapi.responses import FileResponse, JSONResponse
 from supermimic.codec import MP4, PNG_FRAMES
+from supermimic.contracts.errors import VideogenCode
 from supermimic.contracts.videogen import Generation, GenerationRequest
 from supermimic.service import error_response, get_backend
 
@@ -46,7 +47,7 @@ def create_generation(
     try:
         generation, created = manager.submit(body, idempotency_key)
     except QueueFull as exc:
-        answer = error_response(429, "queue_full", str(exc), {"active": exc.active})
+        answer = error_response(429, VideogenCode.QUEUE_FULL, str(exc), {"active": exc.active})
         answer.headers["Retry-After"] = str(exc.retry_after_s)
         return answer
     response.status_code = 202 if created else 200

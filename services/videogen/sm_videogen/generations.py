@@ -22,6 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from supermimic.codec import blob_image, encode_mp4, encode_png_frames, rle_to_mask
+from supermimic.contracts.errors import CommonCode
 from supermimic.contracts.videogen import Generation, GenerationProgress, GenerationRequest
 from supermimic.service import ServiceError
 
@@ -72,7 +73,7 @@ def content_hash(request: GenerationRequest) -> str:
 
 
 def _invalid(message: str, field_name: str) -> ServiceError:
-    return ServiceError(422, "invalid_request", message, {"field": field_name})
+    return ServiceError(422, CommonCode.INVALID_REQUEST, message, {"field": field_name})
 
 
 def _check_box(box: list[float] | None, name: str, width: int, height: int) -> None:
@@ -239,7 +240,7 @@ class GenerationManager:
             status = record.generation.status
             if status != "succeeded":
                 raise ServiceError(
-                    409, "not_ready", f"generation {gid} is {status}, it has no video", {"status": status}
+                    409, CommonCode.NOT_READY, f"generation {gid} is {status}, it has no video", {"status": status}
                 )
             return record.folder / (FRAMES_NAME if fmt == "frames" else MP4_NAME)
 
@@ -254,7 +255,7 @@ class GenerationManager:
     def _record(self, gid: str) -> _Record:
         record = self._records.get(gid)
         if record is None:
-            raise ServiceError(404, "not_found", f"no generation {gid}")
+            raise ServiceError(404, CommonCode.NOT_FOUND, f"no generation {gid}")
         self._records.move_to_end(gid)
         return record
 
@@ -265,7 +266,7 @@ class GenerationManager:
                 record = self._records[gid]
                 if record.content_hash != digest:
                     raise ServiceError(
-                        409, "idempotency_conflict", "this Idempotency-Key was used with a different request",
+                        409, CommonCode.IDEMPOTENCY_CONFLICT, "this Idempotency-Key was used with a different request",
                         {"generation": gid},
                     )
                 return self._record(gid).generation.model_copy(deep=True)

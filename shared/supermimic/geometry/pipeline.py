@@ -24,6 +24,7 @@ from supermimic.contracts import (
     Subtask,
     Track2D,
 )
+from supermimic.contracts.errors import TrajectoryCode
 
 from .ablations import static_waypoints, straight_carry
 from .errors import TrajectoryError
@@ -161,7 +162,7 @@ def _valid_track(track: Track2D, p: TrajectoryParams) -> tuple[np.ndarray, np.nd
     ok = [f for f in track.frames if f.centroid_px is not None and not f.lost]
     need = max(p.min_valid_frames, math.ceil(p.min_valid_fraction * len(track.frames)))
     if len(ok) < need:
-        raise TrajectoryError("track_lost", f"{len(ok)} of {len(track.frames)} track frames are valid; {need} needed",
+        raise TrajectoryError(TrajectoryCode.TRACK_LOST, f"{len(ok)} of {len(track.frames)} track frames are valid; {need} needed",
                               {"valid": len(ok), "frames": len(track.frames), "needed": need})
     px = np.array([f.centroid_px for f in ok], dtype=float)
     idx = np.array([f.index for f in ok], dtype=int)
@@ -207,16 +208,16 @@ def trajectory_from_imagination(
     if ablation in PLANNER_ABLATIONS:
         ablation = None
     if ablation not in ABLATIONS:
-        raise TrajectoryError("bad_input", f"unknown ablation {ablation!r}; expected one of "
+        raise TrajectoryError(TrajectoryCode.BAD_INPUT, f"unknown ablation {ablation!r}; expected one of "
                               f"{ABLATIONS[1:] + PLANNER_ABLATIONS} or None")
     obj = _find(objects, subtask.obj)
     if obj is None:
-        raise TrajectoryError("bad_input", f"subtask object {subtask.obj!r} is not among the scene objects")
+        raise TrajectoryError(TrajectoryCode.BAD_INPUT, f"subtask object {subtask.obj!r} is not among the scene objects")
     dest = _find(objects, subtask.loc)
     try:
         obs_depth = blob_depth(observation.depth)
     except ValueError as exc:  # CodecError, or a blob stored by reference
-        raise TrajectoryError("bad_input", f"observation depth: {exc}") from exc
+        raise TrajectoryError(TrajectoryCode.BAD_INPUT, f"observation depth: {exc}") from exc
     K = observation.K.matrix()
     T = observation.T_base_cam.as_array()
     centroid = np.asarray(obj.centroid, dtype=float)
@@ -228,18 +229,18 @@ def trajectory_from_imagination(
         aim = None
     else:
         if track is None:
-            raise TrajectoryError("track_lost", "no track of the object in the imagined video")
+            raise TrajectoryError(TrajectoryCode.TRACK_LOST, "no track of the object in the imagined video")
         px, idx, ok = _valid_track(track, p)
         art["dense_track"] = {"frame_indices": idx.tolist(), "px": px.tolist(), "width": track.width,
                               "height": track.height}
         if depth is None or len(depth) == 0:
-            raise TrajectoryError("depth_invalid", "no depth for the imagined video")
+            raise TrajectoryError(TrajectoryCode.DEPTH_INVALID, "no depth for the imagined video")
         depth = np.asarray(depth, dtype=np.float32)
         if depth.ndim != 3:
-            raise TrajectoryError("bad_input", f"depth must be (T, H, W), got shape {depth.shape}")
+            raise TrajectoryError(TrajectoryCode.BAD_INPUT, f"depth must be (T, H, W), got shape {depth.shape}")
         d_idx = list(range(len(depth))) if depth_indices is None else list(depth_indices)
         if len(d_idx) != len(depth):
-            raise TrajectoryError("bad_input", f"{len(depth)} depth frames but {len(d_idx)} depth indices")
+            raise TrajectoryError(TrajectoryCode.BAD_INPUT, f"{len(depth)} depth frames but {len(d_idx)} depth indices")
         if ablation == "no_path_guidance":
             keep = np.array([0, len(px) - 1])
         else:
@@ -262,7 +263,7 @@ def trajectory_from_imagination(
         art["lifted"] = {"frame": "base", "frame_indices": idx[keep].tolist(), "points": _json_points(lifted)}
         valid = np.all(np.isfinite(lifted), axis=1)
         if not valid.any():
-            raise TrajectoryError("depth_invalid", f"depth is invalid at all {len(keep)} waypoints")
+            raise TrajectoryError(TrajectoryCode.DEPTH_INVALID, f"depth is invalid at all {len(keep)} waypoints")
         path = lifted[valid]
         if not np.allclose(path[0], centroid):
             path = np.vstack([centroid, path])
@@ -274,7 +275,7 @@ def trajectory_from_imagination(
                if dest is not None else
                np.array([aim[0], aim[1], max(aim[2], centroid[2]) + p.release_clearance]) if aim is not None else None)
     if release is None:
-        raise TrajectoryError("bad_input", f"destination {subtask.loc!r} is not among the scene objects")
+        raise TrajectoryError(TrajectoryCode.BAD_INPUT, f"destination {subtask.loc!r} is not among the scene objects")
     art["release_object_point"] = release.tolist()
     art["release_occupants"] = [o.id for o in occupants]
     art["release_room_for"] = [o.id for o in to_come]
@@ -313,9 +314,9 @@ def trajectory_from_imagination(
                      "phi": p.phi, "weights": asdict(p.weights)}
     interior = result.path[1:-1]
     if not (np.all(interior >= lo - 1e-6) and np.all(interior <= hi + 1e-6)):
-        raise TrajectoryError("path_infeasible", "refined path leaves the workspace", art["refine"])
+        raise TrajectoryError(TrajectoryCode.PATH_INFEASIBLE, "refined path leaves the workspace", art["refine"])
     if result.min_clearance < p.collision_margin:
-        raise TrajectoryError("path_infeasible", f"refined path passes {result.min_clearance:.3f} m from an obstacle "
+        raise TrajectoryError(TrajectoryCode.PATH_INFEASIBLE, f"refined path passes {result.min_clearance:.3f} m from an obstacle "
                               f"(< {p.collision_margin} m)", art["refine"])
 
     # 7: the gripper's command
@@ -328,7 +329,7 @@ def trajectory_from_imagination(
         wl, wh = np.asarray(limits.workspace.min), np.asarray(limits.workspace.max)
         wps = np.asarray(command.waypoints)
         if not (np.all(wps >= wl) and np.all(wps <= wh)):
-            raise TrajectoryError("path_infeasible", "a gripper waypoint is outside the robot's workspace",
+            raise TrajectoryError(TrajectoryCode.PATH_INFEASIBLE, "a gripper waypoint is outside the robot's workspace",
                                   {"workspace": limits.workspace.model_dump()})
     art["command"] = command.model_dump()
     return TrajectoryPlan(command=command, artifacts=art)

@@ -52,6 +52,7 @@ from supermimic.contracts import (
     WristTrack,
 )
 from supermimic.contracts.common import Box3D
+from supermimic.contracts.errors import ErrorCode, PlannerCode, UnmatchedDetails
 
 W, H = 64, 48
 K = CameraIntrinsics(fx=60.0, fy=60.0, cx=32.0, cy=24.0, width=W, height=H)
@@ -68,7 +69,7 @@ class World:
     execute_delay_s: float = 0.0
     generation_never_ends: bool = False
     verify_failures: int = 0  # this many verifications fail before the rest succeed
-    reject_grasps: str | None = None  # /v1/grasps answers 422 with this error code
+    reject_grasps: ErrorCode | None = None  # /v1/grasps answers 422 with this error code
     unmatched_step: int | None = None  # /v1/plan answers 422 unmatched_objects for this step while it is not done
     unexplained: list[list[float]] = field(default_factory=list)  # demo changes the baseline plan does not cover
     verify_executions: list[dict] = field(default_factory=list)  # the robot reports the verifier was given
@@ -228,8 +229,8 @@ def planner_app(world: World) -> FastAPI:
         todo = [s for s in range(world.M) if s not in done]
         if world.unmatched_step in todo:
             return JSONResponse(status_code=422, content={
-                "code": "unmatched_objects", "message": f"step {world.unmatched_step}: no object looks like it",
-                "details": {"step": world.unmatched_step}})
+                "code": PlannerCode.UNMATCHED_OBJECTS, "message": f"step {world.unmatched_step}: no object looks like it",
+                "details": UnmatchedDetails(step=world.unmatched_step).model_dump()})
         return PlanResponse(subtasks=[
             Subtask(index=k, step=s, desc=f"put thing {s} in the bowl", obj="o1", loc="r1", guide="move it")
             for k, s in enumerate(todo)])

@@ -26,6 +26,7 @@ from supermimic.contracts import (
     Track2D,
     TrackFrame,
 )
+from supermimic.contracts.errors import PerceptionCode
 from supermimic.service import ServiceError
 
 from ..algorithms.appearance import describe_appearance, mask_box
@@ -202,7 +203,7 @@ class GroundedSam2Objects:
 
     def objects(self, rgb, depth, K, T_base_cam, queries) -> ObjectsResponse:
         if not queries:
-            raise ServiceError(422, "queries_required", "the foundation objects backend needs text queries")
+            raise ServiceError(422, PerceptionCode.QUERIES_REQUIRED, "the foundation objects backend needs text queries")
         dets = self.gdino.detect(rgb, queries)
         masks, _ = self.sam.segment(rgb, [d[0] for d in dets])
         all_pts, _ = backproject(depth, K, stride=2)
@@ -262,12 +263,12 @@ class Sam2Tracker:
         t_count, h, w, _ = frames.shape
         if mask is None and box is None:
             if query is None:
-                raise ServiceError(422, "target_required", "give the target's frame-0 mask, box or a text query")
+                raise ServiceError(422, PerceptionCode.TARGET_REQUIRED, "give the target's frame-0 mask, box or a text query")
             if self.gdino is None:
-                raise ServiceError(422, "target_required", "text queries need PERCEPTION_GDINO_PATH")
+                raise ServiceError(422, PerceptionCode.TARGET_REQUIRED, "text queries need PERCEPTION_GDINO_PATH")
             dets = self.gdino.detect(frames[0], [query])
             if not dets:
-                raise ServiceError(422, "target_not_found", f"no {query!r} found in frame 0")
+                raise ServiceError(422, PerceptionCode.TARGET_NOT_FOUND, f"no {query!r} found in frame 0")
             box = dets[0][0]
         mask0 = mask if mask is not None else self.sam.segment(frames[0], [box])[0][0]
         if not mask0.any():
@@ -318,7 +319,7 @@ class DepthAnythingVideo:
 
     def depth(self, frames, K, reference, track, indices) -> DepthResult:
         if reference is None:
-            raise ServiceError(422, "reference_depth_required", "metric depth needs reference_depth (frame 0's sensor "
+            raise ServiceError(422, PerceptionCode.REFERENCE_DEPTH_REQUIRED, "metric depth needs reference_depth (frame 0's sensor "
                                "depth) to align the relative depth to")
         wanted = set(indices)
         smoothed: dict[int, np.ndarray] = {}
@@ -336,7 +337,7 @@ class DepthAnythingVideo:
         try:
             a, b = align_depth(smoothed[0], inv_ref.astype(np.float32), static)
         except ValueError as exc:
-            raise ServiceError(422, "alignment_failed", str(exc)) from exc
+            raise ServiceError(422, PerceptionCode.ALIGNMENT_FAILED, str(exc)) from exc
         out = np.empty((len(indices),) + reference.shape, np.float32)
         for i, t in enumerate(indices):
             inv = a * smoothed[t] + b
@@ -375,7 +376,7 @@ class AnyGraspAdapter:
     def grasps(self, rgb, depth, K, T_base_cam, mask, max_candidates, ee_quat=None) -> GraspsResponse:
         pts, pix = backproject(depth, K)
         if mask[pix[:, 0], pix[:, 1]].sum() < 50:
-            raise ServiceError(422, "insufficient_points", "the mask has too few pixels with valid depth")
+            raise ServiceError(422, PerceptionCode.INSUFFICIENT_POINTS, "the mask has too few pixels with valid depth")
         colors = rgb[pix[:, 0], pix[:, 1]].astype(np.float32) / 255.0
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         gg, _ = self.model.get_grasp(pts.astype(np.float32), colors, lims=[lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]],

@@ -20,6 +20,7 @@ from supermimic.contracts import (
     TrackFrame,
     WristTrack,
 )
+from supermimic.contracts.errors import PerceptionCode
 from supermimic.service import ServiceError
 
 from ..algorithms.appearance import describe_appearance, mask_box
@@ -61,7 +62,7 @@ class MediaPipeHandsBackend:
     def hands(self, frames: np.ndarray, fps: float) -> WristTrack:
         chosen = pick_demonstrating_hand(self.detector.detect(frames))
         if all(d is None for d in chosen):
-            raise ServiceError(422, "no_hand_detected", f"no hand was found in any of the {len(frames)} frames",
+            raise ServiceError(422, PerceptionCode.NO_HAND_DETECTED, f"no hand was found in any of the {len(frames)} frames",
                                {"frames": len(frames)})
         out = []
         for t, det in enumerate(chosen):
@@ -161,11 +162,11 @@ class TemplateFlowTracker(_NoLoad):
     def track(self, frames, fps, mask, box, query) -> Track2D:
         t, h, w, _ = frames.shape
         if mask is None and box is None:
-            raise ServiceError(422, "target_required", "the reference tracker needs the target's frame-0 mask or box"
+            raise ServiceError(422, PerceptionCode.TARGET_REQUIRED, "the reference tracker needs the target's frame-0 mask or box"
                                + (" (text queries need the foundation backend)" if query else ""))
         target = mask if mask is not None else box_mask(box, h, w)
         if not target.any():
-            raise ServiceError(422, "empty_target", "the target's frame-0 mask or box covers no pixel")
+            raise ServiceError(422, PerceptionCode.EMPTY_TARGET, "the target's frame-0 mask or box covers no pixel")
         return track_message(track_object(frames, target, self.params), fps, h, w)
 
 
@@ -186,10 +187,10 @@ def frame0_target(track: Track2D, reference: np.ndarray) -> np.ndarray:
     if f0.mask is not None:
         m = rle_to_mask(f0.mask)
         if m.shape != (h, w):
-            raise ServiceError(422, "mask_size_mismatch", f"track mask is {m.shape}, depth is {(h, w)}")
+            raise ServiceError(422, PerceptionCode.MASK_SIZE_MISMATCH, f"track mask is {m.shape}, depth is {(h, w)}")
         return m
     if f0.box is None:
-        raise ServiceError(422, "track_required", "the track's frame 0 has neither a mask nor a box")
+        raise ServiceError(422, PerceptionCode.TRACK_REQUIRED, "the track's frame 0 has neither a mask nor a box")
     m = box_mask(f0.box, h, w)
     border = m & ~cv2.erode(m.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) & valid_depth(reference)
     if border.any():
@@ -208,15 +209,15 @@ class ScaleCueDepth(_NoLoad):
     def depth(self, frames, K, reference, track, indices) -> DepthResult:
         t, h, w, _ = frames.shape
         if reference is None:
-            raise ServiceError(422, "reference_depth_required", "the reference depth backend needs reference_depth "
+            raise ServiceError(422, PerceptionCode.REFERENCE_DEPTH_REQUIRED, "the reference depth backend needs reference_depth "
                                "(the sensor depth of frame 0)")
         if track is None:
-            raise ServiceError(422, "track_required", "the reference depth backend needs the target's track")
+            raise ServiceError(422, PerceptionCode.TRACK_REQUIRED, "the reference depth backend needs the target's track")
         if len(track.frames) != t:
-            raise ServiceError(422, "track_length_mismatch", f"track has {len(track.frames)} frames, video has {t}")
+            raise ServiceError(422, PerceptionCode.TRACK_LENGTH_MISMATCH, f"track has {len(track.frames)} frames, video has {t}")
         mask0 = frame0_target(track, reference)
         if not mask0.any():
-            raise ServiceError(422, "empty_target", "the track's frame-0 target covers no pixel")
+            raise ServiceError(422, PerceptionCode.EMPTY_TARGET, "the track's frame-0 target covers no pixel")
         vs, us = np.nonzero(mask0)
         c0 = np.array([us.mean(), vs.mean()])
         if track.frames[0].centroid_px is not None:
@@ -277,17 +278,17 @@ class AntipodalGrasps(_NoLoad):
     def grasps(self, rgb, depth, K, T_base_cam, mask, max_candidates, ee_quat=None) -> GraspsResponse:
         obj, scene = object_and_scene_clouds(depth, K, T_base_cam, mask)
         if len(obj) < self.min_points:
-            raise ServiceError(422, "insufficient_points",
+            raise ServiceError(422, PerceptionCode.INSUFFICIENT_POINTS,
                                f"the mask has {len(obj)} pixels with valid depth; at least {self.min_points} are needed",
                                {"valid_points": len(obj), "required": self.min_points})
         if len(scene) < 100:
-            raise ServiceError(422, "insufficient_points", "too few scene points outside the mask to find the table")
+            raise ServiceError(422, PerceptionCode.INSUFFICIENT_POINTS, "too few scene points outside the mask to find the table")
         table_z = table_height(scene)
         scene = scene[scene[:, 2] > table_z + 0.005]  # the table itself is the plane constraint, not points
         # mask pixels on the object's silhouette that see the table behind it would widen the footprint
         obj = obj[obj[:, 2] > table_z + 0.004]
         if len(obj) < self.min_points:
-            raise ServiceError(422, "insufficient_points", f"only {len(obj)} of the mask's points are above the table",
+            raise ServiceError(422, PerceptionCode.INSUFFICIENT_POINTS, f"only {len(obj)} of the mask's points are above the table",
                                {"valid_points": len(obj), "required": self.min_points})
         viewpoint = np.asarray(T_base_cam)[:3, 3]
         closing = None if ee_quat is None else Rotation.from_quat(ee_quat).as_matrix()[:, 1]

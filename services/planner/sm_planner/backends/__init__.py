@@ -14,6 +14,7 @@ from supermimic.contracts import (
     VerifyRequest,
     VerifyResult,
 )
+from supermimic.contracts.errors import PlannerCode
 from supermimic.service import ServiceError
 
 from sm_planner.settings import Settings
@@ -54,7 +55,7 @@ def make_backend(settings: Settings) -> PlannerBackend:
 def setting_requires_vlm(setting: str) -> ServiceError:
     return ServiceError(
         422,
-        "setting_requires_vlm",
+        PlannerCode.SETTING_REQUIRES_VLM,
         f"setting {setting!r} needs the VLM planner (PLANNER_BACKEND=foundation); the reference planner serves "
         f"'video' and the 'no_parsing' ablation",
         {"setting": setting, "vlm_settings": list(VLM_SETTINGS), "backend": "reference"},

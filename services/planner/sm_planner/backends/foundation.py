@@ -36,6 +36,7 @@ from supermimic.contracts import (
     VerifyRequest,
     VerifyResult,
 )
+from supermimic.contracts.errors import CommonCode, PlannerCode
 from supermimic.service import ServiceError
 
 from sm_planner.marks import data_url, draw_grasps, draw_marks
@@ -137,16 +138,16 @@ class OpenAIChat:
         try:
             resp = await client.request("POST", "/chat/completions", json=body)
         except ServiceUnavailable as exc:
-            raise ServiceError(503, "vlm_unavailable", str(exc), {"status": exc.status}) from exc
+            raise ServiceError(503, PlannerCode.VLM_UNAVAILABLE, str(exc), {"status": exc.status}) from exc
         except ServiceCallError as exc:
-            raise ServiceError(502, "vlm_rejected", str(exc), {"status": exc.status, "details": exc.details}) from exc
+            raise ServiceError(502, PlannerCode.VLM_REJECTED, str(exc), {"status": exc.status, "details": exc.details}) from exc
         finally:
             await client.aclose()
         try:
             data = resp.json()
             text = data["choices"][0]["message"]["content"] or ""
         except (ValueError, KeyError, IndexError, TypeError) as exc:
-            raise ServiceError(502, "vlm_invalid_output", "the VLM server's answer is not a chat completion",
+            raise ServiceError(502, PlannerCode.VLM_INVALID_OUTPUT, "the VLM server's answer is not a chat completion",
                                {"raw": resp.text[:4000]}) from exc
         usage = data.get("usage") or {}
         return ChatAnswer(text, usage.get("prompt_tokens"), usage.get("completion_tokens"))
@@ -258,7 +259,7 @@ class VLMPlanner:
                            "attempts": len(errors), "failed": True, **tokens})
         raise ServiceError(
             502,
-            "vlm_invalid_output",
+            PlannerCode.VLM_INVALID_OUTPUT,
             f"the VLM gave no valid answer to '{prompt}' in {len(errors)} attempts: {errors[-1]}",
             {"raw": answer.text[:8000], "errors": errors, "prompt": prompt, "prompt_version": version},
         )
@@ -286,7 +287,7 @@ class VLMPlanner:
 
         answer = self.ask("abstraction", text, [blob_image(f.image) for f in chosen], AbstractAnswer, check)
         if not answer.steps:
-            raise ServiceError(422, "no_actions_found", "the VLM found no pick-and-place action in the demonstration",
+            raise ServiceError(422, PlannerCode.NO_ACTIONS_FOUND, "the VLM found no pick-and-place action in the demonstration",
                                {"keyframes": list(req.keyframe_indices), "frames": indices})
         return BaselinePlan(
             steps=[PlanStep(object=ObjectDescriptor(text=s.object), destination=ObjectDescriptor(text=s.destination,
@@ -297,11 +298,11 @@ class VLMPlanner:
     def plan(self, req: PlanRequest) -> PlanResponse:
         setting = "short_language" if req.ablation == "no_hit" else req.setting
         if setting in ("video", "video_constraints", "skill_generalization") and req.baseline is None:
-            raise ServiceError(422, "baseline_required", f"setting {setting!r} plans from a baseline plan")
+            raise ServiceError(422, PlannerCode.BASELINE_REQUIRED, f"setting {setting!r} plans from a baseline plan")
         if setting in ("short_language", "video_constraints") and not (req.instruction or "").strip():
-            raise ServiceError(422, "instruction_required", f"setting {setting!r} needs an instruction")
+            raise ServiceError(422, CommonCode.INSTRUCTION_REQUIRED, f"setting {setting!r} needs an instruction")
         if not req.objects:
-            raise ServiceError(422, "no_scene_objects", "perception found no objects in the robot's scene")
+            raise ServiceError(422, PlannerCode.NO_SCENE_OBJECTS, "perception found no objects in the robot's scene")
         rgb = blob_image(req.observation.rgb)
         ids = {o.id for o in req.objects}
         n_steps = len(req.baseline.steps) if req.baseline else 0

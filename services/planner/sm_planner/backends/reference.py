@@ -14,6 +14,7 @@ from supermimic.contracts import (
     VerifyRequest,
     VerifyResult,
 )
+from supermimic.contracts.errors import CommonCode, PlannerCode
 from supermimic.service import ServiceError
 
 from sm_planner.abstraction import DemoImage, baseline_plan, find_events, plan_coverage
@@ -70,14 +71,14 @@ class ReferencePlanner:
             raise setting_requires_vlm(req.setting)
         frames = demo_images(req)
         if len({f.image.shape for f in frames}) != 1:
-            raise ServiceError(422, "invalid_request", "demo frames differ in size")
+            raise ServiceError(422, CommonCode.INVALID_REQUEST, "demo frames differ in size")
         frames.sort(key=lambda f: f.index)
         keyframes = raw_keyframes(frames, self.settings) if req.mode == "raw" else list(req.keyframe_indices)
         events = find_events(frames, keyframes)
         if not events:
             raise ServiceError(
                 422,
-                "no_actions_found",
+                PlannerCode.NO_ACTIONS_FOUND,
                 "the keyframes yield no pick-and-place event (no grasp-release pair with a visible change)",
                 {"keyframes": keyframes, "frames": [f.index for f in frames], "mode": req.mode},
             )
@@ -87,7 +88,7 @@ class ReferencePlanner:
         if req.setting != "video" or req.ablation == "no_hit":
             raise setting_requires_vlm(req.setting if req.setting != "video" else "short_language")
         if req.baseline is None:
-            raise ServiceError(422, "baseline_required", "the reference planner plans from a baseline plan")
+            raise ServiceError(422, PlannerCode.BASELINE_REQUIRED, "the reference planner plans from a baseline plan")
         rgb = blob_image(req.observation.rgb)
         try:
             subtasks = plan_subtasks(req.baseline, rgb, req.objects, req.done_steps, req.memory)

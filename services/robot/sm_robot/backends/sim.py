@@ -17,6 +17,7 @@ from supermimic.contracts import (
     RobotState,
     Transform,
 )
+from supermimic.contracts.errors import RobotCode
 from supermimic.service import ServiceError
 
 from sm_robot.robot import Robot
@@ -89,7 +90,7 @@ class SimRobot(Robot):
 
     def reset(self, task: str, seed: int, scene: str = "robot") -> None:
         if self._moving:
-            raise ServiceError(409, "busy", "cannot reset while moving")
+            raise ServiceError(409, RobotCode.BUSY, "cannot reset while moving")
         self._worker.submit(self._reset, task, seed, scene).result()
 
     def _reset(self, task: str, seed: int, scene: str) -> None:
@@ -100,7 +101,7 @@ class SimRobot(Robot):
                 try:
                     world = SimWorld(task, seed, scene, self.world.width, self.world.height)
                 except ValueError as exc:
-                    raise ServiceError(422, "unknown_task", str(exc), {"task": task}) from exc
+                    raise ServiceError(422, RobotCode.UNKNOWN_TASK, str(exc), {"task": task}) from exc
                 self.world = world
                 self.table_z = world.table_z
 

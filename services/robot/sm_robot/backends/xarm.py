@@ -22,6 +22,7 @@ from supermimic.contracts import (
     Observation,
     RobotState,
 )
+from supermimic.contracts.errors import RobotCode
 from supermimic.contracts.robot import ExecuteStatus
 from supermimic.service import ServiceError
 
@@ -189,7 +190,7 @@ class XArm7Robot(Robot):
     def _read(self, call: str, result) -> Any:
         code, value = result
         if code != 0:
-            raise ServiceError(503, "robot_unavailable", f"xArm {call} failed: code {code} "
+            raise ServiceError(503, RobotCode.ROBOT_UNAVAILABLE, f"xArm {call} failed: code {code} "
                                f"({API_CODES.get(code, 'unknown')})", {"call": call, "code": code})
         return value
 
