@@ -121,6 +121,15 @@ class JobContext:
             self.id, key, stored, "stage_finished", {"stage": stage, "key": key, "seconds": round(elapsed, 4)})
         return result
 
+    async def load_state(self, key: str, model: type[M]) -> M | None:
+        """A state object checkpointed with ``save_state`` (the loop's), or None before the first save."""
+        stored = await self.store.checkpoint(self.id, key)
+        return model.model_validate_json(self._load(stored)) if stored is not None else None
+
+    async def save_state(self, key: str, state: BaseModel) -> None:
+        """Checkpoint a state object under ``key``, replacing the previous one."""
+        await self.store.save_checkpoint(self.id, key, json.dumps({"inline": state.model_dump_json()}))
+
     def _load(self, stored: str) -> str:
         doc = json.loads(stored)
         if "inline" in doc:

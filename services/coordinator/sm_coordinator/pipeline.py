@@ -12,6 +12,7 @@ import importlib
 import io
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from pydantic import BaseModel
@@ -87,80 +88,155 @@ class Attempt(BaseModel):
     checks: list[VerifyCheck] = []  # the verifier's evidence
 
 
+# ================================================================ the loop's state
+
+MAX_ITERATIONS = 1000  # a bound on the loop, far above max_replans + the plan's length
+
+
+class SceneKeys(BaseModel):
+    """Checkpoint keys of one observation and its segmentation."""
+
+    observation: str
+    objects: str
+
+
+@dataclass(frozen=True)
+class AttemptId:
+    """One attempt at a plan step: every checkpoint key, seed and command id of the attempt is made here."""
+
+    step: int
+    attempt: int
+
+    @property
+    def key(self) -> str:
+        return f"s{self.step}a{self.attempt}"
+
+    def seed(self, base: int) -> int:
+        """The imagination's seed: another one per attempt, so a retry imagines another future."""
+        return base + self.attempt
+
+    def command_id(self, job_id: str) -> str:
+        """Fences execution: the robot runs an id at most once."""
+        return f"{job_id}:{self.step}:{self.attempt}"
+
+    @property
+    def after(self) -> SceneKeys:
+        return SceneKeys(observation=f"{self.key}-after", objects=f"{self.key}-after-obj")
+
+
+def first_scene(iteration: int) -> SceneKeys:
+    """The keys of a fresh observation at ``iteration`` (the first one, before anything moved)."""
+    return SceneKeys(observation=f"it{iteration}-obs", objects=f"it{iteration}-obj")
+
+
+def plan_key(iteration: int) -> str:
+    return f"it{iteration}"
+
+
+class LoopState(BaseModel):
+    """The plan–imagine–execute–verify loop between two iterations. It is checkpointed as one object after every
+    iteration, so a reclaimed job resumes at the iteration it was in; the stages of that iteration replay from their
+    own checkpoints."""
+
+    iteration: int = 0
+    verified: list[int] = []  # plan steps verified done, in order
+    abandoned: list[int] = []  # plan steps given up (attempts ran out, or nothing in view matches them)
+    attempts: dict[int, int] = {}  # plan step -> attempts made
+    replans: int = 0  # failed attempts so far
+    M: int | None = None  # steps in the plan, once planned
+    memory: dict[str, list[float]] = {}  # baseline ref -> where it was last seen: receptacles stay, objects move
+    scene: SceneKeys | None = None  # the observation the next plan starts from (None: observe anew)
+
+    @property
+    def finished(self) -> list[int]:
+        return self.verified + self.abandoned
+
+
+LOOP_KEY = "loop"
+
+
 # ================================================================ the job
 
 
 async def run_job(ctx: JobContext) -> JobResult:
-    """Watch -> loop { observe -> objects -> plan -> first subtask: imagine ... verify } -> SSR/TSR counts."""
+    """The paper's loop: watch the demo, then plan -> imagine -> execute -> verify until the plan is done."""
     opts, ablation = ctx.options, ctx.job.ablation
+    # 1. Watch (HIT): the wrist track, keyframes and the baseline plan; the robot's safety limits.
     baseline = await watch_demo(ctx)
     limits = await ctx.stage("limits", "observe", SafetyLimits, lambda: ctx.call("robot", "GET", "/v1/limits", None, SafetyLimits))
-
-    verified: list[int] = []
-    abandoned: list[int] = []
-    attempts: dict[int, int] = {}
-    replans = 0
-    M: int | None = None
-    before, objects = None, None
-    memory: dict[str, list[float]] = {}  # baseline ref -> where it was last seen: receptacles stay, objects move
-    for it in range(1000):
-        if before is None:
-            before = await observe(ctx, f"it{it}-obs")
-            objects = await segment(ctx, f"it{it}-obj", before)
+    state = await ctx.load_state(LOOP_KEY, LoopState) or LoopState()
+    while state.iteration < MAX_ITERATIONS:
+        # 2. Observe: the scene the plan starts from (after an attempt, that attempt's own after-observation).
+        scene = state.scene or first_scene(state.iteration)
+        before = await observe(ctx, scene.observation)
+        objects = await segment(ctx, scene.objects, before)
+        # 3. Plan the steps not yet finished on this observation; a step nothing in view matches is given up.
         try:
-            plan = await plan_subtasks(ctx, f"it{it}", baseline, before, objects, verified + abandoned, memory)
+            plan = await plan_subtasks(ctx, plan_key(state.iteration), baseline, before, objects, state.finished,
+                                       state.memory)
         except JobFailed as exc:
-            # A baseline step whose object the planner cannot find in this scene (e.g. it was knocked over, or it
-            # already lies in a bin and merged) is given up; the remaining steps are planned again without it.
-            step = _unmatched_step(exc)
-            if step is None or step in verified + abandoned:
-                raise
-            abandoned.append(step)
-            if baseline is not None and 0 <= step < len(baseline.steps):
-                given = baseline.steps[step]
-                given_up = Subtask(index=step, step=step, desc=f"put the {given.object.text} in the {given.destination.text}",
-                                   obj="", loc="", guide="")
-                await _record_subtask(ctx, step, given_up, status="failed", attempts=attempts.get(step, 0),
-                                      reason=f"planning failure: {exc.error.code}: {exc.error.message}")
+            await give_up_unmatched(ctx, state, baseline, exc)
+            state.iteration += 1
+            state.scene = scene
+            await ctx.save_state(LOOP_KEY, state)
             continue
-        if M is None:
-            M = len(baseline.steps) if baseline is not None else len(plan.subtasks)
-            await _init_records(ctx, plan.subtasks, M)
-        if not plan.subtasks or len(verified) + len(abandoned) >= M:
+        if state.M is None:
+            state.M = len(baseline.steps) if baseline is not None else len(plan.subtasks)
+            await _init_records(ctx, plan.subtasks, state.M)
+        if not plan.subtasks or len(state.finished) >= state.M:
             break
-        remember(memory, baseline, plan.subtasks, objects)
-        sub = plan.subtasks[0]  # scene-object ids change between segmentations: always the fresh plan's first
-        step = sub.step if sub.step is not None else len(verified) + len(abandoned)
-        attempts[step] = attempts.get(step, 0) + 1
-        attempt = attempts[step]
-        await _record_subtask(ctx, step, sub, status="running", attempts=attempt)
-
+        remember(state.memory, baseline, plan.subtasks, objects)
+        # 4. The plan's first subtask (scene ids change between segmentations: always the fresh plan's first):
+        #    imagine -> track -> depth -> grasp -> trajectory -> execute -> observe -> verify.
+        sub = plan.subtasks[0]
+        step = sub.step if sub.step is not None else len(state.finished)
+        state.attempts[step] = state.attempts.get(step, 0) + 1
+        aid = AttemptId(step, state.attempts[step])
+        await _record_subtask(ctx, step, sub, status="running", attempts=aid.attempt)
         timings: dict[str, float] = {}
         # what the plan brings to the same receptacle later: this object is set down so as to leave room for it
         room_for = [s.obj for s in plan.subtasks[1:] if s.loc == sub.loc]
-        outcome, after, objects_after = await attempt_subtask(
-            ctx, f"s{step}a{attempt}", sub, step, attempt, before, objects, limits, timings, ablation, room_for=room_for)
+        outcome, after = await attempt_subtask(ctx, aid, sub, before, objects, limits, timings, ablation,
+                                               room_for=room_for)
+        # 5. Decide: the next subtask, another attempt at this one, or give it up.
         if outcome.success:
-            verified.append(step)
+            state.verified.append(step)
             if baseline is not None and outcome.object_after is not None and sub.step is not None:
-                memory[baseline.refs(sub.step)[0]] = list(outcome.object_after.centroid)
-        elif attempt >= opts.max_attempts_per_subtask:
-            abandoned.append(step)
-        done = len(verified) + len(abandoned)
-        status = "succeeded" if outcome.success else ("failed" if step in abandoned else "pending")
-        await _record_subtask(ctx, step, sub, status=status, attempts=attempt, timings=timings, reason=outcome.reason,
-                              checks=outcome.checks)
-        await ctx.progress(DEMO_SHARE + (100 - DEMO_SHARE) * done / max(M, 1), 100.0, f"subtask {step}: {outcome.reason}")
+                state.memory[baseline.refs(sub.step)[0]] = list(outcome.object_after.centroid)
+        elif aid.attempt >= opts.max_attempts_per_subtask:
+            state.abandoned.append(step)
+        status = "succeeded" if outcome.success else ("failed" if step in state.abandoned else "pending")
+        await _record_subtask(ctx, step, sub, status=status, attempts=aid.attempt, timings=timings,
+                              reason=outcome.reason, checks=outcome.checks)
+        await ctx.progress(DEMO_SHARE + (100 - DEMO_SHARE) * len(state.finished) / max(state.M, 1), 100.0,
+                           f"subtask {step}: {outcome.reason}")
+        state.iteration += 1
+        state.scene = aid.after if after is not None else scene  # plan again from the newest observation
         if not outcome.success:
-            replans += 1
-            await ctx.update(lambda j, r=replans: setattr(j, "replans", r))
-            if replans > opts.max_replans:
-                break
-        if after is not None:
-            before, objects = after, objects_after  # plan again from the new observation
-    M = M or 0
+            state.replans += 1
+            await ctx.update(lambda j, r=state.replans: setattr(j, "replans", r))
+        await ctx.save_state(LOOP_KEY, state)
+        if state.replans > opts.max_replans:
+            break
     await _close_records(ctx)
-    return judge_outcome(ctx.job, baseline, verified, M)
+    # 6. The honest outcome: succeeded only when every step was verified and the plan covers the demo.
+    return judge_outcome(ctx.job, baseline, state.verified, state.M or 0)
+
+
+async def give_up_unmatched(ctx: JobContext, state: LoopState, baseline: BaselinePlan | None, exc: JobFailed) -> None:
+    """A baseline step whose object the planner cannot find in this scene (knocked over, or already lying in a bin and
+    merged) is given up and recorded with why; the remaining steps are planned again without it. Any other planning
+    failure ends the job."""
+    step = _unmatched_step(exc)
+    if step is None or step in state.finished:
+        raise exc
+    state.abandoned.append(step)
+    if baseline is not None and 0 <= step < len(baseline.steps):
+        given = baseline.steps[step]
+        given_up = Subtask(index=step, step=step, desc=f"put the {given.object.text} in the {given.destination.text}",
+                           obj="", loc="", guide="")
+        await _record_subtask(ctx, step, given_up, status="failed", attempts=state.attempts.get(step, 0),
+                              reason=f"planning failure: {exc.error.code}: {exc.error.message}")
 
 
 def judge_outcome(job: JobPublic, baseline: BaselinePlan | None, verified: Sequence[int], M: int) -> JobResult:
@@ -195,55 +271,60 @@ def judge_outcome(job: JobPublic, baseline: BaselinePlan | None, verified: Seque
     return result
 
 
-async def attempt_subtask(ctx: JobContext, p: str, sub: Subtask, step: int, attempt: int, before: Observation,
+async def attempt_subtask(ctx: JobContext, aid: AttemptId, sub: Subtask, before: Observation,
                           objects: list[SceneObject], limits: SafetyLimits, timings: dict[str, float],
                           ablation: str | None, *, room_for: Sequence[str] = (),
-                          ) -> tuple[Attempt, Observation | None, list[SceneObject] | None]:
-    """One attempt at τ. A refusal whose declared category is ``attempt`` (a refused waypoint, a segment too sparse to
-    grasp, a lost track) fails this attempt, not the job: the loop replans from a new observation.
-    ``room_for``: ids of the objects later subtasks bring to the same destination."""
+                          ) -> tuple[Attempt, Observation | None]:
+    """One attempt at τ; (how it ended, the observation after its motion when it moved the robot). A refusal whose
+    declared category is ``attempt`` (a refused waypoint, a segment too sparse to grasp, a lost track) fails this
+    attempt, not the job: the loop replans from a new observation. ``room_for``: ids of the objects later subtasks
+    bring to the same destination."""
     try:
-        return await _attempt(ctx, p, sub, step, attempt, before, objects, limits, timings, ablation, room_for)
+        return await _attempt(ctx, aid, sub, before, objects, limits, timings, ablation, room_for)
     except JobFailed as exc:
         m = meaning(exc.error.code)
         if m.category is not Category.ATTEMPT:
             raise
-        return Attempt(success=False, reason=f"{m.cause} failure: {exc.error.code}: {exc.error.message}"), None, None
+        return Attempt(success=False, reason=f"{m.cause} failure: {exc.error.code}: {exc.error.message}"), None
 
 
-async def _attempt(ctx: JobContext, p: str, sub: Subtask, step: int, attempt: int, before: Observation,
-                   objects: list[SceneObject], limits: SafetyLimits, timings: dict[str, float],
-                   ablation: str | None, room_for: Sequence[str] = (),
-                   ) -> tuple[Attempt, Observation | None, list[SceneObject] | None]:
+async def _attempt(ctx: JobContext, aid: AttemptId, sub: Subtask, before: Observation, objects: list[SceneObject],
+                   limits: SafetyLimits, timings: dict[str, float], ablation: str | None,
+                   room_for: Sequence[str] = ()) -> tuple[Attempt, Observation | None]:
     """One attempt at τ: imagine -> track -> depth -> grasp -> trajectory -> execute -> observe -> verify."""
+    p = aid.key
+    # 1. check inputs: the plan's ids must name objects of this segmentation
     obj, loc = _find(objects, sub.obj), _find(objects, sub.loc)
     if obj is None or loc is None:
         missing = sub.obj if obj is None else sub.loc
-        return Attempt(success=False, reason=f"planning failure: scene object {missing!r} not found"), None, None
+        return Attempt(success=False, reason=f"planning failure: scene object {missing!r} not found"), None
+    # 2. imagine the future (FDP), track the object through it, and give it metric depth
     video = track = depth = None
     depth_indices: list[int] | None = None
     if ablation != "no_fdp":
-        video = await imagine(ctx, p, before, sub, obj, loc, timings)
+        video = await imagine(ctx, aid, before, sub, obj, loc, timings)
         track = await track_object(ctx, p, video, obj, timings)
         depth_video = await estimate_depth(ctx, p, video, before, track, timings)
         depth, depth_indices = _decode_depth(depth_video)
+    # 3. choose a grasp
     grasp = await choose_grasp(ctx, p, before, obj, sub, timings)
     if grasp is None:
-        return Attempt(success=False, reason="execution failure: no grasp candidate"), None, None
-    command_id = f"{ctx.id}:{step}:{attempt}"  # fences execution: the robot runs an id at most once
+        return Attempt(success=False, reason="execution failure: no grasp candidate"), None
+    # 4. the 3D path: RDP -> lift -> base frame -> refine
     first = _first_frame(ctx, video) if video is not None else None
-    plan = await trajectory(ctx, p, track, depth, depth_indices, before, objects, sub, grasp, limits, command_id,
-                            ablation, timings, first, room_for=room_for)
+    plan = await trajectory(ctx, p, track, depth, depth_indices, before, objects, sub, grasp, limits,
+                            aid.command_id(ctx.id), ablation, timings, first, room_for=room_for)
     if plan.command is None:
-        return Attempt(success=False, reason=f"prediction failure: {plan.error_code}: {plan.message}"), None, None
+        return Attempt(success=False, reason=f"prediction failure: {plan.error_code}: {plan.message}"), None
+    # 5. execute (fenced), observe again, verify on the images and the robot's report
     result = await execute(ctx, p, plan.command, timings)
-    after = await observe(ctx, f"{p}-after", timings)
-    objects_after = await segment(ctx, f"{p}-after-obj", after, timings)
+    after_keys = aid.after
+    after = await observe(ctx, after_keys.observation, timings)
+    objects_after = await segment(ctx, after_keys.objects, after, timings)
     verdict = await verify(ctx, p, before, after, objects, objects_after, sub, result, timings)
     reason = verdict.reason if verdict.success else f"execution failure: {result.status}: {verdict.reason}"
     found = _find(objects_after, verdict.object_id_after) if verdict.object_id_after else None
-    return (Attempt(success=verdict.success, reason=reason, executed=True, object_after=found, checks=verdict.checks),
-            after, objects_after)
+    return Attempt(success=verdict.success, reason=reason, executed=True, object_after=found, checks=verdict.checks), after
 
 
 # ================================================================ 1. watch (HIT)
@@ -309,15 +390,16 @@ async def plan_subtasks(ctx: JobContext, p: str, baseline: BaselinePlan | None, 
 # ================================================================ 3. one subtask (FDP, then the executor)
 
 
-async def imagine(ctx: JobContext, p: str, obs: Observation, sub: Subtask, obj: SceneObject, loc: SceneObject,
-                  timings: dict[str, float]) -> ImaginedVideo:
+async def imagine(ctx: JobContext, aid: AttemptId, obs: Observation, sub: Subtask, obj: SceneObject,
+                  loc: SceneObject, timings: dict[str, float]) -> ImaginedVideo:
     """V_future = G(O_rgb, guide): POST a generation, poll it, fetch its frames losslessly."""
+    p = aid.key
 
     async def run() -> ImaginedVideo:
         depth = codec.blob_depth(obs.depth)
         request = GenerationRequest(
             image=obs.rgb, prompt=sub.guide or sub.desc, num_frames=ctx.options.num_frames,
-            height=obs.K.height, width=obs.K.width, seed=ctx.options.seed + int(p.rsplit("a", 1)[-1]),
+            height=obs.K.height, width=obs.K.width, seed=aid.seed(ctx.options.seed),
             hints=GenerationHints(
                 object_mask=obj.mask, object_box=obj.box, destination_box=loc.box,
                 object_depth=_mask_depth(depth, obj), destination_depth=_mask_depth(depth, loc),
