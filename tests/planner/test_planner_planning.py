@@ -287,3 +287,25 @@ def test_verify_step_takes_a_target_hidden_in_the_destination_only_on_the_robots
     assert not v.success
     v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=None)
     assert not v.success and "not found" in v.reason
+
+
+def test_verify_refinds_the_destination_where_it_stood_though_its_look_changed():
+    """Receptacles stay put: a bin whose look changed (a tall carton now stands in it) is still the bin where it was,
+    not the other receptacle that now looks more like it did (tidy_up 1003: a false failure that sent the robot back
+    for a carton already in its bin)."""
+    from supermimic.codec import rle_to_mask
+
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"red": "white"})
+    white = next(o for o in after if ids_a[o.id] == "white")
+    black = next(o for o in after if ids_a[o.id] == "black")
+    red = next(o for o in after if ids_a[o.id] == "red")
+    rgb_a = rgb_a.copy()
+    plate = rle_to_mask(white.mask) & ~rle_to_mask(red.mask)
+    white_colour = rgb_a[plate].mean(axis=0).astype(np.uint8)
+    rgb_a[plate] = (120, 80, 40)  # the white one now looks brown (what stands in it) ...
+    rgb_a[rle_to_mask(black.mask)] = white_colour  # ... and the other one, 15 cm away, looks as the white one did
+    black.centroid = [white.centroid[0] + 0.15, white.centroid[1], black.centroid[2]]
+    ok, reason, target = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    assert ok and ids_a[target] == "red", reason

@@ -60,6 +60,7 @@ class VerifyParams:
     min_hold_width_m: float = 0.004  # finger opening above which something is between the fingers, m (closed ~0)
     still_m: float = STILL_M  # an after-object this close (m) to where an object lay before lies still
     absent_similarity: float = 0.5  # a thing at the target's old place looking this much like it is the target
+    receptacle_moved_m: float = 0.05  # a receptacle is re-found within this of where it was (x/y, m): they stay put
     merge_fraction: float = MERGE_FRACTION  # footprint growth (of the target's) that says the target merged in
     min_match_similarity: float = MIN_MATCH_SIMILARITY  # below this the target is not re-found
 
@@ -349,6 +350,18 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
                         checks=checks)
 
 
+def _refind_receptacle(dest: SceneObject, look: AppearanceDescriptor, candidates: list[SceneObject],
+                       looks: dict[str, AppearanceDescriptor], moved_m: float) -> SceneObject:
+    """The destination after the motion. Receptacles stay put, while their look changes as things are put in them
+    (a carton standing in a bin): the one of ``candidates`` within ``moved_m`` of where it was, the most alike of those
+    when several are; with none there, the destination as it was seen before."""
+    near = [c for c in candidates
+            if float(np.linalg.norm(np.subtract(c.centroid[:2], dest.centroid[:2]))) <= moved_m]
+    if not near:
+        return dest
+    return max(near, key=lambda c: similarity(look, looks[c.id]))
+
+
 def verify_placement(
     subtask: Subtask,
     rgb_before: np.ndarray | None,
@@ -378,9 +391,8 @@ def verify_placement(
         same = [c for c in objects_after if _kind(c) == _kind(o)]
         return same or objects_after
 
-    dest_hit = _refind(before[subtask.loc], looks_b[subtask.loc], _like(before[subtask.loc]), looks_a, set(),
-                       prefer_still=True)
-    dest = dest_hit[0] if dest_hit else None
+    dest = _refind_receptacle(before[subtask.loc], looks_b[subtask.loc], _like(before[subtask.loc]), looks_a,
+                              params.receptacle_moved_m)
     # Only the target was moved: an after-object lying where a look-alike other object lay before is that object
     # (the cereal box already in the bin is not the loaf just put in).
     target_look = looks_b[subtask.obj]
@@ -394,11 +406,9 @@ def verify_placement(
                 still[c.id] = (c, b)
                 break
     target_hit = _refind(before[subtask.obj], target_look, _like(before[subtask.obj]), looks_a,
-                         ({dest.id} if dest else set()) | set(still), prefer_still=False)
+                         {dest.id} | set(still), prefer_still=False)
     if holding_after:
         return False, "the gripper is still holding something: the object is not at rest", None
-    if dest is None:
-        return False, "the destination was not found after the motion", None
     lo, hi = destination_volume(dest)
     if target_hit is None or target_hit[1] < params.min_match_similarity:
         # Set down touching a look-alike already in the destination, the two segment as one: that one's footprint
