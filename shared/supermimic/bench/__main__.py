@@ -151,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="2 trials of Meal Prep, setting video")
     p.add_argument("--vlm", action="store_true", help="a VLM is configured: run the language settings too")
     p.add_argument("--lanes", type=int, default=1, help="parallel stacks, each with its own simulator")
+    p.add_argument("--first-lane", type=int, default=0,
+                   help="number of the first lane (its ports and run folder), so two benches can run side by side")
     p.add_argument("--coordinator-url", default=None)
     p.add_argument("--robot-url", default=None)
     p.add_argument("--out", type=Path, default=None)
@@ -195,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.coordinator_url and args.robot_url:
             lanes.append(Lane(args.coordinator_url, args.robot_url, os.environ.get("SUPERMIMIC_API_KEY", api_key)))
         else:
-            for i in range(args.lanes):
+            for i in range(args.first_lane, args.first_lane + args.lanes):
                 run_dir = ROOT / ".run" / f"bench-{i}"
                 # A bench stack starts empty: Redis's AOF would otherwise hand an interrupted run's unfinished job to
                 # the new coordinator, which would resume it and move things in the next trial's scene.
