@@ -1,8 +1,9 @@
-"""The paper's loop (DESIGN.md, "One job, as data flows"): watch the demo, then plan–imagine–execute–verify.
+"""The paper's loop (docs/architecture.md, "One job, as data flows"): watch the demo, then plan–imagine–execute–verify.
 
 Every stage is one function that calls one service through ``JobContext.stage``, so its output is checkpointed and a
-reclaimed job replays from the checkpoints instead of calling the services again. The loop's state (verified steps,
-attempts, replans) is a pure function of those outputs, so a replay takes the same path up to where it stopped.
+reclaimed job replays from the checkpoints instead of calling the services again. The loop's state (``LoopState``:
+verified steps, attempts, replans, ...) is checkpointed as one object after every iteration, so a reclaimed job resumes
+at the iteration it was in, and that iteration's stages replay from their own checkpoints.
 """
 
 from __future__ import annotations
