@@ -97,3 +97,23 @@ def test_a_landing_in_front_of_an_earlier_plate_is_a_new_destination():
     again[50:70, 180:200] = True
     plan = baseline_plan([event(0, first, back), event(1, again, back)])
     assert [s.destination.ref for s in plan.steps] == ["d1", "d1"]
+
+
+def test_plan_coverage_flags_a_demo_event_the_parse_missed(demo):
+    """The parse is checked against the demo's start and end scenes: with every event, nothing is unexplained; with
+    the last event lost (its keyframes never detected), its object's move shows as an unexplained change."""
+    from sm_planner.abstraction import plan_coverage
+
+    frames = [DemoImage(i, f, h) for i, (f, h) in enumerate(zip(demo.frames, demo.hands, strict=True))]
+    keys = select_keyframes(wrist_array(demo.hands), demo.fps, 4, 0.0035, 12, diagonal_px=400).indices
+    events = find_events(frames, keys)
+    full = plan_coverage(frames, keys, events)
+    assert full.complete and full.unexplained == [] and full.keyframes_unpaired == []
+    assert full.implied_steps == len(events) == len(demo.sequence)
+    short = plan_coverage(frames, keys[:-2], events[:-1])
+    assert not short.complete and len(short.unexplained) >= 1
+    # the unexplained change lies where the lost step's object was or went
+    u, v = short.unexplained[0]
+    lost = events[-1]
+    near = [np.hypot(*(np.array([u, v]) - p)) for p in (lost.source_px, lost.dest_px)]
+    assert min(near) < 30
