@@ -46,6 +46,10 @@ class ServiceUnavailable(ServiceCallError):
     """Down, timing out, or answering 5xx/429 past the retry budget."""
 
 
+class ServiceTimedOut(ServiceUnavailable):
+    """The service did not answer within the call's deadline: it may be up but slower than the work allows."""
+
+
 class ServiceRejected(ServiceCallError):
     """The service answered 4xx: the request itself is wrong, so it is not retried."""
 
@@ -104,9 +108,11 @@ class ServiceClient:
                 per_call = min(per_call, remaining)
             try:
                 resp = await self._http.request(method, path, json=json, params=params, headers=headers, timeout=per_call)
-            except (httpx.TransportError, httpx.TimeoutException) as exc:
-                kind = "timed out" if isinstance(exc, httpx.TimeoutException) else "unreachable"
-                last = ServiceUnavailable(self.service, call, f"{kind} ({type(exc).__name__}: {exc})", retryable=True)
+            except httpx.TimeoutException as exc:
+                last = ServiceTimedOut(self.service, call, f"timed out after {per_call:.1f} s ({type(exc).__name__})",
+                                       retryable=True)
+            except httpx.TransportError as exc:
+                last = ServiceUnavailable(self.service, call, f"unreachable ({type(exc).__name__}: {exc})", retryable=True)
             else:
                 if resp.status_code < 400:
                     return resp
@@ -125,7 +131,7 @@ class ServiceClient:
                 delay = min(self.max_backoff_s, self.backoff_s * 2**attempt) * (0.5 + random.random() / 2)
                 await self._sleep(delay, deadline)
         if last is None:
-            last = ServiceUnavailable(self.service, call, "deadline exceeded before the call could be made", retryable=True)
+            last = ServiceTimedOut(self.service, call, "deadline exceeded before the call could be made", retryable=True)
         raise last
 
     async def call(self, method: str, path: str, body: BaseModel | None, response_model: type[M], **kw: Any) -> M:

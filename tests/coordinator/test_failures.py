@@ -242,3 +242,14 @@ def test_the_verifier_is_given_the_robots_report_and_the_record_keeps_its_checks
     assert all(e is not None and e["command_id"].endswith((":0:1", ":0:2")) for e in world.verify_executions)
     (record,) = done["subtasks"]
     assert [c["name"] for c in record["checks"]] == ["grip", "placement"] and record["checks"][1]["passed"]
+
+
+def test_a_service_slower_than_its_deadline_is_deadline_exceeded_not_unavailable(make_coordinator, demo_mp4, world):
+    world.M = 1
+    world.verify_delay_s = 3.0  # the planner answers, but later than the per-call timeout
+    coordinator = make_coordinator(service_timeout_s="0.5", service_retry_budget_s="1.5")
+    done = coordinator.wait(coordinator.submit(demo_mp4).json()["id"], timeout_s=60)
+    err = done["error"]
+    assert done["status"] == "failed" and err["code"] == "deadline_exceeded", err
+    assert err["service"] == "planner" and err["stage"] == "verify" and err["retryable"] is False
+    assert "did not answer in time" in err["message"]

@@ -14,7 +14,7 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel
 from supermimic.artifacts import ArtifactStore
-from supermimic.client import ServiceClient, ServiceRejected, ServiceUnavailable
+from supermimic.client import ServiceClient, ServiceRejected, ServiceTimedOut, ServiceUnavailable
 from supermimic.contracts import JobError, JobOptions, JobPublic, JobResult, Stage
 from supermimic.contracts.errors import CoordinatorCode
 
@@ -179,6 +179,15 @@ class JobContext:
         while True:
             try:
                 return await send(budget_end)
+            except ServiceTimedOut as exc:
+                if time.monotonic() + delay >= budget_end:
+                    # slower than the deadline allows, not down: retrying the same work would time out again
+                    raise JobFailed(JobError(
+                        code=CoordinatorCode.DEADLINE_EXCEEDED, message=f"{service} did not answer in time: "
+                        f"{exc.call}: {exc.message}", stage=self.stage_name, retryable=False, service=service,
+                    )) from exc
+                await asyncio.sleep(delay)
+                delay = min(2.0, delay * 2)
             except ServiceUnavailable as exc:
                 if time.monotonic() + delay >= budget_end:
                     raise JobFailed(JobError(

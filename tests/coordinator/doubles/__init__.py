@@ -67,6 +67,7 @@ IMAGINED_FRAMES = 12
 class World:
     M: int = 2
     execute_delay_s: float = 0.0
+    verify_delay_s: float = 0.0  # /v1/verify answers this late (slower work than the caller's deadline)
     generation_never_ends: bool = False
     verify_failures: int = 0  # this many verifications fail before the rest succeed
     reject_grasps: ErrorCode | None = None  # /v1/grasps answers 422 with this error code
@@ -87,7 +88,7 @@ class World:
 
     def reset(self) -> None:
         fresh = World()
-        for name in ("M", "execute_delay_s", "generation_never_ends", "verify_failures", "reject_grasps",
+        for name in ("M", "execute_delay_s", "verify_delay_s", "generation_never_ends", "verify_failures", "reject_grasps",
                      "unmatched_step", "unexplained"):
             setattr(self, name, getattr(fresh, name))
         with self.lock:
@@ -245,6 +246,7 @@ def planner_app(world: World) -> FastAPI:
     async def verify(request: Request) -> VerifyResult:
         body = await request.json()
         world.count("verify")
+        await asyncio.sleep(world.verify_delay_s)
         with world.lock:
             fail = world.verify_failures > 0
             world.verify_failures -= 1 if fail else 0
