@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import zipfile
+from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
@@ -75,54 +76,147 @@ def decode_image(payload: bytes) -> np.ndarray:
 # ---------------------------------------------------------------- video
 
 
+class Mp4Writer:
+    """RGB frames -> H.264 MP4 (yuv420p), one frame at a time (``with Mp4Writer(fps) as w: w.write(frame)``; the MP4
+    is ``w.payload`` after the block). Odd sizes are padded by one pixel, as yuv420p requires even sizes."""
+
+    def __init__(self, fps: float, crf: int = 18):
+        self.fps, self.crf = fps, crf
+        self._buf = io.BytesIO()
+        self._container = None
+        self._stream = None
+        self.payload = b""
+
+    def __enter__(self) -> Mp4Writer:
+        import av
+
+        self._container = av.open(self._buf, mode="w", format="mp4")
+        return self
+
+    def write(self, frame: np.ndarray) -> None:
+        import av
+
+        frame = np.ascontiguousarray(np.asarray(frame, dtype=np.uint8))
+        if frame.ndim != 3 or frame.shape[2] != 3:
+            raise CodecError(f"expected an RGB frame (H, W, 3), got {frame.shape}")
+        h, w = frame.shape[:2]
+        if self._stream is None:
+            self._stream = self._container.add_stream("libx264", rate=Fraction(self.fps).limit_denominator(1001))
+            self._stream.width, self._stream.height, self._stream.pix_fmt = w + (w % 2), h + (h % 2), "yuv420p"
+            self._stream.options = {"crf": str(self.crf), "preset": "veryfast", "tune": "zerolatency"}
+        ph, pw = self._stream.height, self._stream.width
+        if (ph, pw) != (h, w):
+            frame = np.pad(frame, ((0, ph - h), (0, pw - w), (0, 0)), mode="edge")
+        for packet in self._stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24")):
+            self._container.mux(packet)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._stream is not None:
+            for packet in self._stream.encode():
+                self._container.mux(packet)
+        self._container.close()
+        self.payload = self._buf.getvalue()
+
+
 def encode_mp4(frames: np.ndarray | list[np.ndarray], fps: float, crf: int = 18) -> bytes:
     """RGB frames -> H.264 MP4 (yuv420p). Odd sizes are padded by one pixel, as yuv420p requires even sizes."""
-    import av
-
     frames = _as_frames(frames)
-    t, h, w, _ = frames.shape
-    ph, pw = h + (h % 2), w + (w % 2)
-    buf = io.BytesIO()
-    with av.open(buf, mode="w", format="mp4") as container:
-        stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1001))
-        stream.width, stream.height, stream.pix_fmt = pw, ph, "yuv420p"
-        stream.options = {"crf": str(crf), "preset": "veryfast", "tune": "zerolatency"}
+    with Mp4Writer(fps, crf) as writer:
         for frame in frames:
-            if (ph, pw) != (h, w):
-                frame = np.pad(frame, ((0, ph - h), (0, pw - w), (0, 0)), mode="edge")
-            for packet in stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24")):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
-    return buf.getvalue()
+            writer.write(frame)
+    return writer.payload
 
 
-def decode_video(payload: bytes, max_frames: int | None = None) -> tuple[np.ndarray, float]:
-    """Any container PyAV decodes (MP4, WebM, AVI, ...) -> (RGB frames (T, H, W, 3), fps)."""
+@dataclass(frozen=True)
+class VideoProbe:
+    """What a video holds, read from its packets without decoding a frame."""
+
+    width: int
+    height: int
+    fps: float  # the container's nominal rate
+    times: np.ndarray  # presentation time of each frame, s from the first, in display order
+
+
+def probe_video(payload: bytes) -> VideoProbe:
     import av
 
     if not payload:
         raise CodecError("video is empty (0 bytes)")
-    frames: list[np.ndarray] = []
     try:
         with av.open(io.BytesIO(payload), mode="r") as container:
             if not container.streams.video:
                 raise CodecError("no video stream in the file")
             stream = container.streams.video[0]
             fps = float(stream.average_rate or stream.guessed_rate or 30.0)
-            for frame in container.decode(stream):
-                frames.append(frame.to_ndarray(format="rgb24"))
-                if max_frames is not None and len(frames) >= max_frames:
-                    break
+            base = float(stream.time_base) if stream.time_base else 1.0 / fps
+            pts = [p.pts for p in container.demux(stream) if p.pts is not None and p.size > 0]
+            width, height = stream.codec_context.width, stream.codec_context.height
     except CodecError:
         raise
-    except Exception as exc:  # PyAV raises a family of FFmpeg errors; all mean "cannot decode"
-        if not frames:
+    except Exception as exc:
+        raise CodecError(f"video could not be read: {exc}") from exc
+    if not pts:
+        raise CodecError("video has no frames")
+    t = np.sort(np.asarray(pts, dtype=float)) * base
+    return VideoProbe(int(width), int(height), fps, t - t[0])
+
+
+def decode_video(payload: bytes, max_frames: int | None = None) -> tuple[np.ndarray, float]:
+    """Any container PyAV decodes (MP4, WebM, AVI, ...) -> (RGB frames (T, H, W, 3), fps). A truncated tail still
+    yields the frames before it."""
+    frames, _, fps = decode_video_timed(payload, max_frames)
+    return frames, fps
+
+
+class VideoStream:
+    """A video decoded frame by frame, so a long 4K demo never sits in memory whole: iterate for (RGB frame, time in s
+    from the first frame); ``fps`` is the container's nominal rate. A truncated tail ends the iteration."""
+
+    def __init__(self, payload: bytes):
+        import av
+
+        if not payload:
+            raise CodecError("video is empty (0 bytes)")
+        try:
+            self._container = av.open(io.BytesIO(payload), mode="r")
+        except Exception as exc:
             raise CodecError(f"video could not be decoded: {exc}") from exc
-        # A truncated tail still yields the frames before it; keep them rather than failing.
-    if not frames:
-        raise CodecError("video has no decodable frames")
-    return np.stack(frames), fps
+        if not self._container.streams.video:
+            self._container.close()
+            raise CodecError("no video stream in the file")
+        self._stream = self._container.streams.video[0]
+        self.fps = float(self._stream.average_rate or self._stream.guessed_rate or 30.0)
+
+    def __iter__(self):
+        t0, n = None, 0
+        try:
+            for frame in self._container.decode(self._stream):
+                t = float(frame.time) if frame.time is not None else n / self.fps
+                t0 = t if t0 is None else t0
+                n += 1
+                yield frame.to_ndarray(format="rgb24"), t - t0
+        except Exception as exc:  # PyAV raises a family of FFmpeg errors; all mean "cannot decode"
+            if n == 0:
+                raise CodecError(f"video could not be decoded: {exc}") from exc
+            # A truncated tail still yields the frames before it; keep them rather than failing.
+        finally:
+            self._container.close()
+        if n == 0:
+            raise CodecError("video has no decodable frames")
+
+
+def decode_video_timed(payload: bytes, max_frames: int | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """Like ``decode_video``, with each frame's presentation time: (frames, times in s from the first, nominal fps).
+    Phones record at a variable frame rate; the times say when each frame was taken."""
+    stream = VideoStream(payload)
+    frames: list[np.ndarray] = []
+    times: list[float] = []
+    for frame, t in stream:
+        frames.append(frame)
+        times.append(t)
+        if max_frames is not None and len(frames) >= max_frames:
+            break
+    return np.stack(frames), np.asarray(times, dtype=float), stream.fps
 
 
 def encode_png_frames(frames: np.ndarray | list[np.ndarray]) -> bytes:

@@ -9,6 +9,7 @@ import mimetypes
 import secrets
 import time
 import uuid
+from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, File, Form, Header, Query, Request, UploadFile
@@ -20,6 +21,7 @@ from supermimic.contracts import JobList, JobOptions, JobPublic
 from supermimic.contracts.errors import CommonCode, CoordinatorCode
 from supermimic.service import ServiceError
 
+from .ingest import IngestReport, ingest_demo
 from .settings import Settings
 from .store import TERMINAL, IdempotencyConflict, JobStore
 
@@ -77,8 +79,9 @@ async def submit_job(
     instruction = instruction.strip() or None if instruction else None
     ablation = ablation or None
     opts = check_submission(settings, setting, payload, instruction, ablation, options)
+    working = report = None
     if payload is not None:
-        await asyncio.to_thread(check_video, settings, payload)
+        working, report = await asyncio.to_thread(check_video, settings, payload)
     body_hash = hashlib.sha256(json.dumps(
         [setting, instruction, ablation, opts.model_dump(mode="json"),
          hashlib.sha256(payload).hexdigest() if payload is not None else None]).encode()).hexdigest()
@@ -86,10 +89,14 @@ async def submit_job(
     now = time.time()
     job = JobPublic(id=uuid.uuid4().hex, status="queued", setting=setting, ablation=ablation,  # type: ignore[arg-type]
                     instruction=instruction, created_at=now, updated_at=now, options=opts.model_dump(mode="json"))
-    if payload is not None:
-        # Stored before the job is enqueued so a worker always finds it.
-        await asyncio.to_thread(artifacts.put, job.id, "demo.mp4", payload)
-        job.artifacts["demo.mp4"] = f"/v1/jobs/{job.id}/artifacts/demo.mp4"
+    if payload is not None and working is not None and report is not None:
+        # Stored before the job is enqueued so a worker always finds it: the working copy the pipeline reads, and the
+        # upload as it came when ingest changed it.
+        files = {"demo.mp4": working, "demo-ingest.json": report.model_dump_json().encode()}
+        if report.resampled:
+            files[f"demo-original{_video_suffix(video.filename if video else None)}"] = payload
+        await asyncio.to_thread(lambda: [artifacts.put(job.id, k, v) for k, v in files.items()])
+        job.artifacts.update({k: f"/v1/jobs/{job.id}/artifacts/{k}" for k in files})
     new_id = job.id
     try:
         job, created = await store.create(job, idempotency_key, body_hash)
@@ -125,23 +132,33 @@ def check_submission(settings: Settings, setting: str, payload: bytes | None, in
         raise ServiceError(422, CoordinatorCode.INVALID_OPTIONS, f"options.{first['loc']}: {first['msg']}", {"errors": errors}) from exc
 
 
-def check_video(settings: Settings, payload: bytes) -> None:
-    """The demo must decode, have 2+ frames and a duration within the limits (size is the upload limit, 413)."""
+def check_video(settings: Settings, payload: bytes) -> tuple[bytes, IngestReport]:
+    """The demo must decode, have 2+ frames and a duration within the limits (size is the upload limit, 413); then it
+    is brought to the working resolution and frame rate (``ingest_demo``): (the working copy, what was done)."""
     if not payload:
         raise ServiceError(400, CoordinatorCode.INVALID_VIDEO, "video is empty (0 bytes)")
     try:
-        frames, fps = codec.decode_video(payload, max_frames=settings.max_video_frames + 1)
+        probe = codec.probe_video(payload)
     except codec.CodecError as exc:
         raise ServiceError(400, CoordinatorCode.INVALID_VIDEO, f"video could not be decoded: {exc}") from exc
-    n = len(frames)
+    n = len(probe.times)
     if n < 2:
         raise ServiceError(400, CoordinatorCode.INVALID_VIDEO, f"video has {n} frame(s); at least 2 are needed", {"frames": n})
     if n > settings.max_video_frames:
         raise ServiceError(400, CoordinatorCode.VIDEO_TOO_LONG, f"video has more than {settings.max_video_frames} frames")
-    duration = n / fps if fps > 0 else 0.0
+    duration = float(probe.times[-1]) + 1.0 / probe.fps if probe.fps > 0 else 0.0
     if duration > settings.max_video_s or duration < settings.min_video_s:
         raise ServiceError(400, CoordinatorCode.INVALID_DURATION, f"video lasts {duration:.1f} s; allowed "
                            f"{settings.min_video_s}-{settings.max_video_s} s", {"duration_s": duration})
+    try:
+        return ingest_demo(payload, settings.ingest_params())
+    except codec.CodecError as exc:
+        raise ServiceError(400, CoordinatorCode.INVALID_VIDEO, f"video could not be decoded: {exc}") from exc
+
+
+def _video_suffix(filename: str | None) -> str:
+    suffix = Path(filename or "").suffix.lower()
+    return suffix if suffix in (".mp4", ".mov", ".m4v", ".webm", ".mkv", ".avi") else ".bin"
 
 
 # ---------------------------------------------------------------- read

@@ -42,8 +42,16 @@ class Settings(ServiceSettings):
     max_video_s: float = Field(default=600.0, gt=0, description="longest demo accepted, seconds")
     min_video_s: float = Field(default=0.0, ge=0)
     max_video_frames: int = Field(default=20000, ge=2)
+    demo_max_side_px: int = Field(default=640, ge=64, description="longest side of the demo's working copy, px")
+    demo_max_fps: float = Field(default=30.0, gt=0, description="frame rate of the demo's working copy, at most")
     demo_max_frames: int = Field(default=16, ge=1, description="frames sent to the planner's abstraction")
     demo_context: int = Field(default=1, ge=0, description="frames either side of a keyframe sent with it")
 
     def keys(self) -> set[str]:
         return {k.strip() for k in self.api_keys.split(",") if k.strip()}
+
+    def ingest_params(self):
+        """How a demo is brought to the working resolution and rate at submission, built here once."""
+        from .ingest import IngestParams
+
+        return IngestParams(max_side_px=self.demo_max_side_px, max_fps=self.demo_max_fps)
