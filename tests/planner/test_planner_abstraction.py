@@ -40,6 +40,12 @@ def test_extra_keyframe_mid_carry_is_skipped(demo):
     extra = sorted(keys + [(keys[0] + keys[1]) // 2])  # a spurious pause while carrying the first object
     events = parse(demo, extra)
     assert [(colour_of(e.object_desc, OBJECTS), colour_of(e.dest_desc, PLATES)) for e in events] == demo.sequence
+    # a lone unpaired keyframe (a pause) is no missed carry: the plan still covers the demo
+    from sm_planner.abstraction import plan_coverage
+
+    frames = [DemoImage(i, f, h) for i, (f, h) in enumerate(zip(demo.frames, demo.hands, strict=True))]
+    coverage = plan_coverage(frames, extra, events)
+    assert coverage.complete and coverage.unpaired_carries == [] and len(coverage.keyframes_unpaired) == 1
 
 
 def test_no_event_without_change(demo):
@@ -117,3 +123,8 @@ def test_plan_coverage_flags_a_demo_event_the_parse_missed(demo):
     lost = events[-1]
     near = [np.hypot(*(np.array([u, v]) - p)) for p in (lost.source_px, lost.dest_px)]
     assert min(near) < 30
+    # the keyframes were found but the parse lost the event between them: the hand carried between two keyframes no
+    # step uses, evidence of its own
+    lost_event = plan_coverage(frames, keys, events[:-1])
+    assert not lost_event.complete and lost_event.unpaired_carries == [[lost.grasp, lost.release]]
+    assert lost_event.implied_steps == len(events)

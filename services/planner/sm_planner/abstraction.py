@@ -27,6 +27,7 @@ SHOULDER_GUESS = (0.6, 1.5)
 STANDS_OUT = 0.75  # a region whose look is less similar than this to its surroundings shows a thing
 MIN_SAME_OBJECT = 0.5
 MIN_CARRY = 0.05  # of the image diagonal: a source and a landing closer than this are one thing at rest
+MIN_HAND_TRAVEL = 0.03  # of the image diagonal: a hand that moved less between two keyframes paused, it did not carry
 MIN_SOURCE_SEEN = 0.6  # seen fraction around the grasp point above which the source must be found for an event
 LANDING_SPREAD = 0.07  # landings this close (fraction of the image diagonal) are in the same receptacle
 MAX_RECEPTACLE_FRACTION = 0.12  # of the image area  # appearance similarity above which a vanished and an appeared region are one object
@@ -328,7 +329,7 @@ def detect_event(
     before, known_b = scene_state(frames, grasp, backwards=True, bound=lo)
     after, known_a = scene_state(frames, release, backwards=False, bound=hi)
     h, w = before.shape[:2]
-    if np.linalg.norm(g_pt - r_pt) < 0.03 * diag:
+    if np.linalg.norm(g_pt - r_pt) < MIN_HAND_TRAVEL * diag:
         return None  # the hand did not travel: a pause, not a pick-and-place
     delta = np.abs(before.astype(np.int16) - after.astype(np.int16)).sum(axis=2)
     change = (delta > diff_threshold) & known_b & known_a
@@ -548,7 +549,9 @@ def plan_coverage(frames: list[DemoImage], keyframes: list[int], events: list[Pi
     ks = sorted(set(int(k) for k in keyframes))
     used = {k for ev in events for k in (ev.grasp, ev.release)}
     unpaired = [k for k in ks if k not in used]
-    base = PlanCoverage(complete=True, keyframes=len(ks), keyframes_unpaired=unpaired, implied_steps=len(ks) // 2)
+    missed = _unpaired_carries(frames, ks, used)
+    base = PlanCoverage(complete=not missed, keyframes=len(ks), keyframes_unpaired=unpaired,
+                        implied_steps=len(events) + len(missed), unpaired_carries=missed)
     if not events or len(frames) < 2:
         return base
     first, last = frames[0].index, frames[-1].index
@@ -573,4 +576,26 @@ def plan_coverage(frames: list[DemoImage], keyframes: list[int], events: list[Pi
             continue
         vs, us = np.nonzero(c)
         unexplained.append([round(float(us.mean()) + 0.5, 1), round(float(vs.mean()) + 0.5, 1)])
-    return base.model_copy(update={"complete": not unexplained, "unexplained": unexplained})
+    return base.model_copy(update={"complete": base.complete and not unexplained, "unexplained": unexplained})
+
+
+def _unpaired_carries(frames: list[DemoImage], ks: list[int], used: set[int]) -> list[list[int]]:
+    """Keyframe pairs no event uses between which the hand travelled: each pick-and-place shows as a grasp keyframe
+    and a release keyframe with a carry between them, so such a pair is an event the parse did not find. Two keyframes
+    with the hand still between them are a pause (mid-carry, or resting), not a carry."""
+    by_index = {f.index: f for f in frames}
+    diag = float(np.hypot(*frames[0].image.shape[:2])) if frames else 1.0
+    out: list[list[int]] = []
+    i = 0
+    while i < len(ks) - 1:
+        a, b = ks[i], ks[i + 1]
+        fa, fb = by_index.get(a), by_index.get(b)
+        pa = hand_point(fa.hand, fa.image.shape[:2]) if fa is not None else None
+        pb = hand_point(fb.hand, fb.image.shape[:2]) if fb is not None else None
+        if a not in used and b not in used and pa is not None and pb is not None and \
+                float(np.linalg.norm(pa - pb)) >= MIN_HAND_TRAVEL * diag:
+            out.append([a, b])
+            i += 2
+        else:
+            i += 1
+    return out

@@ -67,19 +67,20 @@ class PlanStep(Contract):
 
 
 class PlanCoverage(Contract):
-    """Does the plan account for everything the demo shows? Independent evidence beside the parsed steps.
+    """Does the plan account for everything the demo shows? Two pieces of evidence beside the parsed steps.
 
     ``unexplained`` are places (demo pixels, u, v) where the scene at the end of the demo differs from the scene at its
-    start and no step's source or landing covers the change: an event the parse missed. ``keyframes_unpaired`` are
-    keyframes no step uses; each pick-and-place shows as a grasp and a release keyframe, so
-    ``implied_steps = len(keyframes) // 2`` is what the keyframes alone suggest (a hint: a pause mid-carry also
-    makes a keyframe)."""
+    start and no step's source or landing covers the change. ``unpaired_carries`` are pairs of consecutive keyframes
+    that no step uses, between which the hand travelled: each pick-and-place shows as a grasp and a release keyframe
+    with a carry between them. Either is an event the parse missed."""
 
-    complete: bool = Field(description="no unexplained change between the start and the end of the demo")
+    complete: bool = Field(description="no unexplained change and no unpaired carry")
     unexplained: list[list[float]] = Field(default_factory=list, description="centres of unexplained changes, px")
     keyframes: int = 0
     keyframes_unpaired: list[int] = Field(default_factory=list)
-    implied_steps: int = 0
+    unpaired_carries: list[list[int]] = Field(
+        default_factory=list, description="pairs of keyframes no step uses, with the hand carrying between them")
+    implied_steps: int = Field(default=0, description="the parsed steps plus the unpaired carries")
 
 
 class BaselinePlan(Contract):
