@@ -118,30 +118,18 @@ def test_answer_that_breaks_the_contract_is_rejected() -> None:
 def test_a_call_that_times_out_is_told_apart_from_a_service_that_is_down() -> None:
     from supermimic.client import ServiceTimedOut
 
-    def handler(request: httpx.Request) -> httpx.Response:
-        raise httpx.ReadTimeout("slow", request=request)
+    def raising(exc_type):
+        def handler(request: httpx.Request) -> httpx.Response:
+            raise exc_type("no answer", request=request)
+        return handler
 
-    async def go():
+    def error_of(handler) -> Exception:
         c = _client(handler, retries=1)
-        try:
-            await c.request("POST", "/v1/abstract", json={})
-        finally:
-            await c.aclose()
+        with pytest.raises(ServiceUnavailable) as err:
+            run(c.request("GET", "/v1/x"))
+        run(c.aclose())
+        return err.value
 
-    with pytest.raises(ServiceTimedOut) as err:
-        run(go())
-    assert "timed out" in err.value.message
-
-    def refused(request: httpx.Request) -> httpx.Response:
-        raise httpx.ConnectError("connection refused", request=request)
-
-    async def down():
-        c = _client(refused, retries=0)
-        try:
-            await c.request("GET", "/readyz")
-        finally:
-            await c.aclose()
-
-    with pytest.raises(ServiceUnavailable) as err2:
-        run(down())
-    assert not isinstance(err2.value, ServiceTimedOut)
+    slow = error_of(raising(httpx.ReadTimeout))
+    assert isinstance(slow, ServiceTimedOut) and "timed out" in slow.message
+    assert not isinstance(error_of(raising(httpx.ConnectError)), ServiceTimedOut)
