@@ -309,3 +309,27 @@ def test_verify_refinds_the_destination_where_it_stood_though_its_look_changed()
     black.centroid = [white.centroid[0] + 0.15, white.centroid[1], black.centroid[2]]
     ok, reason, target = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert ok and ids_a[target] == "red", reason
+
+
+def test_a_hidden_target_is_not_assumed_when_something_in_the_destination_rose():
+    """Not re-found after the motion, with the robot's evidence all good: had the target landed on top of something
+    already in the destination, that thing's segment now rises higher (the two merged), so it is not taken as hidden
+    (meal_prep 1007: a loaf on the cereal box, above the bin's rim, passed as hidden)."""
+    from sm_planner.planning import verify_step
+
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"red": "white", "blue": "white"})
+    blue_b = next(o for o in before if ids_b[o.id] == "blue")
+    blue_b.centroid = list(next(o for o in after if ids_a[o.id] == "blue").centroid)  # it already lay in the white one
+    blue_b.top_z = 0.03
+    hidden = [o for o in after if ids_a[o.id] != "red"]
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=_report(ids_b, before, "white"))
+    assert v.success and "hidden" in v.reason, v.reason
+    risen = next(o for o in hidden if ids_a[o.id] == "blue")
+    risen.top_z = 0.03  # as it was: nothing rose
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=_report(ids_b, before, "white"))
+    assert v.success, v.reason
+    risen.top_z = 0.03 + 0.14  # the target sits on it: the merged segment rises above the rim (8 cm) too
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=_report(ids_b, before, "white"))
+    assert not v.success and "rises higher" in v.reason, v.reason

@@ -323,6 +323,27 @@ def absence_check(target: SceneObject, look: AppearanceDescriptor, objects_after
     return VerifyCheck(name="absence", passed=True, detail="nothing like the target lies where it was")
 
 
+def _top(o: SceneObject) -> float:
+    return o.top_z if o.top_z is not None else float(o.centroid[2] + o.extent[2] / 2)
+
+
+def _risen_above_rim(dest: SceneObject, target_id: str, objects_before: list[SceneObject],
+                     objects_after: list[SceneObject], params: VerifyParams) -> list[str]:
+    """Things in ``dest``'s footprint after the motion that rise above its rim higher than anything there did before
+    (by more than ``params.margin_m``)."""
+    lo, hi = destination_volume(dest)
+    rim = dest.top_z if dest.top_z is not None else float(hi[2])
+
+    def inside(o: SceneObject) -> bool:
+        xy = np.asarray(o.centroid[:2], float)
+        return bool(np.all(xy >= lo[:2] - params.margin_m) and np.all(xy <= hi[:2] + params.margin_m))
+
+    before_top = max([rim] + [_top(o) for o in objects_before
+                              if o.id != target_id and not (o.is_receptacle or o.opening is not None) and inside(o)])
+    return [o.id for o in objects_after if not (o.is_receptacle or o.opening is not None) and inside(o)
+            and _top(o) > before_top + params.margin_m]
+
+
 def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.ndarray | None,
                 objects_before: list[SceneObject], objects_after: list[SceneObject], holding_after: bool,
                 execution: ExecuteResult | None = None, params: VerifyParams = VerifyParams()) -> VerifyResult:
@@ -335,13 +356,21 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
     look = scene_descriptors(rgb_before, [before[subtask.obj]])[subtask.obj]
     checks.append(absence_check(before[subtask.obj], look, objects_after, scene_descriptors(rgb_after, objects_after),
                                 params))
+    risen = _risen_above_rim(before[subtask.loc], subtask.obj, objects_before, objects_after, params)
     if not ok and reason == NOT_FOUND and execution is not None and all(c.passed for c in checks) and \
             {c.name for c in checks} >= {"execution", "grip", "release"}:
-        # Not seen anywhere, yet the arm held it through the carry and let go over the opening, and it is gone from
-        # where it was: it lies in the destination out of the camera's view (behind a wall, under another thing).
-        # Seen anywhere else, it would have been re-found there and failed.
-        ok, reason = True, (f"the target is hidden in destination {subtask.loc}: not seen after the motion, but held "
-                            f"through the carry, released over the opening and gone from where it was")
+        if risen:
+            # something in the destination now stands taller than anything stood there: the target may rest on top of
+            # it, merged into its segment (a loaf on the cereal box), not inside
+            reason = (f"{NOT_FOUND}; {', '.join(risen)} in destination {subtask.loc} now rises higher above its rim "
+                      f"than anything did before: the target may rest on it")
+        else:
+            # Not seen anywhere, yet the arm held it through the carry and let go over the opening, it is gone from
+            # where it was, and nothing in the destination rose: it lies inside, out of the camera's view (behind a
+            # wall). Seen anywhere else, it would have been re-found there and failed.
+            ok, reason = True, (f"the target is hidden in destination {subtask.loc}: not seen after the motion, but "
+                                f"held through the carry, released over the opening, gone from where it was, and "
+                                f"nothing in the destination rose above its rim")
     checks.append(VerifyCheck(name="placement", passed=ok, detail=reason))
     failed = [c for c in checks if not c.passed]
     if not failed:
