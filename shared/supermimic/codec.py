@@ -13,6 +13,7 @@ import io
 import zipfile
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import Any
 
 import numpy as np
 
@@ -83,8 +84,8 @@ class Mp4Writer:
     def __init__(self, fps: float, crf: int = 18):
         self.fps, self.crf = fps, crf
         self._buf = io.BytesIO()
-        self._container = None
-        self._stream = None
+        self._container: Any = None  # av's output container, opened on entering the block
+        self._stream: Any = None  # its H.264 stream, added with the first frame (whose size it takes)
         self.payload = b""
 
     def __enter__(self) -> Mp4Writer:
