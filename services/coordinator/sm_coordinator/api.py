@@ -151,7 +151,7 @@ def check_video(settings: Settings, payload: bytes) -> tuple[bytes, IngestReport
         raise ServiceError(400, CoordinatorCode.INVALID_DURATION, f"video lasts {duration:.1f} s; allowed "
                            f"{settings.min_video_s}-{settings.max_video_s} s", {"duration_s": duration})
     try:
-        return ingest_demo(payload, settings.ingest_params())
+        return ingest_demo(payload, settings.ingest_params(), probe)
     except codec.CodecError as exc:
         raise ServiceError(400, CoordinatorCode.INVALID_VIDEO, f"video could not be decoded: {exc}") from exc
 

@@ -29,9 +29,13 @@ INLINE_CHECKPOINT_BYTES = 32 * 1024  # larger stage outputs (observations, depth
 class JobFailed(Exception):
     """Ends the job as ``failed`` with this structured error."""
 
-    def __init__(self, error: JobError, details: dict | None = None, result: JobResult | None = None):
+    def __init__(self, error: JobError, result: JobResult | None = None):
         super().__init__(error.message)
-        self.error, self.details, self.result = error, details or {}, result
+        self.error, self.result = error, result
+
+    @property
+    def details(self) -> dict:
+        return self.error.details
 
 
 class JobCancelled(Exception):
@@ -200,4 +204,4 @@ class JobContext:
                 raise JobFailed(JobError(
                     code=exc.code or CoordinatorCode.SERVICE_REJECTED, message=f"{service} {exc.call}: {exc.message}",
                     stage=self.stage_name, retryable=False, service=service, details=exc.details or {},
-                ), exc.details) from exc
+                )) from exc

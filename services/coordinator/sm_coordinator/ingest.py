@@ -47,13 +47,14 @@ def working_size(width: int, height: int, max_side: int) -> tuple[int, int]:
     return max(2, int(round(width * scale / 2)) * 2), max(2, int(round(height * scale / 2)) * 2)
 
 
-def ingest_demo(payload: bytes, params: IngestParams = IngestParams()) -> tuple[bytes, IngestReport]:
+def ingest_demo(payload: bytes, params: IngestParams = IngestParams(),
+                probe: codec.VideoProbe | None = None) -> tuple[bytes, IngestReport]:
     """(the working copy as MP4, what was done). One pass over the packets decides; a second decodes, resizes and
     encodes frame by frame, so a long 4K video never sits in memory. Raises ``codec.CodecError`` when it does not
     decode."""
     import cv2
 
-    probe = codec.probe_video(payload)
+    probe = probe or codec.probe_video(payload)  # the caller's, when it already read the packets
     n, times = len(probe.times), probe.times
     steps = np.diff(times)
     variable = bool(len(steps) > 1 and steps.mean() > 0 and steps.std() / steps.mean() > params.vfr_tolerance)

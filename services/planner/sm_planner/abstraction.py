@@ -176,6 +176,17 @@ def scene_state(
     return img, count > 0
 
 
+def changed_pixels(before: np.ndarray, after: np.ndarray, known: np.ndarray, diff_threshold: float) -> np.ndarray:
+    """Where two hand-free scene states differ: summed |ΔRGB| above ``diff_threshold`` on pixels ``known`` in both,
+    opened by a kernel of 1/250 of the image diagonal (at least 3 px) so edge flicker is no change."""
+    import cv2
+
+    delta = np.abs(before.astype(np.int16) - after.astype(np.int16)).sum(axis=2)
+    change = (delta > diff_threshold) & known
+    k = max(3, int(round(float(np.hypot(*before.shape[:2])) / 250)))
+    return cv2.morphologyEx(change.astype(np.uint8), cv2.MORPH_OPEN, np.ones((k, k), np.uint8)).astype(bool)
+
+
 def _components(change: np.ndarray, min_area: int) -> list[np.ndarray]:
     import cv2
 
@@ -318,7 +329,6 @@ def detect_event(
 
     ``lo``/``hi`` are the neighbouring keyframes: the scene states prefer frames between them (see ``scene_state``).
     ``placed`` covers what earlier events put down (grown), ``landed`` their exact landings and looks."""
-    import cv2
 
     diag = float(np.hypot(*frames[0].image.shape[:2]))
     g_frame = min(frames, key=lambda f: abs(f.index - grasp) + (0 if hand_point(f.hand, f.image.shape[:2]) is not None else 1e6))
@@ -331,10 +341,7 @@ def detect_event(
     h, w = before.shape[:2]
     if np.linalg.norm(g_pt - r_pt) < MIN_HAND_TRAVEL * diag:
         return None  # the hand did not travel: a pause, not a pick-and-place
-    delta = np.abs(before.astype(np.int16) - after.astype(np.int16)).sum(axis=2)
-    change = (delta > diff_threshold) & known_b & known_a
-    k = max(3, int(round(diag / 250)))
-    change = cv2.morphologyEx(change.astype(np.uint8), cv2.MORPH_OPEN, np.ones((k, k), np.uint8)).astype(bool)
+    change = changed_pixels(before, after, known_b & known_a, diff_threshold)
     comps = _components(change, min_area=max(20, int(h * w * 2e-4)))
     if not comps:
         return None
@@ -543,7 +550,6 @@ def plan_coverage(frames: list[DemoImage], keyframes: list[int], events: list[Pi
     """Check the parsed events against independent evidence: the hand-free scene at the demo's start against the one
     at its end. Every thing that vanished or appeared between them must lie under some event's source or landing;
     one that does not is an event the parse missed. Keyframes no event uses are reported beside it."""
-    import cv2
 
     frames = prepare_frames(frames)
     ks = sorted(set(int(k) for k in keyframes))
@@ -558,10 +564,7 @@ def plan_coverage(frames: list[DemoImage], keyframes: list[int], events: list[Pi
     start, known_s = scene_state(frames, first, backwards=False, bound=ks[0] if ks else None)
     end, known_e = scene_state(frames, last, backwards=True, bound=ks[-1] if ks else None)
     diag = float(np.hypot(*start.shape[:2]))
-    delta = np.abs(start.astype(np.int16) - end.astype(np.int16)).sum(axis=2)
-    change = (delta > params.diff_threshold) & known_s & known_e
-    k = max(3, int(round(diag / 250)))
-    change = cv2.morphologyEx(change.astype(np.uint8), cv2.MORPH_OPEN, np.ones((k, k), np.uint8)).astype(bool)
+    change = changed_pixels(start, end, known_s & known_e, params.diff_threshold)
     landing = float(np.median([ev.dest_mask.sum() for ev in events]))
     comps = _components(change, min_area=max(20, int(params.min_area_of_step * landing)))
     explained = np.zeros_like(change)

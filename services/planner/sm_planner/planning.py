@@ -264,6 +264,7 @@ def _refind(target: SceneObject, look: AppearanceDescriptor, candidates: list[Sc
 
 
 NOT_FOUND = "the target object was not found after the motion"
+FLAT_BAND_M = 0.10  # above a destination without an opening volume (a plate), a thing this high still rests on it
 
 
 def destination_volume(dest: SceneObject) -> tuple[np.ndarray, np.ndarray]:
@@ -274,7 +275,7 @@ def destination_volume(dest: SceneObject) -> tuple[np.ndarray, np.ndarray]:
     top = dest.top_z if dest.top_z is not None else dest.centroid[2] + dest.extent[2] / 2
     lo = np.subtract(dest.centroid, np.divide(dest.extent, 2))
     hi = np.add(dest.centroid, np.divide(dest.extent, 2))
-    hi[2] = top + 0.10
+    hi[2] = top + FLAT_BAND_M
     return lo, hi
 
 
@@ -349,13 +350,14 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
                 execution: ExecuteResult | None = None, params: VerifyParams = VerifyParams()) -> VerifyResult:
     """Verify one subtask on independent evidence: the robot's (``motion_checks``), the target's absence from its old
     place, and its re-found position in the destination (``verify_placement``). Success only when all agree."""
+    # the looks are computed once, here, and shared by the placement and absence checks
+    looks_b, looks_a = scene_descriptors(rgb_before, objects_before), scene_descriptors(rgb_after, objects_after)
     ok, reason, target = verify_placement(subtask, rgb_before, rgb_after, objects_before, objects_after,
-                                          holding_after=False, margin_m=params.margin_m, params=params)
+                                          holding_after=False, margin_m=params.margin_m, params=params,
+                                          looks=(looks_b, looks_a))
     before = {o.id: o for o in objects_before}
     checks = motion_checks(execution, before[subtask.loc], holding_after, params)
-    look = scene_descriptors(rgb_before, [before[subtask.obj]])[subtask.obj]
-    checks.append(absence_check(before[subtask.obj], look, objects_after, scene_descriptors(rgb_after, objects_after),
-                                params))
+    checks.append(absence_check(before[subtask.obj], looks_b[subtask.obj], objects_after, looks_a, params))
     risen = _risen_above_rim(before[subtask.loc], subtask.obj, objects_before, objects_after, params)
     if not ok and reason == NOT_FOUND and execution is not None and all(c.passed for c in checks) and \
             {c.name for c in checks} >= {"execution", "grip", "release"}:
@@ -400,6 +402,7 @@ def verify_placement(
     holding_after: bool,
     margin_m: float = 0.02,
     params: VerifyParams = VerifyParams(),
+    looks: tuple[dict[str, AppearanceDescriptor], dict[str, AppearanceDescriptor]] | None = None,
 ) -> tuple[bool, str, str | None]:
     """Success when the target, re-found after the motion, rests inside the re-found destination's opening volume."""
     before = {o.id: o for o in objects_before}
@@ -409,8 +412,7 @@ def verify_placement(
                             {"missing": missing, "known": sorted(before)})
     if not objects_after:
         return False, "nothing was segmented after the motion", None
-    looks_b = scene_descriptors(rgb_before, objects_before)
-    looks_a = scene_descriptors(rgb_after, objects_after)
+    looks_b, looks_a = looks or (scene_descriptors(rgb_before, objects_before), scene_descriptors(rgb_after, objects_after))
     # Perception segments things resting inside a receptacle as objects of their own (not receptacles): the
     # destination is re-found among receptacles and the target among the rest, each when there are any.
     def _kind(o: SceneObject) -> bool:

@@ -5,6 +5,10 @@ from __future__ import annotations
 from pydantic import Field
 from supermimic.settings import ServiceSettings, service_config
 
+from sm_planner.planning import VerifyParams
+
+_VERIFY = VerifyParams()  # the defaults are written once, in VerifyParams, with their units and reasons
+
 
 class Settings(ServiceSettings):
     model_config = service_config("PLANNER_")
@@ -26,11 +30,11 @@ class Settings(ServiceSettings):
     max_instruction_chars: int = Field(default=500, ge=1, description="longer instructions get 422")
 
     # Reference verifier / grasp choice.
-    verify_margin_m: float = Field(default=0.02, ge=0, description="tolerance around a destination's opening, m")
-    verify_release_margin_m: float = Field(default=0.03, ge=0,
+    verify_margin_m: float = Field(default=_VERIFY.margin_m, ge=0, description="tolerance around a destination's opening, m")
+    verify_release_margin_m: float = Field(default=_VERIFY.release_margin_m, ge=0,
                                            description="the grip point at release may lie this far outside the "
                                                        "destination's opening in x/y, m")
-    verify_min_hold_width_m: float = Field(default=0.004, ge=0,
+    verify_min_hold_width_m: float = Field(default=_VERIFY.min_hold_width_m, ge=0,
                                            description="finger opening above which something is between the "
                                                        "fingers, m")
     max_gripper_width: float = Field(default=0.085, gt=0, description="widest feasible grasp, m")
@@ -48,9 +52,7 @@ class Settings(ServiceSettings):
     # Optional in-process VLM (transformers Qwen2.5-VL) instead of an HTTP server.
     vlm_local_path: str | None = Field(default=None, description="local Qwen2.5-VL checkpoint folder")
 
-    def verify_params(self):
+    def verify_params(self) -> VerifyParams:
         """The verifier's named tolerances, built from these settings in this one place."""
-        from sm_planner.planning import VerifyParams
-
         return VerifyParams(margin_m=self.verify_margin_m, release_margin_m=self.verify_release_margin_m,
                             min_hold_width_m=self.verify_min_hold_width_m)
