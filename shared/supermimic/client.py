@@ -89,10 +89,12 @@ class ServiceClient:
         deadline: float | None = None,
         idempotency_key: str | None = None,
         retries: int | None = None,
+        headers: dict[str, str] | None = None,
     ) -> httpx.Response:
         """Send with retries. ``deadline`` is an absolute ``time.monotonic()`` bound over all attempts."""
         call = f"{method} {path}"
-        headers = {REQUEST_ID_HEADER: request_id_var.get() if request_id_var.get() != "-" else uuid.uuid4().hex[:16]}
+        headers = {**(headers or {}),
+                   REQUEST_ID_HEADER: request_id_var.get() if request_id_var.get() != "-" else uuid.uuid4().hex[:16]}
         if self.token:
             headers[SERVICE_TOKEN_HEADER] = self.token
         if method.upper() == "POST":

@@ -35,6 +35,7 @@ from supermimic.settings import ServiceSettings
 request_id_var: contextvars.ContextVar[str] = contextvars.ContextVar("request_id", default="-")
 REQUEST_ID_HEADER = "X-Request-ID"
 SERVICE_TOKEN_HEADER = "X-Service-Token"
+LEASE_TOKEN_HEADER = "X-Lease-Token"  # the fencing token of a job's lease on the robot it drives
 
 
 # ---------------------------------------------------------------- errors

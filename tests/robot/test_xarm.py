@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import yaml
 from scipy.spatial.transform import Rotation
+from supermimic.service import LEASE_TOKEN_HEADER
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -278,7 +279,7 @@ def api(calib_path, tmp_path_factory):
     from sm_robot.app import create_app
 
     s = _settings(calib_path, tmp_path_factory.mktemp("xarm_api"))
-    with TestClient(create_app(s)) as c:
+    with TestClient(create_app(s), headers={LEASE_TOKEN_HEADER: "1"}) as c:  # the test holds the robot's lease 1
         deadline = time.monotonic() + 30
         while c.get("/readyz").status_code != 200:
             assert time.monotonic() < deadline, c.get("/readyz").json()
@@ -343,6 +344,53 @@ def test_api_stop_reaches_the_arm(api):
     assert ("set_state", (), {"state": 4}) in arm.calls
     assert api.post("/v1/execute", json=_cmd("rearm").model_dump()).json()["status"] == "completed"
     assert api.get("/v1/state").json()["estopped"] is False
+
+
+def test_lease_fences_motion_and_survives_a_restart(calib_path, tmp_path):
+    """Only the newest registered lease moves the arm: an older token is a coded 409, none a 428, and the robot
+    remembers the newest token across a restart."""
+    from fastapi.testclient import TestClient
+    from sm_robot.app import create_app
+
+    def serve():
+        c = TestClient(create_app(_settings(calib_path, tmp_path)))
+        c.__enter__()
+        deadline = time.monotonic() + 30
+        while c.get("/readyz").status_code != 200:
+            assert time.monotonic() < deadline, c.get("/readyz").json()
+            time.sleep(0.05)
+        return c
+
+    c = serve()
+    try:
+        arm = _arm(c)
+        assert c.get("/v1/lease").json() == {"token": 0, "holder": ""}
+        r = c.post("/v1/execute", json=_cmd("no-lease").model_dump())
+        assert r.status_code == 428 and r.json()["code"] == "lease_required"
+        assert c.post("/v1/lease", json={"token": 7, "holder": "job-a/w1"}).json() == {"token": 7, "holder": "job-a/w1"}
+        assert c.post("/v1/execute", json=_cmd("a-1").model_dump(), headers={LEASE_TOKEN_HEADER: "7"}).json()["status"] \
+            == "completed"
+        assert c.post("/v1/lease", json={"token": 8, "holder": "job-b/w2"}).status_code == 200
+        arm.calls.clear()
+        stale = c.post("/v1/execute", json=_cmd("a-2").model_dump(), headers={LEASE_TOKEN_HEADER: "7"})
+        assert stale.status_code == 409
+        assert stale.json()["code"] == "stale_lease"
+        assert stale.json()["details"] == {"token": 7, "current": 8, "holder": "job-b/w2"}
+        assert arm.motion_calls() == []
+        again = c.post("/v1/lease", json={"token": 7, "holder": "job-a/w1"})
+        assert again.status_code == 409 and again.json()["code"] == "stale_lease"
+        assert c.post("/v1/lease", json={"token": 0}).status_code == 422
+    finally:
+        c.__exit__(None, None, None)
+    c = serve()  # the same fence store, as after a restart
+    try:
+        assert c.get("/v1/lease").json() == {"token": 8, "holder": "job-b/w2"}
+        stale = c.post("/v1/execute", json=_cmd("a-3").model_dump(), headers={LEASE_TOKEN_HEADER: "7"})
+        assert stale.status_code == 409 and stale.json()["code"] == "stale_lease"
+        ok = c.post("/v1/execute", json=_cmd("b-1").model_dump(), headers={LEASE_TOKEN_HEADER: "8"})
+        assert ok.status_code == 200 and ok.json()["status"] == "completed"
+    finally:
+        c.__exit__(None, None, None)
 
 
 def test_api_reset_is_refused_on_hardware(api):

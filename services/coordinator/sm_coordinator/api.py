@@ -10,14 +10,14 @@ import secrets
 import time
 import uuid
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, get_args
 
 from fastapi import APIRouter, Depends, File, Form, Header, Query, Request, UploadFile
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import ValidationError
 from supermimic import codec
 from supermimic.artifacts import ArtifactNameError, ArtifactStore, check_name
-from supermimic.contracts import JobList, JobOptions, JobPublic
+from supermimic.contracts import JobList, JobOptions, JobPublic, JobStatus
 from supermimic.contracts.errors import CommonCode, CoordinatorCode
 from supermimic.service import ServiceError
 
@@ -125,11 +125,16 @@ def check_submission(settings: Settings, setting: str, payload: bytes | None, in
     if ablation == "no_hit" and not instruction:
         raise ServiceError(422, CommonCode.INSTRUCTION_REQUIRED, "ablation 'no_hit' replaces the video by an instruction")
     try:
-        return JobOptions.model_validate_json(options) if options else JobOptions()
+        opts = JobOptions.model_validate_json(options) if options else JobOptions()
     except ValidationError as exc:
         errors = [{"loc": ".".join(map(str, e["loc"])), "msg": e["msg"]} for e in exc.errors()]
         first = errors[0] if errors else {"loc": "", "msg": "invalid"}
         raise ServiceError(422, CoordinatorCode.INVALID_OPTIONS, f"options.{first['loc']}: {first['msg']}", {"errors": errors}) from exc
+    robots = settings.robot_urls()
+    if opts.robot is not None and opts.robot not in robots:
+        raise ServiceError(422, CoordinatorCode.UNKNOWN_ROBOT, f"no robot {opts.robot!r}; this coordinator drives "
+                           f"{', '.join(sorted(robots))}", {"robot": opts.robot, "robots": sorted(robots)})
+    return opts
 
 
 def check_video(settings: Settings, payload: bytes) -> tuple[bytes, IngestReport]:
@@ -172,7 +177,7 @@ async def list_jobs(
     cursor: Annotated[str | None, Query()] = None,
     limit: Annotated[int, Query(ge=1, le=200)] = 20,
 ) -> JobList:
-    if status is not None and status not in ("queued", "running", "succeeded", "failed", "cancelling", "cancelled"):
+    if status is not None and status not in get_args(JobStatus):
         raise ServiceError(422, CoordinatorCode.INVALID_STATUS, f"unknown status {status!r}")
     if cursor is not None and not cursor.isdigit():
         raise ServiceError(422, CoordinatorCode.INVALID_CURSOR, "cursor must come from a previous page's next_cursor")
@@ -196,7 +201,7 @@ async def cancel_job(job_id: str, settings: SettingsDep, store: StoreDep) -> JSO
     def mutate(j: JobPublic) -> None:
         if j.status == "queued":
             j.status, j.completed_at = "cancelled", time.time()
-        elif j.status == "running":
+        elif j.status in ("running", "waiting_for_robot"):
             j.status = "cancelling"
 
     job = await store.update(job_id, mutate)

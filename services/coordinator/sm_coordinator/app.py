@@ -36,6 +36,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     if not settings.keys():
         raise RuntimeError("COORDINATOR_API_KEYS is empty: set at least one Bearer key (comma-separated)")
+    settings.robot_urls()  # a malformed COORDINATOR_ROBOTS refuses to start
     # The inherited service token is what this process sends to the others; the public API checks Bearer keys.
     plumbing = settings.model_copy(update={"service_token": None})
     app = create_service_app("coordinator", plumbing, CoordinatorBackend, [router])

@@ -86,8 +86,12 @@ def watch(http: httpx.Client, job_id: str) -> int:
                         state["M"] = data["M"]
                     elif kind == "subtask" and data["status"] == "running":
                         state["k"] = data["step"] + 1
+                    elif kind == "job" and data.get("status") in ("waiting_for_robot", "running"):
+                        state["stage"] = "waiting" if data["status"] == "waiting_for_robot" else "started"
                     sub = f"subtask {state['k']} of {state['M']}" if state["M"] else ""
                     update: dict[str, Any] = {"stage": state["stage"], "sub": sub}
+                    if kind == "job" and data.get("status") == "waiting_for_robot":
+                        update["msg"] = f"for the robot: place {data.get('place')} in line"
                     if kind == "progress":
                         update["completed"] = data["percent"]
                         update["msg"] = data.get("message", "")[:50]

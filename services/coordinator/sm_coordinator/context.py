@@ -10,16 +10,20 @@ import asyncio
 import json
 import time
 from collections.abc import Awaitable, Callable
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from pydantic import BaseModel
 from supermimic.artifacts import ArtifactStore
 from supermimic.client import ServiceClient, ServiceRejected, ServiceTimedOut, ServiceUnavailable
 from supermimic.contracts import JobError, JobOptions, JobPublic, JobResult, Stage
 from supermimic.contracts.errors import CoordinatorCode
+from supermimic.service import LEASE_TOKEN_HEADER
 
 from .settings import Settings
 from .store import JobStore
+
+if TYPE_CHECKING:
+    from .robots import RobotLease
 
 M = TypeVar("M", bound=BaseModel)
 SERVICES = ("perception", "planner", "videogen", "robot")
@@ -43,20 +47,20 @@ class JobCancelled(Exception):
 
 
 class ServiceClients:
-    """One ``ServiceClient`` per service, shared by every job of a worker process."""
+    """One ``ServiceClient`` per service, and one per robot, shared by every job of a worker process."""
 
     def __init__(self, settings: Settings):
         self.settings = settings
-        self.clients = {
-            name: ServiceClient(
-                name, getattr(settings, f"{name}_url"), timeout_s=settings.service_timeout_s, retries=2,
-                backoff_s=0.1, max_backoff_s=1.0, token=settings.service_token,
-            )
-            for name in SERVICES
-        }
+
+        def client(service: str, url: str) -> ServiceClient:
+            return ServiceClient(service, url, timeout_s=settings.service_timeout_s, retries=2, backoff_s=0.1,
+                                 max_backoff_s=1.0, token=settings.service_token)
+
+        self.clients = {name: client(name, getattr(settings, f"{name}_url")) for name in SERVICES if name != "robot"}
+        self.robots = {name: client("robot", url) for name, url in settings.robot_urls().items()}
 
     async def aclose(self) -> None:
-        await asyncio.gather(*(c.aclose() for c in self.clients.values()))
+        await asyncio.gather(*(c.aclose() for c in [*self.clients.values(), *self.robots.values()]))
 
 
 class JobContext:
@@ -68,6 +72,7 @@ class JobContext:
         # The deadline is wall-clock so it survives a reclaim by another process.
         self.deadline_wall = started + self.options.deadline_s
         self.stage_name: Stage | None = None
+        self.robot_lease: RobotLease | None = None  # the robot this job holds, and the token its commands carry
 
     @property
     def id(self) -> str:
@@ -162,17 +167,25 @@ class JobContext:
     async def call(self, service: str, method: str, path: str, body: BaseModel | None, model: type[M],
                    key: str | None = None, timeout_s: float | None = None) -> M:
         """One service call, parsed into ``model``; ``key`` makes its Idempotency-Key stable across retries."""
-        client = self.clients.clients[service]
+        client, headers = self._client(service)
         idem = f"{self.id}:{key}" if key else None
         return await self._within_budget(service, lambda deadline: client.call(
-            method, path, body, model, deadline=deadline, timeout_s=timeout_s, idempotency_key=idem))
+            method, path, body, model, deadline=deadline, timeout_s=timeout_s, idempotency_key=idem, headers=headers))
 
     async def raw(self, service: str, method: str, path: str, params: dict[str, Any] | None = None) -> tuple[bytes, str]:
         """A call whose answer is bytes (a video): (body, content type)."""
-        client = self.clients.clients[service]
+        client, headers = self._client(service)
         resp = await self._within_budget(service, lambda deadline: client.request(
-            method, path, params=params, deadline=deadline))
+            method, path, params=params, deadline=deadline, headers=headers))
         return resp.content, resp.headers.get("content-type", "")
+
+    def _client(self, service: str) -> tuple[ServiceClient, dict[str, str]]:
+        """The service's client; for the robot, the one this job holds, with its lease token on every call."""
+        if service != "robot":
+            return self.clients.clients[service], {}
+        if self.robot_lease is None:
+            raise RuntimeError("a robot call before the job holds a robot's lease")
+        return self.clients.robots[self.robot_lease.robot], {LEASE_TOKEN_HEADER: str(self.robot_lease.token)}
 
     async def _within_budget(self, service: str, send: Callable[[float], Awaitable[Any]]) -> Any:
         """Down or timing out: retried with backoff within the retry budget and the job's deadline, then the job

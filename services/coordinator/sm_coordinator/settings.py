@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import re
+
 from pydantic import Field
+from supermimic.contracts.jobs import ROBOT_NAME_PATTERN
 from supermimic.settings import ServiceSettings, service_config
+
+ROBOT_NAME = re.compile(ROBOT_NAME_PATTERN.strip("^$"))
 
 
 class Settings(ServiceSettings):
@@ -22,7 +27,13 @@ class Settings(ServiceSettings):
     perception_url: str = "http://127.0.0.1:8003"
     planner_url: str = "http://127.0.0.1:8001"
     videogen_url: str = "http://127.0.0.1:8002"
-    robot_url: str = "http://127.0.0.1:8004"
+    robot_url: str = Field(default="http://127.0.0.1:8004", description="the robot, when `robots` is empty")
+    robots: str = Field(default="", description="the robots this coordinator drives, comma-separated name=url; a job "
+                        "names one (options.robot) or takes any free one. Empty: one robot named 'robot' at robot_url")
+    robot_lease_s: float = Field(default=30.0, gt=0, description="a job's lease on its robot, renewed while it runs; a "
+                                 "dead worker's robot is free again after it")
+    robot_wait_s: float = Field(default=3600.0, gt=0, description="longest a job waits in line for a robot")
+    robot_poll_s: float = Field(default=0.25, gt=0, description="how often a waiting job asks for the robot again")
 
     workers: int = Field(default=2, ge=0, description="worker coroutines inside the API process (0: API only)")
     lease_s: float = Field(default=30.0, gt=0, description="a job's lease; a dead worker's job is reclaimed after it")
@@ -46,6 +57,18 @@ class Settings(ServiceSettings):
     demo_max_fps: float = Field(default=30.0, gt=0, description="frame rate of the demo's working copy, at most")
     demo_max_frames: int = Field(default=16, ge=1, description="frames sent to the planner's abstraction")
     demo_context: int = Field(default=1, ge=0, description="frames either side of a keyframe sent with it")
+
+    def robot_urls(self) -> dict[str, str]:
+        """name -> URL of every robot; raises ValueError on a malformed ``robots``."""
+        if not self.robots.strip():
+            return {"robot": self.robot_url}
+        out: dict[str, str] = {}
+        for item in self.robots.split(","):
+            name, sep, url = item.strip().partition("=")
+            if not sep or not ROBOT_NAME.fullmatch(name.strip()) or not url.strip():
+                raise ValueError(f"COORDINATOR_ROBOTS entry {item!r} is not name=url (name: {ROBOT_NAME.pattern})")
+            out[name.strip()] = url.strip()
+        return out
 
     def keys(self) -> set[str]:
         return {k.strip() for k in self.api_keys.split(",") if k.strip()}

@@ -1,5 +1,6 @@
 """Workers: take jobs from the Redis Stream queue (consumer group), hold a lease while running them, reclaim the jobs
-of dead workers (XAUTOCLAIM after the lease), and send too-often-delivered jobs to the dead-letter list.
+of dead workers (XAUTOCLAIM after the lease), and send too-often-delivered jobs to the dead-letter list. A job runs
+only while it holds its robot's lease (``robots.py``): until then it waits in that robot's line.
 
 Workers run as coroutines inside the API process (``COORDINATOR_WORKERS``) or as ``python -m sm_coordinator worker``
 processes; any number of them, on any number of hosts, can share one Redis.
@@ -23,6 +24,7 @@ from supermimic.contracts.errors import CoordinatorCode
 
 from .context import JobCancelled, JobContext, JobFailed, ServiceClients
 from .pipeline import run_job
+from .robots import RobotLease, RobotLeases, hold_robot
 from .settings import Settings
 from .store import GROUP, TERMINAL, JobStore, connect
 
@@ -36,6 +38,9 @@ class Worker:
         self.name = name or f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
         self._stopping = asyncio.Event()
         self._lost: set[str] = set()  # jobs whose lease this worker lost while running them
+        self.robot_leases = RobotLeases(store.r, store.p, settings.robot_lease_s)
+        self._robots: dict[str, RobotLease] = {}  # job id -> the robot lease it holds
+        self._robot_lost: set[str] = set()  # jobs whose robot lease lapsed to another job while they ran
         self.completed = 0
 
     def stop(self) -> None:
@@ -105,12 +110,19 @@ class Worker:
         try:
             await task
         except asyncio.CancelledError:
-            if job_id not in self._lost:
+            if job_id in self._robot_lost:
+                self._robot_lost.discard(job_id)
+                log.error("robot lease lost mid-job; the job stops", extra={"fields": {"job": job_id}})
+                await self._finish(job_id, "failed", error=JobError(
+                    code=CoordinatorCode.ROBOT_LEASE_LOST, retryable=True, message="the job's lease on its robot "
+                    "lapsed and went to another job (this worker stalled past robot_lease_s); it stopped"))
+            elif job_id not in self._lost:
                 task.cancel()
                 raise  # this worker is shutting down; the job is reclaimed after its lease
-            self._lost.discard(job_id)
-            log.warning("lease lost; another worker owns the job now", extra={"fields": {"job": job_id}})
-            return
+            else:
+                self._lost.discard(job_id)
+                log.warning("lease lost; another worker owns the job now", extra={"fields": {"job": job_id}})
+                return
         finally:
             renew.cancel()
         await self._done(msg_id)
@@ -128,13 +140,18 @@ class Worker:
         """Renew the lease and reset the delivery's idle time, so XAUTOCLAIM leaves a live job alone."""
         r, q = self.store.r, self.store.queue
         while not task.done():
-            await asyncio.sleep(self.settings.lease_s / 3)
+            await asyncio.sleep(min(self.settings.lease_s, self.settings.robot_lease_s) / 3)
             try:
                 if not await self.store.renew_lease(job_id, self.name, self.settings.lease_s):
                     self._lost.add(job_id)
                     task.cancel()
                     return
                 await r.xclaim(q, GROUP, self.name, min_idle_time=0, message_ids=[msg_id], justid=True)
+                robot = self._robots.get(job_id)
+                if robot is not None and not await self.robot_leases.renew(robot):
+                    self._robot_lost.add(job_id)
+                    task.cancel()
+                    return
             except (RedisConnectionError, RedisTimeoutError):
                 continue
 
@@ -143,14 +160,37 @@ class Worker:
         if await self.store.cancel_requested(job.id):
             await self._finish(job.id, "cancelled")
             return
-        resumed = job.status == "running"
+        resumed = job.started_at is not None
+        try:
+            lease = await hold_robot(ctx, self.robot_leases, self.name, self.settings.robot_poll_s,
+                                     self.settings.robot_wait_s)
+        except JobCancelled:
+            await self._finish(job.id, "cancelled")
+            return
+        except JobFailed as exc:
+            await self._finish(job.id, "failed", error=exc.error)
+            return
+        self._robots[job.id] = lease
+        try:
+            await self._run_holding(ctx, lease, resumed)
+        finally:
+            self._robots.pop(job.id, None)
+            try:
+                await self.robot_leases.release(lease)
+            except (RedisConnectionError, RedisTimeoutError):
+                pass  # it lapses by itself after robot_lease_s
+
+    async def _run_holding(self, ctx: JobContext, lease: RobotLease, resumed: bool) -> None:
+        job = ctx.job
 
         def start(j: JobPublic) -> None:
-            if j.status == "queued":
+            if j.status in ("queued", "waiting_for_robot"):
                 j.status = "running"
             j.started_at = j.started_at or time.time()
+            j.robot, j.queue_position = lease.robot, None
 
-        await ctx.update(start, ("job", {"status": "running", "resumed": resumed, "worker": self.name}))
+        await ctx.update(start, ("job", {"status": "running", "resumed": resumed, "worker": self.name,
+                                         "robot": lease.robot, "lease_token": lease.token}))
         ctx.deadline_wall = (ctx.job.started_at or time.time()) + ctx.options.deadline_s
         try:
             result = await asyncio.wait_for(run_job(ctx), timeout=max(1.0, ctx.remaining_s()))

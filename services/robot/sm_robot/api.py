@@ -5,18 +5,20 @@ from __future__ import annotations
 import asyncio
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Depends, Header, Request
 from supermimic.contracts import (
     Evaluation,
     ExecuteCommand,
     ExecuteResult,
+    LeaseGrant,
+    LeaseState,
     Observation,
     ResetRequest,
     RobotState,
     SafetyLimits,
 )
 from supermimic.contracts.errors import CommonCode
-from supermimic.service import ServiceError, get_backend
+from supermimic.service import LEASE_TOKEN_HEADER, ServiceError, get_backend
 
 from sm_robot.backends import RobotService
 from sm_robot.robot import SafetyLayer
@@ -31,6 +33,8 @@ def get_robot(request: Request) -> SafetyLayer:
 
 
 RobotDep = Annotated[SafetyLayer, Depends(get_robot)]
+LeaseToken = Annotated[int | None, Header(alias=LEASE_TOKEN_HEADER, ge=1,
+                                          description="the fencing token of the caller's lease on this robot")]
 
 
 @router.get("/observation", response_model=Observation)
@@ -39,8 +43,21 @@ async def observation(robot: RobotDep) -> Observation:
 
 
 @router.post("/execute", response_model=ExecuteResult)
-async def execute(command: ExecuteCommand, robot: RobotDep) -> ExecuteResult:
-    return await asyncio.to_thread(robot.execute, command)
+async def execute(command: ExecuteCommand, robot: RobotDep, lease: LeaseToken = None) -> ExecuteResult:
+    """One pick-and-place, under the caller's lease (409 ``stale_lease`` when a newer lease superseded it; 428
+    ``lease_required`` without one where leases are required)."""
+    return await asyncio.to_thread(robot.execute, command, lease)
+
+
+@router.post("/lease", response_model=LeaseState)
+async def register_lease(grant: LeaseGrant, robot: RobotDep) -> LeaseState:
+    """Register a newly drawn lease before its first command: from now on older tokens cannot move the arm."""
+    return await asyncio.to_thread(robot.register_lease, grant.token, grant.holder)
+
+
+@router.get("/lease", response_model=LeaseState)
+async def lease(robot: RobotDep) -> LeaseState:
+    return robot.fence.lease()
 
 
 @router.post("/stop", response_model=RobotState)

@@ -3,7 +3,8 @@
 ``Robot`` is what the routes call. ``SafetyLayer`` wraps any backend: it checks every command against the
 workspace box, the minimum height above the table, the speed limit and the joint limits, refuses (never clips) a
 waypoint outside them, and fences command ids in a small persistent store so a command runs at most once, across
-restarts too.
+restarts too. The same store keeps the highest lease token seen: a motion under an older token is refused, so only
+the job holding the robot's current lease can move the arm (``LeaseGrant``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from abc import ABC, abstractmethod
 from pathlib import Path
 
 import numpy as np
-from supermimic.contracts import ExecuteCommand, ExecuteResult, Observation, RobotState, SafetyLimits
+from supermimic.contracts import ExecuteCommand, ExecuteResult, LeaseState, Observation, RobotState, SafetyLimits
 from supermimic.contracts.errors import RobotCode
 from supermimic.service import ServiceError
 
@@ -56,15 +57,43 @@ class WaypointOutOfLimits(ServiceError):
                          {"waypoint": index, "limit": limit, "value": value, "bound": bound})
 
 
+class StaleLease(ServiceError):
+    def __init__(self, token: int, current: LeaseState):
+        super().__init__(409, RobotCode.STALE_LEASE, f"lease token {token} is superseded by {current.token} "
+                         f"({current.holder or 'another holder'}): this caller no longer holds the robot",
+                         {"token": token, "current": current.token, "holder": current.holder})
+
+
 class CommandFence:
-    """Seen command ids and their results, in sqlite so a restarted service still refuses to repeat a motion."""
+    """Seen command ids and their results, and the highest lease token accepted, in sqlite so a restarted service
+    still refuses to repeat a motion or to obey a superseded lease."""
 
     def __init__(self, path: str | Path):
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         self._db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("CREATE TABLE IF NOT EXISTS fence (id TEXT PRIMARY KEY, result TEXT)")
+        self._db.execute("CREATE TABLE IF NOT EXISTS lease (one INTEGER PRIMARY KEY CHECK (one = 1), token INTEGER, "
+                         "holder TEXT)")
         self._lock = threading.Lock()
+
+    def lease(self) -> LeaseState:
+        with self._lock:
+            row = self._db.execute("SELECT token, holder FROM lease WHERE one = 1").fetchone()
+        return LeaseState(token=row[0], holder=row[1] or "") if row else LeaseState(token=0)
+
+    def admit(self, token: int, holder: str | None = None) -> LeaseState:
+        """Accept ``token`` if no higher one was accepted before, raising the mark to it; the mark as it was when
+        refused. ``holder`` names a newly registered lease (None keeps the name)."""
+        with self._lock:
+            row = self._db.execute("SELECT token, holder FROM lease WHERE one = 1").fetchone()
+            current = LeaseState(token=row[0], holder=row[1] or "") if row else LeaseState(token=0)
+            if token < current.token:
+                raise StaleLease(token, current)
+            name = current.holder if holder is None and token == current.token else (holder or "")
+            self._db.execute("INSERT INTO lease (one, token, holder) VALUES (1, ?, ?) ON CONFLICT(one) DO UPDATE SET "
+                             "token = excluded.token, holder = excluded.holder", (token, name))
+            return LeaseState(token=token, holder=name)
 
     def get(self, command_id: str) -> ExecuteResult | None:
         with self._lock:
@@ -93,8 +122,10 @@ class CommandFence:
 class SafetyLayer(Robot):
     """Wraps a backend; no caller reaches the backend's motion except through these checks."""
 
-    def __init__(self, inner: Robot, limits: SafetyLimits, fence: CommandFence, joint_margin: float = 0.02):
+    def __init__(self, inner: Robot, limits: SafetyLimits, fence: CommandFence, joint_margin: float = 0.02,
+                 require_lease: bool = False):
         self.inner, self._limits, self.fence, self.joint_margin = inner, limits, fence, joint_margin
+        self.require_lease = require_lease  # refuse motion without a lease token (a deployment's setting)
         self._exec_lock = threading.Lock()
         self._executing: str | None = None  # the command id the lock is held for
         inner.safety = self  # backends read joint checks and the acceleration limit from here
@@ -138,9 +169,22 @@ class SafetyLayer(Robot):
                 return f"joint {j} at {q[j]:.3f} rad outside [{lo:.3f}, {hi:.3f}] minus margin {self.joint_margin}"
         return None
 
+    def check_lease(self, token: int | None) -> None:
+        """A motion needs the current lease: a token at least the highest accepted (which it then becomes)."""
+        if token is None:
+            if self.require_lease:
+                raise ServiceError(428, RobotCode.LEASE_REQUIRED, "motion needs the robot's lease: send X-Lease-Token "
+                                   "with the token registered by POST /v1/lease")
+            return
+        self.fence.admit(token)
+
+    def register_lease(self, token: int, holder: str) -> LeaseState:
+        return self.fence.admit(token, holder)
+
     # -- Robot
 
-    def execute(self, command: ExecuteCommand) -> ExecuteResult:
+    def execute(self, command: ExecuteCommand, lease: int | None = None) -> ExecuteResult:
+        self.check_lease(lease)
         seen = self.fence.get(command.command_id)
         if seen is not None:
             return seen.model_copy(update={"duplicate": True})
@@ -157,6 +201,7 @@ class SafetyLayer(Robot):
             return seen.model_copy(update={"duplicate": True})
         self._executing = command.command_id
         try:
+            self.check_lease(lease)  # again under the lock: a lease registered meanwhile supersedes this one
             if not self.fence.claim(command.command_id):
                 seen = self.fence.get(command.command_id)
                 if seen is None:

@@ -18,7 +18,10 @@ class Settings(ServiceSettings):
     gl: str = Field(default="auto", description="MuJoCo offscreen GL: auto (egl, else osmesa), egl or osmesa")
     width: int = 640
     height: int = 480
-    fence_path: str = Field(default="var/robot/fence.sqlite", description="persistent store of seen command ids")
+    fence_path: str = Field(default="var/robot/fence.sqlite", description="persistent store of seen command ids and "
+                            "of the highest lease token accepted")
+    require_lease: bool = Field(default=True, description="refuse POST /v1/execute without a current lease token "
+                                "(X-Lease-Token): only the job holding the robot's lease moves the arm")
     # Safety limits, base frame, metres. The grip point must stay inside the box.
     workspace_min: list[float] = [0.10, -0.50, -0.12]
     workspace_max: list[float] = [0.75, 0.50, 0.45]

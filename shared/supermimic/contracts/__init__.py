@@ -54,6 +54,8 @@ from .robot import (
     ExecuteCommand,
     ExecuteResult,
     GraspPose,
+    LeaseGrant,
+    LeaseState,
     MotionEvaluation,
     Observation,
     ResetRequest,

@@ -53,6 +53,7 @@ class CoordinatorCode(StrEnum):
     INVALID_SETTING = "invalid_setting"
     INVALID_STATUS = "invalid_status"
     INVALID_VIDEO = "invalid_video"
+    UNKNOWN_ROBOT = "unknown_robot"
     VIDEO_REQUIRED = "video_required"
     VIDEO_TOO_LONG = "video_too_long"
     JOB_NOT_FOUND = "job_not_found"
@@ -66,6 +67,8 @@ class CoordinatorCode(StrEnum):
     SERVICE_UNAVAILABLE = "service_unavailable"
     SERVICE_REJECTED = "service_rejected"
     TOO_MANY_DELIVERIES = "too_many_deliveries"
+    ROBOT_WAIT_TIMEOUT = "robot_wait_timeout"
+    ROBOT_LEASE_LOST = "robot_lease_lost"
     GEOMETRY_UNAVAILABLE = "geometry_unavailable"
     BAD_GRASP_CHOICE = "bad_grasp_choice"
     GENERATION_FAILED = "generation_failed"
@@ -112,6 +115,8 @@ class RobotCode(StrEnum):
     BUSY = "busy"
     IN_PROGRESS = "in_progress"
     INVALID_GRASP = "invalid_grasp"
+    LEASE_REQUIRED = "lease_required"
+    STALE_LEASE = "stale_lease"
     RESET_UNSUPPORTED = "reset_unsupported"
     ROBOT_UNAVAILABLE = "robot_unavailable"
     UNKNOWN_TASK = "unknown_task"
@@ -151,6 +156,8 @@ MEANING: dict[str, Meaning] = {
     CoordinatorCode.DEADLINE_EXCEEDED: Meaning(_T),
     CoordinatorCode.SERVICE_UNAVAILABLE: Meaning(_T),
     CoordinatorCode.TOO_MANY_DELIVERIES: Meaning(_I),
+    CoordinatorCode.ROBOT_WAIT_TIMEOUT: Meaning(_T),
+    CoordinatorCode.ROBOT_LEASE_LOST: Meaning(_I),
     CoordinatorCode.GEOMETRY_UNAVAILABLE: Meaning(_I),
     CoordinatorCode.BAD_GRASP_CHOICE: Meaning(_I),
     CoordinatorCode.GENERATION_FAILED: Meaning(_I),
@@ -165,6 +172,7 @@ MEANING: dict[str, Meaning] = {
     RobotCode.BUSY: Meaning(_T),
     RobotCode.IN_PROGRESS: Meaning(_T),
     RobotCode.ROBOT_UNAVAILABLE: Meaning(_T),
+    RobotCode.STALE_LEASE: Meaning(_I),  # another job holds the robot now: this one must stop, not retry
     RobotCode.WAYPOINT_OUT_OF_LIMITS: Meaning(_A, "execution"),
     TrajectoryCode.TRACK_LOST: Meaning(_A, "prediction"),
     TrajectoryCode.DEPTH_INVALID: Meaning(_A, "prediction"),

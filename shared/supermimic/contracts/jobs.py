@@ -9,7 +9,8 @@ from pydantic import Field
 from .common import Ablation, Contract, Setting
 from .planner import PlanCoverage, Subtask, VerifyCheck
 
-JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelling", "cancelled"]
+JobStatus = Literal["queued", "waiting_for_robot", "running", "succeeded", "failed", "cancelling", "cancelled"]
+ROBOT_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 Stage = Literal[
     "hands", "keyframes", "abstract", "observe", "plan", "imagine", "track", "depth", "trajectory", "grasp",
     "execute", "verify",
@@ -22,7 +23,9 @@ class JobOptions(Contract):
     max_replans: int = Field(default=8, ge=0, le=50, description="failed attempts the job may replan after, in all")
     seed: int = 0
     num_frames: int = Field(default=49, ge=2, le=241)
-    deadline_s: float = Field(default=1800.0, gt=0)
+    deadline_s: float = Field(default=1800.0, gt=0, description="from the moment the job holds its robot, s")
+    robot: str | None = Field(default=None, pattern=ROBOT_NAME_PATTERN,
+                              description="the robot to run on (one of the coordinator's); None: any free one")
 
 
 class JobError(Contract):
@@ -68,8 +71,11 @@ class JobPublic(Contract):
     subtasks: list[SubtaskRecord] = Field(default_factory=list)
     attempts: int = 0
     replans: int = 0
+    robot: str | None = Field(default=None, description="the robot the job holds (or held)")
+    queue_position: int | None = Field(default=None, ge=1, description="while waiting_for_robot: its place in the "
+                                       "robot's line, 1 = next")
     created_at: float
-    started_at: float | None = None
+    started_at: float | None = Field(default=None, description="when the job got its robot and began")
     updated_at: float
     completed_at: float | None = None
     artifacts: dict[str, str] = Field(default_factory=dict, description="name -> URL")

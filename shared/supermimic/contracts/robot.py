@@ -87,6 +87,23 @@ class ExecuteResult(Contract):
                                                                     "frame, m (None when the motion never released)")
 
 
+class LeaseGrant(Contract):
+    """A job's exclusive lease on this robot, registered before its first command (``POST /v1/lease``).
+
+    ``token`` is the fencing token the coordinator drew for the lease (strictly increasing per robot). The robot
+    remembers the highest token registered or used and refuses motion under a lower one, so a job whose lease was
+    taken over can no longer move the arm, even if it still believes it holds it.
+    """
+
+    token: int = Field(ge=1, description="fencing token, strictly increasing per robot")
+    holder: str = Field(default="", max_length=200, description="who holds it (job id and worker), for the logs")
+
+
+class LeaseState(Contract):
+    token: int = Field(ge=0, description="the highest fencing token this robot has accepted (0: none yet)")
+    holder: str = ""
+
+
 class ResetRequest(Contract):
     task: str
     seed: int = 0

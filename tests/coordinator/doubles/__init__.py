@@ -32,6 +32,8 @@ from supermimic.contracts import (
     GraspsResponse,
     HandFrame,
     Keyframes,
+    LeaseGrant,
+    LeaseState,
     ObjectDescriptor,
     ObjectsResponse,
     Observation,
@@ -52,7 +54,8 @@ from supermimic.contracts import (
     WristTrack,
 )
 from supermimic.contracts.common import Box3D
-from supermimic.contracts.errors import ErrorCode, PlannerCode, UnmatchedDetails
+from supermimic.contracts.errors import ErrorCode, PlannerCode, RobotCode, UnmatchedDetails
+from supermimic.service import LEASE_TOKEN_HEADER
 
 W, H = 64, 48
 K = CameraIntrinsics(fx=60.0, fy=60.0, cx=32.0, cy=24.0, width=W, height=H)
@@ -75,6 +78,9 @@ class World:
     unexplained: list[list[float]] = field(default_factory=list)  # demo changes the baseline plan does not cover
     verify_executions: list[dict] = field(default_factory=list)  # the robot reports the verifier was given
     executions: list[str] = field(default_factory=list)  # command ids that really moved the robot
+    robot_log: list[tuple[str, int | None, str]] = field(default_factory=list)  # (call, lease token, command id)
+    lease_mark: int = 0  # the highest lease token the robot accepted
+    stale_refused: list[int] = field(default_factory=list)  # tokens the robot refused as superseded
     duplicates: list[str] = field(default_factory=list)
     results: dict[str, ExecuteResult] = field(default_factory=dict)
     calls: dict[str, int] = field(default_factory=dict)
@@ -92,6 +98,9 @@ class World:
                      "unmatched_step", "unexplained"):
             setattr(self, name, getattr(fresh, name))
         with self.lock:
+            self.robot_log.clear()
+            self.lease_mark = 0
+            self.stale_refused.clear()
             self.verify_executions.clear()
             self.executions.clear()
             self.duplicates.clear()
@@ -293,11 +302,38 @@ def videogen_app(world: World) -> FastAPI:
 
 
 def robot_app(world: World) -> FastAPI:
+    """The robot's contract, leases included: motion under a token older than the newest seen is a 409."""
     app = FastAPI()
 
+    def token(request: Request) -> int | None:
+        raw = request.headers.get(LEASE_TOKEN_HEADER)
+        return int(raw) if raw else None
+
+    def admit(t: int | None) -> JSONResponse | None:
+        with world.lock:
+            if t is None:
+                return JSONResponse(status_code=428, content={"code": RobotCode.LEASE_REQUIRED, "message": "no lease",
+                                                              "details": {}})
+            if t < world.lease_mark:
+                world.stale_refused.append(t)
+                return JSONResponse(status_code=409, content={"code": RobotCode.STALE_LEASE, "message": "superseded",
+                                                              "details": {"token": t, "current": world.lease_mark}})
+            world.lease_mark = t
+        return None
+
+    @app.post("/v1/lease")
+    async def lease(request: Request) -> JSONResponse:
+        grant = LeaseGrant.model_validate(await request.json())
+        refused = admit(grant.token)
+        if refused is not None:
+            return refused
+        world.robot_log.append(("lease", grant.token, grant.holder))
+        return JSONResponse(LeaseState(token=grant.token, holder=grant.holder).model_dump(mode="json"))
+
     @app.get("/v1/observation")
-    async def obs() -> Observation:
+    async def obs(request: Request) -> Observation:
         world.count("observe")
+        world.robot_log.append(("observe", token(request), ""))
         return observation()
 
     @app.get("/v1/limits")
@@ -309,6 +345,10 @@ def robot_app(world: World) -> FastAPI:
     async def execute(request: Request) -> JSONResponse:
         body = await request.json()
         cid = body["command_id"]
+        refused = admit(token(request))
+        if refused is not None:
+            return refused
+        world.robot_log.append(("execute", token(request), cid))
         with world.lock:
             first = world.results.get(cid)
             if first is None:

@@ -38,7 +38,8 @@ class RobotService:
             from sm_robot.backends.xarm import XArm7Robot
 
             inner = XArm7Robot.from_settings(s)
-        self.robot = SafetyLayer(inner, safety_limits(s, inner.table_z), CommandFence(Path(s.fence_path)))
+        self.robot = SafetyLayer(inner, safety_limits(s, inner.table_z), CommandFence(Path(s.fence_path)),
+                                 require_lease=s.require_lease)
 
     def warmup(self) -> None:
         assert self.robot is not None
