@@ -19,7 +19,9 @@ from doubles import DoubleServer, World, perception_app, planner_app, robot_app,
 from supermimic import codec  # noqa: E402
 
 API_KEY = "test-key-1"
-ROTATED_KEY = "test-key-2"
+ROTATED_KEY = "test-key-2"  # the same owner's second key
+OTHER_KEY = "test-key-other"  # another lab member
+ADMIN_KEY = "test-key-admin"
 HERE = Path(__file__).parent
 
 
@@ -46,7 +48,7 @@ def coordinator_env(redis_url: str, doubles: dict[str, DoubleServer], tmp_path: 
     """COORDINATOR_* settings for this test (also handed to worker subprocesses)."""
     world.reset()
     env = {
-        "COORDINATOR_API_KEYS": f"{API_KEY},{ROTATED_KEY}",
+        "COORDINATOR_API_KEYS": f"tester={API_KEY},tester={ROTATED_KEY},other={OTHER_KEY},ops={ADMIN_KEY}:admin",
         "COORDINATOR_REDIS_URL": redis_url,
         "COORDINATOR_ARTIFACT_ROOT": str(tmp_path / "artifacts"),
         "COORDINATOR_LEASE_S": "2.0",

@@ -22,7 +22,7 @@ from supermimic.contracts.errors import CommonCode, CoordinatorCode
 from supermimic.service import ServiceError
 
 from .ingest import IngestReport, ingest_demo
-from .settings import Settings
+from .settings import ApiKey, Settings
 from .store import TERMINAL, IdempotencyConflict, JobStore
 
 SETTINGS = ("short_language", "video", "video_constraints", "skill_generalization")
@@ -44,19 +44,25 @@ def get_artifacts(request: Request) -> ArtifactStore:
     return request.app.state.artifacts
 
 
-def require_key(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
-    """Bearer API key from settings; several keys may be valid at once (rotation)."""
-    keys = request.app.state.coordinator_settings.keys()
+def require_key(request: Request, authorization: Annotated[str | None, Header()] = None) -> ApiKey:
+    """The caller's Bearer key. Every configured key is compared, in constant time, whichever matches."""
     scheme, _, token = (authorization or "").partition(" ")
-    if scheme.lower() != "bearer" or not any(secrets.compare_digest(token.strip(), k) for k in keys):
+    presented = token.strip().encode()
+    match = None
+    for key in request.app.state.api_keys:
+        if secrets.compare_digest(presented, key.secret.encode()) and match is None:
+            match = key
+    if scheme.lower() != "bearer" or match is None:
         raise ServiceError(401, CommonCode.UNAUTHORIZED, "missing or invalid API key: send 'Authorization: Bearer <key>'")
+    return match
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[JobStore, Depends(get_store)]
 ArtifactsDep = Annotated[ArtifactStore, Depends(get_artifacts)]
+CallerDep = Annotated[ApiKey, Depends(require_key)]
 
-router = APIRouter(prefix="/v1", dependencies=[Depends(require_key)], tags=["jobs"])
+router = APIRouter(prefix="/v1", dependencies=[Depends(require_key)], tags=["jobs"])  # every route, and once
 
 
 # ---------------------------------------------------------------- submit
@@ -64,7 +70,7 @@ router = APIRouter(prefix="/v1", dependencies=[Depends(require_key)], tags=["job
 
 @router.post("/jobs", status_code=202, response_model=JobPublic)
 async def submit_job(
-    request: Request,
+    caller: CallerDep,
     settings: SettingsDep,
     store: StoreDep,
     artifacts: ArtifactsDep,
@@ -88,7 +94,8 @@ async def submit_job(
 
     now = time.time()
     job = JobPublic(id=uuid.uuid4().hex, status="queued", setting=setting, ablation=ablation,  # type: ignore[arg-type]
-                    instruction=instruction, created_at=now, updated_at=now, options=opts.model_dump(mode="json"))
+                    instruction=instruction, created_at=now, updated_at=now, options=opts.model_dump(mode="json"),
+                    owner=caller.owner)
     if payload is not None and working is not None and report is not None:
         # Stored before the job is enqueued so a worker always finds it: the working copy the pipeline reads, and the
         # upload as it came when ingest changed it.
@@ -99,7 +106,7 @@ async def submit_job(
         job.artifacts.update({k: f"/v1/jobs/{job.id}/artifacts/{k}" for k in files})
     new_id = job.id
     try:
-        job, created = await store.create(job, idempotency_key, body_hash)
+        job, created = await store.create(job, f"{caller.owner}:{idempotency_key}" if idempotency_key else None, body_hash)
     except IdempotencyConflict as exc:
         await asyncio.to_thread(artifacts.delete_namespace, new_id)
         raise ServiceError(409, CommonCode.IDEMPOTENCY_CONFLICT, "this Idempotency-Key was used with a different request",
@@ -171,7 +178,7 @@ def _video_suffix(filename: str | None) -> str:
 
 @router.get("/jobs", response_model=JobList)
 async def list_jobs(
-    settings: SettingsDep,
+    caller: CallerDep,
     store: StoreDep,
     status: Annotated[str | None, Query()] = None,
     cursor: Annotated[str | None, Query()] = None,
@@ -181,19 +188,19 @@ async def list_jobs(
         raise ServiceError(422, CoordinatorCode.INVALID_STATUS, f"unknown status {status!r}")
     if cursor is not None and not cursor.isdigit():
         raise ServiceError(422, CoordinatorCode.INVALID_CURSOR, "cursor must come from a previous page's next_cursor")
-    jobs, nxt = await store.list(status, int(cursor or 0), limit)
+    jobs, nxt = await store.list(status, int(cursor or 0), limit, owner=None if caller.admin else caller.owner)
     return JobList(items=jobs, next_cursor=str(nxt) if nxt is not None else None)
 
 
 @router.get("/jobs/{job_id}", response_model=JobPublic)
-async def get_job(job_id: str, settings: SettingsDep, store: StoreDep) -> JSONResponse:
-    return _job_response(await _job(store, job_id), settings)
+async def get_job(job_id: str, caller: CallerDep, settings: SettingsDep, store: StoreDep) -> JSONResponse:
+    return _job_response(await _job(store, job_id, caller), settings)
 
 
 @router.post("/jobs/{job_id}:cancel", status_code=202, response_model=JobPublic)
-async def cancel_job(job_id: str, settings: SettingsDep, store: StoreDep) -> JSONResponse:
+async def cancel_job(job_id: str, caller: CallerDep, settings: SettingsDep, store: StoreDep) -> JSONResponse:
     """Cooperative: a queued job ends at once; a running one stops at the next stage boundary."""
-    job = await _job(store, job_id)
+    job = await _job(store, job_id, caller)
     if job.status in TERMINAL:
         raise ServiceError(409, CoordinatorCode.JOB_FINISHED, f"job is already {job.status}", {"status": job.status})
     await store.request_cancel(job_id)
@@ -212,12 +219,13 @@ async def cancel_job(job_id: str, settings: SettingsDep, store: StoreDep) -> JSO
 @router.get("/jobs/{job_id}/events")
 async def job_events(
     job_id: str,
+    caller: CallerDep,
     store: StoreDep,
     last_event_id: Annotated[str | None, Header(alias="Last-Event-ID")] = None,
     heartbeat_s: Annotated[float, Query(gt=0, le=60)] = 15.0,
 ) -> StreamingResponse:
     """Server-Sent Events from the job's stream; ``Last-Event-ID`` resumes after the event it names."""
-    await _job(store, job_id)
+    await _job(store, job_id, caller)
     after = last_event_id or "0-0"
     if not _stream_id(after):
         raise ServiceError(400, CoordinatorCode.INVALID_LAST_EVENT_ID, "Last-Event-ID must be an id this stream sent")
@@ -248,18 +256,18 @@ async def job_events(
 
 
 @router.get("/jobs/{job_id}/artifacts")
-async def list_artifacts(job_id: str, store: StoreDep) -> dict[str, Any]:
-    job = await _job(store, job_id)
+async def list_artifacts(job_id: str, caller: CallerDep, store: StoreDep) -> dict[str, Any]:
+    job = await _job(store, job_id, caller)
     return {"job_id": job_id, "artifacts": job.artifacts}
 
 
 @router.get("/jobs/{job_id}/artifacts/{name:path}")
-async def get_artifact(job_id: str, name: str, store: StoreDep, artifacts: ArtifactsDep) -> Response:
+async def get_artifact(job_id: str, name: str, caller: CallerDep, store: StoreDep, artifacts: ArtifactsDep) -> Response:
     try:
         check_name(name)
     except ArtifactNameError as exc:
         raise ServiceError(400, CoordinatorCode.INVALID_ARTIFACT_NAME, str(exc), {"name": name}) from exc
-    await _job(store, job_id)
+    await _job(store, job_id, caller)
     if not await asyncio.to_thread(artifacts.exists, job_id, name):
         raise ServiceError(404, CoordinatorCode.ARTIFACT_NOT_FOUND, f"job {job_id} has no artifact {name!r}")
     payload = await asyncio.to_thread(artifacts.get, job_id, name)
@@ -270,9 +278,11 @@ async def get_artifact(job_id: str, name: str, store: StoreDep, artifacts: Artif
 # ---------------------------------------------------------------- helpers
 
 
-async def _job(store: JobStore, job_id: str) -> JobPublic:
+async def _job(store: JobStore, job_id: str, caller: ApiKey) -> JobPublic:
+    """The job, if the caller may see it: its owner's keys and admin keys. Someone else's job is a 404, exactly as
+    a job that does not exist, so ids cannot be probed."""
     job = await store.get(job_id) if job_id.isalnum() else None
-    if job is None:
+    if job is None or not (caller.admin or job.owner == caller.owner):
         raise ServiceError(404, CoordinatorCode.JOB_NOT_FOUND, f"no job {job_id!r}")
     return job
 

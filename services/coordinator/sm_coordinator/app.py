@@ -41,6 +41,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     plumbing = settings.model_copy(update={"service_token": None})
     app = create_service_app("coordinator", plumbing, CoordinatorBackend, [router])
     app.state.coordinator_settings = settings
+    app.state.api_keys = settings.keys()
     app.state.artifacts = make_artifact_store(settings)
     inner = app.router.lifespan_context
 

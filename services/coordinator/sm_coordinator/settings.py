@@ -2,21 +2,35 @@
 
 from __future__ import annotations
 
+import hashlib
 import re
+from dataclasses import dataclass, field
 
 from pydantic import Field
 from supermimic.contracts.jobs import ROBOT_NAME_PATTERN
 from supermimic.settings import ServiceSettings, service_config
 
 ROBOT_NAME = re.compile(ROBOT_NAME_PATTERN.strip("^$"))
+KEY_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.@-]{0,63}")
+
+
+@dataclass(frozen=True)
+class ApiKey:
+    """One Bearer key: the id that owns the jobs it creates, and whether it may see everyone's (``admin``)."""
+
+    owner: str
+    secret: str = field(repr=False)
+    admin: bool = False
 
 
 class Settings(ServiceSettings):
     model_config = service_config("COORDINATOR_")
 
     port: int = 8000
-    # Public API authentication: comma-separated Bearer keys; several may be live at once so one can be rotated.
-    api_keys: str = Field(default="", description="comma-separated Bearer API keys; empty refuses every /v1 call")
+    # Public API authentication: Bearer keys, each with the id that owns the jobs it creates.
+    api_keys: str = Field(default="", description="comma-separated Bearer API keys, each 'id=key', 'id=key:admin' or "
+                          "a bare 'key' (its id is derived from it). Two keys with one id share its jobs (rotation); "
+                          "an admin key sees every job. Empty refuses every /v1 call")
     # `service_token` (inherited) is the token sent to the other services as X-Service-Token, not one checked here.
 
     redis_url: str = "redis://127.0.0.1:6379/0"
@@ -70,8 +84,21 @@ class Settings(ServiceSettings):
             out[name.strip()] = url.strip()
         return out
 
-    def keys(self) -> set[str]:
-        return {k.strip() for k in self.api_keys.split(",") if k.strip()}
+    def keys(self) -> list[ApiKey]:
+        """The configured API keys; raises ValueError on a malformed entry."""
+        out = []
+        for item in (k.strip() for k in self.api_keys.split(",")):
+            if not item:
+                continue
+            owner, sep, secret = item.partition("=")
+            if not sep:
+                owner, secret = "key-" + hashlib.sha256(item.encode()).hexdigest()[:10], item
+            secret, _, role = secret.partition(":")
+            if not KEY_ID.fullmatch(owner) or not secret or role not in ("", "admin"):
+                raise ValueError("COORDINATOR_API_KEYS entries are 'id=key', 'id=key:admin' or 'key' "
+                                 f"(id: {KEY_ID.pattern}); one is not")
+            out.append(ApiKey(owner=owner, secret=secret, admin=role == "admin"))
+        return out
 
     def ingest_params(self):
         """How a demo is brought to the working resolution and rate at submission, built here once."""

@@ -3,12 +3,13 @@
 Keys (``<p>`` is ``settings.key_prefix``):
 - ``<p>:job:<id>``      JSON ``{"version": n, "job": JobPublic}``; updated with optimistic locking (WATCH).
 - ``<p>:jobs``          sorted set of ids by ``created_at``: the listing, newest first.
+- ``<p>:owned:<owner>`` the same, of one API key id's jobs.
 - ``<p>:events:<id>``   the job's event stream (XADD, capped); ``<p>:seq:<id>`` numbers its events.
 - ``<p>:ckpt:<id>``     hash of checkpointed stage outputs (large ones live in the artifact store).
 - ``<p>:cancel:<id>``   set when a cancel was asked.
 - ``<p>:lease:<id>``    the worker holding the job, with a TTL renewed while it runs.
 - ``<p>:queue``         the work queue, a stream read by the consumer group ``workers``.
-- ``<p>:idem:<key>``    Idempotency-Key -> ``{"job": id, "hash": body hash}``.
+- ``<p>:idem:<owner>:<key>`` Idempotency-Key of one API key id -> ``{"job": id, "hash": body hash}``.
 - ``<p>:dead``          dead-letter list of jobs delivered too many times.
 - ``<p>:expiry``        sorted set of finished jobs by expiry time.
 """
@@ -124,6 +125,7 @@ class JobStore:
         async with self.r.pipeline(transaction=True) as pipe:
             pipe.set(self.k("job", job.id), json.dumps({"version": 1, "job": job.model_dump(mode="json")}))
             pipe.zadd(self.k("jobs"), {job.id: job.created_at})
+            pipe.zadd(self.k("owned", job.owner), {job.id: job.created_at})
             pipe.xadd(self.queue, {"job_id": job.id})
             await pipe.execute()
         await self.publish(job.id, "job", {"status": job.status})
@@ -183,12 +185,15 @@ class JobStore:
                 await asyncio.sleep(min(1.0, 0.05 * 2**min(attempt, 5)))
         raise RuntimeError(f"job {job_id}: could not update the record")
 
-    async def list(self, status: str | None, cursor: int, limit: int) -> tuple[list[JobPublic], int | None]:
-        """Newest first. ``cursor`` is a rank in the listing; with a status filter the scan pages past misses."""
+    async def list(self, status: str | None, cursor: int, limit: int,
+                   owner: str | None = None) -> tuple[list[JobPublic], int | None]:
+        """Newest first, every job or one owner's. ``cursor`` is a rank in the listing; with a status filter the scan
+        pages past misses."""
         out: list[JobPublic] = []
         pos = cursor
+        listing = self.k("jobs") if owner is None else self.k("owned", owner)
         while len(out) < limit:
-            ids = await self.r.zrevrange(self.k("jobs"), pos, pos + 4 * limit - 1)
+            ids = await self.r.zrevrange(listing, pos, pos + 4 * limit - 1)
             if not ids:
                 return out, None
             raws = await self.r.mget([self.k("job", i) for i in ids])
@@ -200,7 +205,7 @@ class JobStore:
                         out.append(job)
                         if len(out) == limit:
                             break
-        more = await self.r.zcard(self.k("jobs")) > pos
+        more = await self.r.zcard(listing) > pos
         return out, (pos if more else None)
 
     # ------------------------------------------------------------ events
@@ -280,7 +285,10 @@ class JobStore:
         return await self.r.zrangebyscore(self.k("expiry"), "-inf", (now or time.time()) - retention_s, start=0, num=100)
 
     async def delete(self, job_id: str) -> None:
+        job = await self.get(job_id)
         async with self.r.pipeline(transaction=True) as pipe:
+            if job is not None:
+                pipe.zrem(self.k("owned", job.owner), job_id)
             for kind in ("job", "events", "seq", "ckpt", "cancel", "lease"):
                 pipe.delete(self.k(kind, job_id))
             pipe.zrem(self.k("jobs"), job_id)

@@ -62,6 +62,8 @@ class JobResult(Contract):
 
 class JobPublic(Contract):
     id: str
+    owner: str = Field(default="", description="id of the API key that created the job; only its keys (and admin "
+                                               "keys) see the job")
     status: JobStatus
     stage: Stage | None = None
     setting: Setting
