@@ -9,7 +9,7 @@ APT_PACKAGES := redis-server libusb-1.0-0 fonts-noto-color-emoji libegl1 libgl1 
 EDITABLES := -e shared -e services/coordinator -e services/planner -e services/videogen -e services/perception -e services/robot
 export MUJOCO_GL ?= egl
 
-.PHONY: setup run test lint bench bench-coordinator clean
+.PHONY: setup run test lint bench bench-coordinator secrets deploy-secrets clean
 
 setup: $(STAMP)
 
@@ -37,6 +37,17 @@ bench: setup
 
 bench-coordinator: setup
 	$(PY) -m sm_coordinator.bench
+
+# The local secrets (API key, internal service token, Redis password) in the ignored .env; docker compose reads it.
+secrets: setup
+	$(PY) -m supermimic.stack secrets
+
+# The cluster's internal Secret (service token and Redis password), generated once; an existing one is kept.
+NAMESPACE ?= supermimic
+deploy-secrets:
+	@kubectl -n $(NAMESPACE) get secret supermimic-internal >/dev/null 2>&1 && echo "supermimic-internal exists; kept" || \
+	  kubectl -n $(NAMESPACE) create secret generic supermimic-internal \
+	    --from-literal=SM_SERVICE_TOKEN="$$(openssl rand -hex 32)" --from-literal=REDIS_PASSWORD="$$(openssl rand -hex 32)"
 
 clean:
 	rm -rf .run $(VENV)

@@ -44,7 +44,15 @@ x-gpu-service: &gpu-service
     - ${SM_MODELS_DIR:-./models}:/models:ro
   shm_size: 8gb
 
+# Every service: the deployed profile (a service without the internal token refuses to start) and the token that
+# internal calls carry. The secrets come from the host or the ignored .env, which `make secrets` writes; compose
+# stops with the message below when one is missing, never falling back to a default.
+x-internal-env: &internal-env
+  SM_PROFILE: deployed
+  SM_SERVICE_TOKEN: ${SM_SERVICE_TOKEN:?run `make secrets` (writes .env) or export SM_SERVICE_TOKEN}
+
 x-coordinator-env: &coordinator-env
+  <<: *internal-env
   COORDINATOR_HOST: 0.0.0.0
   COORDINATOR_PORT: "8000"
   COORDINATOR_ARTIFACT_ROOT: /artifacts
@@ -53,9 +61,12 @@ x-coordinator-env: &coordinator-env
 
 services:
   redis:
-    image: redis:7.4-alpine
-    # AOF: job records, event streams and the work queue survive a restart.
-    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec"]
+    image: ${SM_REDIS_IMAGE:-redis:7.4-alpine}
+    # AOF: job records, event streams and the work queue survive a restart. A password: only the coordinator has it.
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec",
+              "--requirepass", "${SM_REDIS_PASSWORD:?run `make secrets` (writes .env) or export SM_REDIS_PASSWORD}"]
+    environment:
+      REDISCLI_AUTH: ${SM_REDIS_PASSWORD}
     restart: unless-stopped
     volumes:
       - redis-data:/data
@@ -72,7 +83,7 @@ services:
     image: supermimic/coordinator:${SM_TAG:-dev}
     environment:
       <<: *coordinator-env
-      COORDINATOR_REDIS_URL: redis://redis:6379/0
+      COORDINATOR_REDIS_URL: redis://:${SM_REDIS_PASSWORD}@redis:6379/0
       COORDINATOR_PLANNER_URL: http://planner:8001
       COORDINATOR_VIDEOGEN_URL: http://videogen:8002
       COORDINATOR_PERCEPTION_URL: http://perception:8003
@@ -94,6 +105,7 @@ services:
     build: *build-planner
     image: supermimic/planner:${SM_TAG:-dev}
     environment:
+      <<: *internal-env
       PLANNER_BACKEND: reference
     healthcheck:
       <<: *health
@@ -104,6 +116,7 @@ services:
     build: *build-videogen
     image: supermimic/videogen:${SM_TAG:-dev}
     environment:
+      <<: *internal-env
       VIDEOGEN_BACKEND: reference
     healthcheck:
       <<: *health
@@ -114,6 +127,7 @@ services:
     build: *build-perception
     image: supermimic/perception:${SM_TAG:-dev}
     environment:
+      <<: *internal-env
       PERCEPTION_BACKEND: reference
     healthcheck:
       <<: *health
@@ -128,6 +142,7 @@ services:
     build: *build-robot
     image: supermimic/robot:${SM_TAG:-dev}
     environment:
+      <<: *internal-env
       ROBOT_BACKEND: sim
       MUJOCO_GL: egl
     healthcheck:
@@ -144,7 +159,7 @@ services:
     image: supermimic/coordinator:${SM_TAG:-dev}
     environment:
       <<: *coordinator-env
-      COORDINATOR_REDIS_URL: redis://redis:6379/1
+      COORDINATOR_REDIS_URL: redis://:${SM_REDIS_PASSWORD}@redis:6379/1
       COORDINATOR_PLANNER_URL: http://planner-gpu:8001
       COORDINATOR_VIDEOGEN_URL: http://videogen-gpu:8002
       COORDINATOR_PERCEPTION_URL: http://perception-gpu:8003
@@ -167,6 +182,7 @@ services:
     build: *build-planner
     image: supermimic/planner:${SM_TAG:-dev}
     environment:
+      <<: *internal-env
       PLANNER_BACKEND: foundation
       PLANNER_VLM_BASE_URL: http://vlm:8000/v1
       PLANNER_VLM_MODEL: ${SM_VLM_SERVED_NAME:-Qwen/Qwen2.5-VL-72B-Instruct}
@@ -182,6 +198,7 @@ services:
     build: *build-videogen
     image: supermimic/videogen:${SM_TAG:-dev}
     environment:
+      <<: *internal-env
       VIDEOGEN_BACKEND: foundation
       VIDEOGEN_WAN_PATH: /models/${SM_WAN_DIR:-Wan2.2-TI2V-5B-Diffusers}
       VIDEOGEN_LIGHTNING_LORA_PATH: /models/${SM_LIGHTNING_LORA:-Wan2.2-Lightning/Wan2.2-TI2V-5B-4steps-lora.safetensors}
@@ -203,6 +220,7 @@ services:
     build: *build-perception
     image: supermimic/perception:${SM_TAG:-dev}
     environment:
+      <<: *internal-env
       PERCEPTION_BACKEND: foundation
       # MediaPipe hands run on the CPU in both families.
       PERCEPTION_HANDS_BACKEND: reference
@@ -232,6 +250,7 @@ services:
     build: *build-robot
     image: supermimic/robot:${SM_TAG:-dev}
     environment:
+      <<: *internal-env
       ROBOT_BACKEND: ${SM_ROBOT_BACKEND:-sim}
       MUJOCO_GL: egl
     healthcheck:

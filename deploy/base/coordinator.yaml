@@ -49,6 +49,14 @@ spec:
               value: 0.0.0.0
             - name: COORDINATOR_PORT
               value: "8000"
+            - name: SM_SERVICE_TOKEN
+              valueFrom:
+                secretKeyRef: {name: supermimic-internal, key: SM_SERVICE_TOKEN}
+            - name: REDIS_PASSWORD
+              valueFrom:
+                secretKeyRef: {name: supermimic-internal, key: REDIS_PASSWORD}
+            - name: COORDINATOR_REDIS_URL
+              value: redis://:$(REDIS_PASSWORD)@redis:6379/0
           envFrom:
             - configMapRef:
                 name: supermimic-config

@@ -16,8 +16,21 @@ spec:
   cooldownPeriod: 300
   triggers:
     - type: redis-streams
+      authenticationRef:
+        name: redis-auth
       metadata:
         address: redis.supermimic.svc.cluster.local:6379
         stream: sm:queue
         consumerGroup: workers
         lagCount: "5"
+---
+# Redis wants its password (supermimic-internal); every redis-streams trigger authenticates through this.
+apiVersion: keda.sh/v1alpha1
+kind: TriggerAuthentication
+metadata:
+  name: redis-auth
+spec:
+  secretTargetRef:
+    - parameter: password
+      name: supermimic-internal
+      key: REDIS_PASSWORD

@@ -49,6 +49,9 @@ spec:
               value: 0.0.0.0
             - name: PERCEPTION_PORT
               value: "8003"
+            - name: SM_SERVICE_TOKEN
+              valueFrom:
+                secretKeyRef: {name: supermimic-internal, key: SM_SERVICE_TOKEN}
           envFrom:
             - configMapRef:
                 name: supermimic-config

@@ -1,5 +1,6 @@
 # Redis holds job records, per-job event streams and the work queue (stream sm:queue, consumer group
-# workers). AOF with fsync every second on a PVC: a restart loses at most a second of job state.
+# workers). AOF with fsync every second on a PVC: a restart loses at most a second of job state. Password-protected
+# (supermimic-internal), and its NetworkPolicy admits only the coordinator and KEDA's operator.
 apiVersion: v1
 kind: Service
 metadata:
@@ -39,7 +40,16 @@ spec:
       containers:
         - name: redis
           image: redis:7.4-alpine
-          args: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec", "--dir", "/data"]
+          # A password: only the coordinator (and KEDA's operator, through its TriggerAuthentication) has it.
+          args: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec", "--dir", "/data",
+                 "--requirepass", "$(REDIS_PASSWORD)"]
+          env:
+            - name: REDIS_PASSWORD
+              valueFrom:
+                secretKeyRef: {name: supermimic-internal, key: REDIS_PASSWORD}
+            - name: REDISCLI_AUTH  # redis-cli in the probes authenticates with it
+              valueFrom:
+                secretKeyRef: {name: supermimic-internal, key: REDIS_PASSWORD}
           ports:
             - name: redis
               containerPort: 6379

@@ -52,6 +52,9 @@ spec:
               value: 0.0.0.0
             - name: ROBOT_PORT
               value: "8004"
+            - name: SM_SERVICE_TOKEN
+              valueFrom:
+                secretKeyRef: {name: supermimic-internal, key: SM_SERVICE_TOKEN}
           envFrom:
             - configMapRef:
                 name: supermimic-config

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextvars
 import json
 import logging
+import secrets
 import sys
 import threading
 import time
@@ -233,7 +234,8 @@ def create_service_app(
         t0 = time.perf_counter()
         try:
             if settings.service_token and request.url.path.startswith("/v1"):
-                if request.headers.get(SERVICE_TOKEN_HEADER) != settings.service_token:
+                presented = (request.headers.get(SERVICE_TOKEN_HEADER) or "").encode()
+                if not secrets.compare_digest(presented, settings.service_token.encode()):
                     response: Response = error_response(401, CommonCode.UNAUTHORIZED, "missing or invalid service token")
                 else:
                     response = await call_next(request)

@@ -43,25 +43,38 @@ SERVICES = (
 )
 
 
-def ensure_api_key(env_file: Path) -> str:
-    """The local API key: read from the ignored ``.env``, generated on first use."""
+LOCAL_SECRETS = ("SUPERMIMIC_API_KEY", "SM_SERVICE_TOKEN", "SM_REDIS_PASSWORD")
+
+
+def ensure_secrets(env_file: Path) -> dict[str, str]:
+    """The local secrets, read from the ignored ``.env`` and generated there on first use: the API key clients
+    present, the internal service token and the Redis password (``docker compose`` reads the same file)."""
+    found: dict[str, str] = {}
     if env_file.exists():
         for line in env_file.read_text().splitlines():
-            if line.startswith("SUPERMIMIC_API_KEY="):
-                return line.split("=", 1)[1].strip()
-    key = "sm-" + secrets.token_urlsafe(24)
-    with env_file.open("a") as fh:
-        fh.write(f"SUPERMIMIC_API_KEY={key}\n")
-    env_file.chmod(0o600)
-    return key
+            name, sep, value = line.partition("=")
+            if sep and name.strip() in LOCAL_SECRETS and value.strip():
+                found[name.strip()] = value.strip()
+    missing = [n for n in LOCAL_SECRETS if n not in found]
+    if missing:
+        with env_file.open("a") as fh:
+            for name in missing:
+                found[name] = ("sm-" if name == "SUPERMIMIC_API_KEY" else "") + secrets.token_urlsafe(24)
+                fh.write(f"{name}={found[name]}\n")
+        env_file.chmod(0o600)
+    return found
 
 
 class Stack:
     def __init__(
-        self, run_dir: Path, redis_port: int, task: str, env_overrides: dict[str, str], port_offset: int = 0
+        self, run_dir: Path, redis_port: int, task: str, env_overrides: dict[str, str], port_offset: int = 0,
+        service_token: str | None = None, redis_password: str | None = None,
     ):
         self.run_dir, self.redis_port, self.task = run_dir, redis_port, task
         self.env_overrides, self.port_offset = env_overrides, port_offset
+        # Internal calls carry the token, and Redis wants its password, even on a developer's machine.
+        self.service_token = service_token or secrets.token_urlsafe(24)
+        self.redis_password = redis_password or secrets.token_urlsafe(24)
         self.procs: list[tuple[str, subprocess.Popen]] = []
         (run_dir / "logs").mkdir(parents=True, exist_ok=True)
 
@@ -79,7 +92,7 @@ class Stack:
         self._spawn(
             "redis",
             [redis, "--port", str(self.redis_port), "--bind", "127.0.0.1", "--dir", str(redis_dir),
-             "--appendonly", "yes", "--appendfsync", "everysec", "--protected-mode", "no"],
+             "--appendonly", "yes", "--appendfsync", "everysec", "--requirepass", self.redis_password],
             dict(os.environ),
         )
         env = dict(os.environ)
@@ -89,7 +102,8 @@ class Stack:
             {
                 "PYTHONUNBUFFERED": "1",
                 "ROBOT_TASK": self.task,
-                "COORDINATOR_REDIS_URL": f"redis://127.0.0.1:{self.redis_port}/0",
+                "COORDINATOR_REDIS_URL": self.redis_url,
+                "SM_SERVICE_TOKEN": self.service_token,
                 "COORDINATOR_API_KEYS": api_key,
                 "COORDINATOR_ARTIFACT_ROOT": artifacts,
                 "VIDEOGEN_RESULTS_DIR": str(self.run_dir / "videogen"),
@@ -102,6 +116,10 @@ class Stack:
         env.update(self.env_overrides)
         for spec in SERVICES:
             self._spawn(spec.name, [sys.executable, "-m", spec.module], env)
+
+    @property
+    def redis_url(self) -> str:
+        return f"redis://:{self.redis_password}@127.0.0.1:{self.redis_port}/0"
 
     def url(self, service: str) -> str:
         return next(s for s in SERVICES if s.name == service).url(self.port_offset)
@@ -171,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     demo.add_argument("--task", default=os.environ.get("TASK", "meal_prep"))
     demo.add_argument("--seed", type=int, default=3)
     demo.add_argument("--setting", default="video")
+    sub.add_parser("secrets", help="write the local secrets to the ignored .env if missing (compose reads it)")
     up = sub.add_parser("up", help="start redis and the five services, wait until ready")
     up.add_argument("--task", default=os.environ.get("TASK", "meal_prep"))
     up.add_argument("--redis-port", type=int, default=int(os.environ.get("REDIS_PORT", "6390")))
@@ -182,9 +201,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.cmd == "demo":
         return demo_job(args.task, args.seed, args.setting)
+    if args.cmd == "secrets":
+        written = ensure_secrets(ROOT / ".env")
+        print(f"{ROOT / '.env'} holds {', '.join(sorted(written))} (mode 600)")
+        return 0
 
-    api_key = ensure_api_key(ROOT / ".env")
-    stack = Stack(args.run_dir, args.redis_port, args.task, {}, port_offset=args.port_offset)
+    local = ensure_secrets(ROOT / ".env")
+    api_key = local["SUPERMIMIC_API_KEY"]
+    stack = Stack(args.run_dir, args.redis_port, args.task, {}, port_offset=args.port_offset,
+                  service_token=local["SM_SERVICE_TOKEN"], redis_password=local["SM_REDIS_PASSWORD"])
 
     def _terminate(signum: int, _frame: object) -> None:
         raise KeyboardInterrupt

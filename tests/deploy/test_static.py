@@ -36,6 +36,9 @@ def job_stream() -> tuple[str, str]:
 
 # Non-prefixed variables a service container may carry (libraries read them, not our settings).
 FOREIGN_ENV = {"MUJOCO_GL", "PYOPENGL_PLATFORM", "HF_HUB_OFFLINE", "HF_HOME"}
+# Deployment-wide settings every service reads (supermimic.settings): the profile and the internal token.
+DEPLOYMENT_ENV = {"SM_PROFILE", "SM_SERVICE_TOKEN"}
+INTERNAL = ("planner", "videogen", "perception", "robot")  # reached by the coordinator only
 CLUSTER_SCOPED = {"Namespace", "PersistentVolume", "ClusterRole", "ClusterRoleBinding", "StorageClass"}
 
 
@@ -308,8 +311,12 @@ def compose_problems(root: Path) -> list[str]:
                 if backend not in wanted:
                     problems.append(f"compose: {name} {prefix}BACKEND={backend!r}, expected one of {sorted(wanted)}")
             for key in env:
-                if not key.startswith(prefix) and key not in FOREIGN_ENV:
+                if not key.startswith(prefix) and key not in FOREIGN_ENV | DEPLOYMENT_ENV:
                     problems.append(f"compose: {name} sets {key}, outside its {prefix} prefix")
+            if env.get("SM_PROFILE") != "deployed":
+                problems.append(f"compose: {name} does not run in the deployed profile (SM_PROFILE)")
+            if not re.fullmatch(r"\$\{SM_SERVICE_TOKEN:\?[^}]+\}", str(env.get("SM_SERVICE_TOKEN", ""))):
+                problems.append(f"compose: {name} must require SM_SERVICE_TOKEN from the host (${{...:?}}), no default")
         for dep, cond in (svc.get("depends_on") or {}).items():
             if dep not in services:
                 problems.append(f"compose: {name} depends on undefined {dep}")
@@ -331,8 +338,8 @@ def compose_problems(root: Path) -> list[str]:
                 problems.append(f"compose: {name} COORDINATOR_{target.upper()}_URL={url!r} is not its stack's {target}")
             if f"{target}{suffix}" not in (services.get(name) or {}).get("depends_on", {}):
                 problems.append(f"compose: {name} does not wait for {target}{suffix}")
-        if not str(env.get("COORDINATOR_REDIS_URL", "")).startswith("redis://redis:6379/"):
-            problems.append(f"compose: {name} COORDINATOR_REDIS_URL does not point at redis")
+        if not str(env.get("COORDINATOR_REDIS_URL", "")).startswith("redis://:${SM_REDIS_PASSWORD}@redis:6379/"):
+            problems.append(f"compose: {name} COORDINATOR_REDIS_URL does not point at redis with its password")
         if "COORDINATOR_API_KEYS" not in env or env["COORDINATOR_API_KEYS"] is not None:
             problems.append(f"compose: {name} must pass COORDINATOR_API_KEYS through from the host, with no default")
     cpu_db = (services.get("coordinator") or {}).get("environment", {}).get("COORDINATOR_REDIS_URL")
@@ -354,8 +361,12 @@ def compose_problems(root: Path) -> list[str]:
         problems.append("compose: vlm is not the stock vllm/vllm-openai image")
     if "Qwen2.5-VL-72B-Instruct" not in " ".join(vlm.get("command", [])):
         problems.append("compose: vlm does not serve Qwen2.5-VL-72B-Instruct")
-    if "--appendonly" not in (services.get("redis") or {}).get("command", []):
+    redis_cmd = (services.get("redis") or {}).get("command", [])
+    if "--appendonly" not in redis_cmd:
         problems.append("compose: redis runs without AOF")
+    if "--requirepass" not in redis_cmd or not re.fullmatch(
+            r"\$\{SM_REDIS_PASSWORD:\?[^}]+\}", str(redis_cmd[redis_cmd.index("--requirepass") + 1])):
+        problems.append("compose: redis must require a password taken from the host (SM_REDIS_PASSWORD)")
     return problems
 
 
@@ -481,9 +492,80 @@ def rendered_problems(docs: list[dict], gpu: bool) -> list[str]:
         or not redis["spec"].get("volumeClaimTemplates")
     ):
         problems.append("redis must be a StatefulSet with AOF on a PVC")
+    problems += internal_network_problems(by_kind, config)
     for secret in by_kind.get("Secret", {}).values():
         if any(secret.get("data", {}).values()) or any(secret.get("stringData", {}).values()):
             problems.append(f"Secret {secret['metadata']['name']} carries a value in git")
+    return problems
+
+
+def _secret_env(container: dict, name: str) -> tuple[str, str] | None:
+    """(Secret, key) an env var of the container comes from, if it comes from a Secret."""
+    for entry in container.get("env", []):
+        ref = (entry.get("valueFrom") or {}).get("secretKeyRef")
+        if entry["name"] == name and ref:
+            return ref["name"], ref["key"]
+    return None
+
+
+def internal_network_problems(by_kind: dict[str, dict[str, dict]], config: dict) -> list[str]:
+    """Only the coordinator drives the internal services: the token on, from a Secret, in every service; Redis
+    behind a password; NetworkPolicies that admit the coordinator alone to the internal services, and the coordinator
+    and KEDA's operator alone to Redis."""
+    problems: list[str] = []
+    deployments = by_kind.get("Deployment", {})
+    if config.get("SM_PROFILE") != "deployed":
+        problems.append("ConfigMap SM_PROFILE is not 'deployed': a service without the token would start")
+    for name in PORTS:
+        if name not in deployments:
+            continue
+        container = pod_spec(deployments[name])["containers"][0]
+        if _secret_env(container, "SM_SERVICE_TOKEN") != ("supermimic-internal", "SM_SERVICE_TOKEN"):
+            problems.append(f"Deployment {name} does not take SM_SERVICE_TOKEN from the supermimic-internal Secret")
+    coordinator = pod_spec(deployments["coordinator"])["containers"][0] if "coordinator" in deployments else {}
+    url = next((e.get("value", "") for e in coordinator.get("env", []) if e["name"] == "COORDINATOR_REDIS_URL"), "")
+    if _secret_env(coordinator, "REDIS_PASSWORD") != ("supermimic-internal", "REDIS_PASSWORD") or \
+            not url.startswith("redis://:$(REDIS_PASSWORD)@redis:6379/"):
+        problems.append("the coordinator does not reach Redis with the password from supermimic-internal")
+    redis = by_kind.get("StatefulSet", {}).get("redis")
+    if redis:
+        container = pod_spec(redis)["containers"][0]
+        args = container.get("args", [])
+        if "--requirepass" not in args or args[args.index("--requirepass") + 1] != "$(REDIS_PASSWORD)" or \
+                _secret_env(container, "REDIS_PASSWORD") != ("supermimic-internal", "REDIS_PASSWORD"):
+            problems.append("redis does not require the password from supermimic-internal")
+    auths = by_kind.get("TriggerAuthentication", {})
+    for name, scaler in by_kind.get("ScaledObject", {}).items():
+        for trigger in scaler["spec"]["triggers"]:
+            ref = (trigger.get("authenticationRef") or {}).get("name")
+            if trigger["type"] == "redis-streams" and (ref not in auths or not any(
+                    t.get("parameter") == "password" and t.get("name") == "supermimic-internal"
+                    for t in auths[ref]["spec"].get("secretTargetRef", []))):
+                problems.append(f"ScaledObject {name} reads Redis without its password")
+
+    policies = list(by_kind.get("NetworkPolicy", {}).values())
+    if not any(p["spec"].get("podSelector") == {} and "Ingress" in p["spec"].get("policyTypes", [])
+               and not p["spec"].get("ingress") for p in policies):
+        problems.append("no default-deny ingress NetworkPolicy for the namespace")
+    coordinator_peer = {"podSelector": {"matchLabels": {"app.kubernetes.io/name": "coordinator"}}}
+    keda_peer = {"namespaceSelector": {"matchLabels": {"kubernetes.io/metadata.name": "keda"}},
+                 "podSelector": {"matchLabels": {"app": "keda-operator"}}}
+    allowed = {name: [coordinator_peer] for name in INTERNAL} | {"redis": [coordinator_peer, keda_peer],
+                                                                 "vlm": [{"podSelector": {"matchLabels": {
+                                                                     "app.kubernetes.io/name": "planner"}}}]}
+    for target, peers in allowed.items():
+        if target != "redis" and target not in deployments:
+            continue
+        selecting = [p for p in policies if target == (p["spec"].get("podSelector") or {}).get(
+            "matchLabels", {}).get("app.kubernetes.io/name")]
+        if not selecting:
+            problems.append(f"no NetworkPolicy admits anyone to {target}: it is unreachable")
+        for policy in selecting:
+            for rule in policy["spec"].get("ingress", []):
+                sources = rule.get("from")
+                if not sources or any(peer not in peers for peer in sources):
+                    problems.append(f"NetworkPolicy {policy['metadata']['name']} admits {sources or 'anyone'} to "
+                                    f"{target}, not only {peers}")
     return problems
 
 
@@ -503,13 +585,17 @@ def test_kustomize_manifests():
 
 
 def test_secret_template_matches_what_the_coordinator_reads():
-    (template,) = load_yaml_docs(ROOT / "deploy/base/secret.template.yaml")
+    template, internal = load_yaml_docs(ROOT / "deploy/base/secret.template.yaml")
     docs = render_kustomization(ROOT / "deploy/overlays/cpu")
     coordinator = next(d for d in docs if d["kind"] == "Deployment" and d["metadata"]["name"] == "coordinator")
     refs = {e["secretRef"]["name"] for e in pod_spec(coordinator)["containers"][0]["envFrom"] if "secretRef" in e}
     assert refs == {template["metadata"]["name"]}
     assert set(template["stringData"]) == {"COORDINATOR_API_KEYS"}
     assert not any(template["stringData"].values())
+    assert internal["metadata"]["name"] == "supermimic-internal"
+    assert set(internal["stringData"]) == {"SM_SERVICE_TOKEN", "REDIS_PASSWORD"} and not any(internal["stringData"].values())
+    makefile = (ROOT / "Makefile").read_text()  # generated, never typed: make deploy-secrets draws both at random
+    assert "create secret generic supermimic-internal" in makefile and makefile.count("openssl rand") >= 2
 
 
 def test_parse_dockerfile_joins_continuations():
@@ -575,6 +661,19 @@ def test_checks_fail_on_broken_copies(broken_copy: Path):
     assert "ScaledObject videogen reads sm:jobs, not the job stream sm:queue" in problems
     assert "GPU Deployment videogen does not request nvidia.com/gpu" in problems
     assert "ScaledObject perception targets" in problems
+
+    _edit(broken_copy / "deploy/base/network-policies.yaml",
+          "        - podSelector:\n            matchLabels:\n              app.kubernetes.io/name: coordinator\n"
+          "      ports:\n        - {protocol: TCP, port: 8004}",
+          "        - podSelector: {}\n      ports:\n        - {protocol: TCP, port: 8004}")
+    _edit(broken_copy / "deploy/base/planner.yaml", "            - name: SM_SERVICE_TOKEN\n", "            - name: SM_TOKEN\n")
+    _edit(broken_copy / "deploy/base/redis.yaml", '"--requirepass", "$(REDIS_PASSWORD)"', '"--port", "6379"')
+    problems = " | ".join(kustomize_problems(broken_copy))
+    assert "NetworkPolicy robot-from-coordinator admits [{'podSelector': {}}] to robot" in problems
+    assert "Deployment planner does not take SM_SERVICE_TOKEN" in problems
+    assert "redis does not require the password" in problems
+    _edit(broken_copy / "docker-compose.yml", "  SM_PROFILE: deployed\n", "  SM_PROFILE: local\n")
+    assert "compose: robot does not run in the deployed profile (SM_PROFILE)" in compose_problems(broken_copy)
 
     (broken_copy / "deploy/overlays/gpu/vlm.yaml").unlink()
     assert kustomize_problems(broken_copy) == ["deploy/overlays/gpu/kustomization.yaml: references missing vlm.yaml"]

@@ -14,6 +14,7 @@ from pathlib import Path
 import httpx
 import pytest
 import yaml
+from supermimic.service import SERVICE_TOKEN_HEADER
 from supermimic.stack import ROOT, Stack
 
 pytestmark = pytest.mark.slow
@@ -53,7 +54,9 @@ def test_meal_prep_job_succeeds_in_simulation(stack: Stack, short_task: Path, tm
     demo = cached_demo(str(short_task), 3, tmp_path / "demos")
     headers = {"Authorization": "Bearer e2e-test-key"}
     with httpx.Client(timeout=60) as http:
-        r = http.post(f"{stack.url('robot')}/v1/reset", json={"task": str(short_task), "seed": 1000, "scene": "robot"})
+        internal = {SERVICE_TOKEN_HEADER: stack.service_token}
+        r = http.post(f"{stack.url('robot')}/v1/reset", json={"task": str(short_task), "seed": 1000, "scene": "robot"},
+                      headers=internal)
         assert r.status_code == 200, r.text
         video = Path(demo.video_path)
         r = http.post(
@@ -68,8 +71,31 @@ def test_meal_prep_job_succeeds_in_simulation(stack: Stack, short_task: Path, tm
         while job["status"] not in ("succeeded", "failed", "cancelled") and time.monotonic() < deadline:
             time.sleep(1.0)
             job = http.get(f"{stack.url('coordinator')}/v1/jobs/{job['id']}", headers=headers).json()
-        evaluation = http.get(f"{stack.url('robot')}/v1/sim/evaluation").json()
+        evaluation = http.get(f"{stack.url('robot')}/v1/sim/evaluation", headers=internal).json()
     verdicts = [s["success"] for s in evaluation["subtasks"]]
     assert job["status"] == "succeeded", (job.get("error"), [(s["status"], s.get("reason")) for s in job["subtasks"]])
     assert job["result"]["M"] == 2 and job["result"]["task_succeeded"]
     assert verdicts == [True, True], evaluation
+
+
+def test_internal_services_refuse_every_call_without_the_token(stack: Stack) -> None:
+    """The stack runs with the internal token: every /v1 route of every internal service answers 401 without it
+    (and with a wrong one) before doing anything, and the probes stay open."""
+    tried = 0
+    with httpx.Client(timeout=30) as http:
+        for service in ("planner", "videogen", "perception", "robot"):
+            base = stack.url(service)
+            paths = http.get(f"{base}/openapi.json").json()["paths"]
+            routes = [(m.upper(), p.replace("{", "").replace("}", "")) for p, ops in paths.items() if p.startswith("/v1")
+                      for m in ops]
+            assert routes, service
+            for method, path in routes:
+                for headers in ({}, {SERVICE_TOKEN_HEADER: "not-the-token"}):
+                    r = http.request(method, f"{base}{path}", json={}, headers=headers)
+                    assert r.status_code == 401, (service, method, path, r.status_code, r.text[:200])
+                    assert r.json()["code"] == "unauthorized"
+                    tried += 1
+            assert http.get(f"{base}/readyz").status_code == 200
+        state = http.get(f"{stack.url('robot')}/v1/state", headers={SERVICE_TOKEN_HEADER: stack.service_token})
+        assert state.status_code == 200
+    assert tried >= 2 * 20

@@ -21,6 +21,8 @@ spec:
           stabilizationWindowSeconds: 900
   triggers:
     - type: redis-streams
+      authenticationRef:
+        name: redis-auth
       metadata:
         address: redis.supermimic.svc.cluster.local:6379
         stream: sm:queue

@@ -14,6 +14,7 @@ resources:
   - ../../base
   - models-pvc.yaml
   - vlm.yaml
+  - vlm-network-policy.yaml
   - keda-videogen.yaml
   - keda-perception.yaml
 patches:

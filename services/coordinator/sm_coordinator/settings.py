@@ -5,8 +5,9 @@ from __future__ import annotations
 import hashlib
 import re
 from dataclasses import dataclass, field
+from urllib.parse import urlsplit
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from supermimic.contracts.jobs import ROBOT_NAME_PATTERN
 from supermimic.settings import ServiceSettings, service_config
 
@@ -71,6 +72,13 @@ class Settings(ServiceSettings):
     demo_max_fps: float = Field(default=30.0, gt=0, description="frame rate of the demo's working copy, at most")
     demo_max_frames: int = Field(default=16, ge=1, description="frames sent to the planner's abstraction")
     demo_context: int = Field(default=1, ge=0, description="frames either side of a keyframe sent with it")
+
+    @model_validator(mode="after")
+    def _redis_auth(self) -> Settings:
+        if self.profile != "local" and not urlsplit(self.redis_url).password:
+            raise ValueError("SM_PROFILE=deployed needs a Redis password in COORDINATOR_REDIS_URL "
+                             "(redis://:PASSWORD@host:6379/0)")
+        return self
 
     def robot_urls(self) -> dict[str, str]:
         """name -> URL of every robot; raises ValueError on a malformed ``robots``."""

@@ -28,7 +28,7 @@ from pathlib import Path
 from supermimic.bench.harness import VLM_SETTINGS, Lane, TrialSpec, failure_stage, run_trial
 from supermimic.bench.scoring import Trial, VerifierConfusion, failure_causes, per_subtask_rate
 from supermimic.bench.tables import NEEDS_VLM, Cell, markdown_table, table_json
-from supermimic.stack import ROOT, Stack, ensure_api_key
+from supermimic.stack import ROOT, Stack, ensure_secrets
 
 TASKS = ["meal_prep", "tidy_up", "irregular_traversal"]
 SETTINGS = ["video", "short_language", "video_constraints", "skill_generalization"]
@@ -191,11 +191,13 @@ def main(argv: list[str] | None = None) -> int:
     stacks: list[Stack] = []
     lanes: list[Lane] = []
     trials: list[Trial] = []
-    api_key = ensure_api_key(ROOT / ".env")
+    local = ensure_secrets(ROOT / ".env")
+    api_key = local["SUPERMIMIC_API_KEY"]
     t_start = time.monotonic()
     try:
         if args.coordinator_url and args.robot_url:
-            lanes.append(Lane(args.coordinator_url, args.robot_url, os.environ.get("SUPERMIMIC_API_KEY", api_key)))
+            lanes.append(Lane(args.coordinator_url, args.robot_url, os.environ.get("SUPERMIMIC_API_KEY", api_key),
+                              os.environ.get("SM_SERVICE_TOKEN", local["SM_SERVICE_TOKEN"])))
         else:
             for i in range(args.first_lane, args.first_lane + args.lanes):
                 run_dir = ROOT / ".run" / f"bench-{i}"
@@ -209,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
                 stacks.append(stack)
             for stack in stacks:
                 stack.wait_ready(300)
-                lanes.append(Lane(stack.url("coordinator"), stack.url("robot"), api_key))
+                lanes.append(Lane(stack.url("coordinator"), stack.url("robot"), api_key, stack.service_token))
         work: queue.Queue[TrialSpec] = queue.Queue()
         for s in specs:
             work.put(s)

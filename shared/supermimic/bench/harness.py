@@ -15,6 +15,7 @@ from pathlib import Path
 import httpx
 
 from supermimic.bench.scoring import Trial
+from supermimic.service import SERVICE_TOKEN_HEADER
 
 TERMINAL = {"succeeded", "failed", "cancelled"}
 VLM_SETTINGS = {"short_language", "video_constraints", "skill_generalization"}
@@ -34,6 +35,10 @@ class Lane:
     coordinator_url: str
     robot_url: str
     api_key: str
+    service_token: str | None = None  # the scorer resets and reads the simulator through the robot's internal API
+
+    def robot_headers(self) -> dict[str, str]:
+        return {SERVICE_TOKEN_HEADER: self.service_token} if self.service_token else {}
 
 
 @dataclass
@@ -100,7 +105,8 @@ def run_trial(lane: Lane, spec: TrialSpec, demo_cache: Path, log_dir: Path, time
         files["video"] = (video.name, video.read_bytes(), "video/mp4")
     t0 = time.monotonic()
     with httpx.Client(timeout=60.0) as http:
-        r = http.post(f"{lane.robot_url}/v1/reset", json={"task": spec.task_ref, "seed": spec.seed, "scene": "robot"})
+        r = http.post(f"{lane.robot_url}/v1/reset", json={"task": spec.task_ref, "seed": spec.seed, "scene": "robot"},
+                      headers=lane.robot_headers())
         r.raise_for_status()
         data = {"setting": spec.setting, "options": json.dumps({"seed": spec.seed})}
         if spec.ablation:
@@ -111,7 +117,7 @@ def run_trial(lane: Lane, spec: TrialSpec, demo_cache: Path, log_dir: Path, time
         r = http.post(f"{lane.coordinator_url}/v1/jobs", headers=headers, data=data, files=files or None)
         if r.status_code >= 400:
             body = r.json() if r.headers.get("content-type", "").startswith("application/json") else {}
-            evaluation = http.get(f"{lane.robot_url}/v1/sim/evaluation").json()
+            evaluation = http.get(f"{lane.robot_url}/v1/sim/evaluation", headers=lane.robot_headers()).json()
             return Trial(spec.task, spec.setting, spec.ablation, spec.seed,
                          [False] * len(evaluation["subtasks"]), "rejected", "plan", body.get("code"), time.monotonic() - t0)
         job = r.json()
@@ -121,7 +127,7 @@ def run_trial(lane: Lane, spec: TrialSpec, demo_cache: Path, log_dir: Path, time
                 break
             time.sleep(1.0)
             job = http.get(f"{lane.coordinator_url}/v1/jobs/{job['id']}", headers=headers).json()
-        evaluation = http.get(f"{lane.robot_url}/v1/sim/evaluation").json()
+        evaluation = http.get(f"{lane.robot_url}/v1/sim/evaluation", headers=lane.robot_headers()).json()
         wall_s = time.monotonic() - t0
         events = job_events(http, lane, job["id"], headers) if job["status"] in TERMINAL else []
     verdicts = [bool(s["success"]) for s in evaluation["subtasks"]]
