@@ -9,7 +9,7 @@ APT_PACKAGES := redis-server libusb-1.0-0 fonts-noto-color-emoji libegl1 libgl1 
 EDITABLES := -e shared -e services/coordinator -e services/planner -e services/videogen -e services/perception -e services/robot
 export MUJOCO_GL ?= egl
 
-.PHONY: setup run test lint bench bench-coordinator secrets deploy-secrets clean
+.PHONY: setup run test lint bench bench-coordinator soak secrets deploy-secrets clean
 
 setup: $(STAMP)
 
@@ -37,6 +37,11 @@ bench: setup
 
 bench-coordinator: setup
 	$(PY) -m sm_coordinator.bench
+
+# Jobs under faults for SOAK_MINUTES (default 20) on the local stack; not part of `make test`.
+SOAK_MINUTES ?= 20
+soak: setup
+	$(PY) -m supermimic.soak --minutes $(SOAK_MINUTES) $(SOAK_ARGS)
 
 # The local secrets (API key, internal service token, Redis password) in the ignored .env; docker compose reads it.
 secrets: setup

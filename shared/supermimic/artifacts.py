@@ -102,11 +102,23 @@ class ArtifactStore:
             folder.rmdir()
 
 
-def read_uri(uri: str) -> bytes:
-    """Bytes behind a ``file://`` URI (an S3 URI needs the store that wrote it)."""
-    parsed = urlparse(uri)
-    if parsed.scheme == "file":
-        from urllib.request import url2pathname
+BLOB_ROOTS_ENV = "SM_BLOB_ROOTS"  # where a service may read blobs sent by reference (os.pathsep-separated folders)
 
-        return Path(url2pathname(parsed.path)).read_bytes()
-    raise ValueError(f"cannot resolve artifact URI {uri!r} here: only file:// URIs are readable without a store")
+
+def read_uri(uri: str) -> bytes:
+    """Bytes behind a ``file://`` URI inside one of the folders ``$SM_BLOB_ROOTS`` names (the shared artifact
+    volume), never elsewhere: a caller cannot make a service read its own files. An S3 URI needs the store that wrote
+    it. Raises ``ValueError`` for anything else."""
+    parsed = urlparse(uri)
+    if parsed.scheme != "file":
+        raise ValueError(f"cannot resolve artifact URI {uri!r} here: only file:// URIs are readable without a store")
+    from urllib.request import url2pathname
+
+    roots = [Path(r).resolve() for r in os.environ.get(BLOB_ROOTS_ENV, "").split(os.pathsep) if r]
+    path = Path(url2pathname(parsed.path)).resolve()
+    if not any(path.is_relative_to(root) for root in roots):
+        raise ValueError(f"{uri!r} is outside the folders blobs may be read from ({BLOB_ROOTS_ENV})")
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"{uri!r} cannot be read: {exc.strerror}") from exc

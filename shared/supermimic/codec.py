@@ -341,7 +341,10 @@ def blob_bytes(blob: Blob) -> bytes:
     if blob.uri is not None:
         from supermimic.artifacts import read_uri
 
-        return read_uri(blob.uri)
+        try:
+            return read_uri(blob.uri)
+        except ValueError as exc:
+            raise CodecError(str(exc)) from exc
     try:
         return blob.to_bytes()
     except ValueError as exc:

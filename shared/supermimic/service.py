@@ -4,7 +4,10 @@
 - ``/healthz`` (alive), ``/readyz`` (503 until the backend has loaded and warmed up), ``/metrics`` (Prometheus);
 - JSON structured logs carrying a request id that is propagated across services (``X-Request-ID``);
 - an upload size limit (413), contract errors as 422 with field paths, undecodable payloads as 400;
-- an optional internal service token (``X-Service-Token``) on the ``/v1`` routes.
+- an optional internal service token (``X-Service-Token``) on the ``/v1`` routes;
+- one error body for every error, the framework's own (unknown route 404, wrong method 405 with an ``Allow`` that
+  lists every method of the path) included, and an OpenAPI document that declares it for every status a route can
+  answer: the plumbing's (400, 401, 413, 422, 503) here, each route's own with ``responses=errors(...)``.
 
 Routes stay thin: they translate HTTP into calls on the service's backend Protocol and nothing more.
 """
@@ -25,11 +28,18 @@ from typing import Any, Protocol, runtime_checkable
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response
+from fastapi.openapi.utils import get_openapi
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from fastapi.routing import iter_route_contexts
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from pydantic import BaseModel
+from starlette.convertors import Convertor, register_url_convertor
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from supermimic.codec import CodecError
+from supermimic.contracts.common import ErrorBody
 from supermimic.contracts.errors import CommonCode
 from supermimic.settings import ServiceSettings
 
@@ -57,8 +67,47 @@ class BackendMissing(ServiceError):
         super().__init__(501, CommonCode.BACKEND_MISSING, f"{what} is not available{': ' + hint if hint else ''}")
 
 
-def error_response(status: int, code: str, message: str, details: dict[str, Any] | None = None) -> JSONResponse:
-    return JSONResponse(status_code=status, content={"code": code, "message": message, "details": details or {}})
+def error_response(status: int, code: str, message: str, details: dict[str, Any] | None = None,
+                   headers: dict[str, str] | None = None) -> JSONResponse:
+    return JSONResponse(status_code=status, content={"code": code, "message": message, "details": details or {}},
+                        headers=headers)
+
+
+ERROR_MEANING = {
+    400: "the payload does not decode (a blob, a video, an image) or breaks a rule the schema cannot state",
+    401: "missing or invalid credentials",
+    404: "no such resource",
+    405: "the path does not support this method (Allow lists those it does)",
+    409: "conflicts with the resource's state",
+    413: "the request body exceeds the upload limit",
+    422: "the request breaks the contract or a rule of this operation (details.errors names the fields)",
+    428: "a precondition header is required",
+    429: "too busy: retry after Retry-After seconds",
+    501: "the configured backend cannot serve this operation",
+    502: "the model server behind this service failed or answered out of contract",
+    503: "the backend is still loading, or failed to load",
+}
+
+
+def errors(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """``responses=`` for a route: these statuses answer with the shared error body."""
+    return {status: {"model": ErrorBody, "description": ERROR_MEANING[status]} for status in statuses}
+
+
+class IdConvertor(Convertor[str]):
+    """A resource id in a path (``/v1/jobs/{job_id:id}``): letters, digits, ``_`` and ``-``. It keeps ``:verb``
+    suffixes (``/v1/jobs/{id}:cancel``) out of the id, so each path routes, and answers 405, as documented."""
+
+    regex = "[A-Za-z0-9_-]+"
+
+    def convert(self, value: str) -> str:
+        return value
+
+    def to_string(self, value: str) -> str:
+        return value
+
+
+register_url_convertor("id", IdConvertor())
 
 
 # ---------------------------------------------------------------- backends
@@ -171,12 +220,14 @@ def create_service_app(
     routers: list[Any],
     version: str = "0.1.0",
     on_shutdown: Callable[[FastAPI], Any] | None = None,
+    public_auth: bool = False,
 ) -> FastAPI:
     """A FastAPI app for one service.
 
     ``backend_factory(settings)`` is called at start-up and must fail fast (raise) on bad configuration, e.g. a
     missing checkpoint, so the process refuses to start. Its ``load()`` and ``warmup()`` then run in a thread while
-    ``/healthz`` already answers; ``/readyz`` turns 200 when both are done.
+    ``/healthz`` already answers; ``/readyz`` turns 200 when both are done. ``public_auth``: the routes check
+    credentials of their own (the coordinator's API keys), so 401 is declared on them.
     """
     configure_logging(name, settings.log_level)
     log = logging.getLogger(name)
@@ -270,25 +321,105 @@ def create_service_app(
     async def _service(_: Request, exc: ServiceError) -> JSONResponse:
         return error_response(exc.status, exc.code, exc.message, exc.details)
 
-    @app.get("/healthz", tags=["ops"])
-    async def healthz() -> dict[str, str]:
-        return {"status": "alive", "service": name}
+    @app.exception_handler(StarletteHTTPException)
+    async def _framework(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        """The framework's own errors (no such route, wrong method, a body that is not multipart) in the shared
+        body; a 405's ``Allow`` lists every method the path has, not only the first route's."""
+        headers = dict(exc.headers or {})
+        code = {404: CommonCode.NOT_FOUND, 405: CommonCode.METHOD_NOT_ALLOWED}.get(exc.status_code,
+                                                                                CommonCode.BAD_PAYLOAD)
+        if exc.status_code == 405:
+            headers["Allow"] = ", ".join(allowed_methods(request.app, request.scope))
+        return error_response(exc.status_code, code, str(exc.detail), headers=headers)
 
-    @app.get("/readyz", tags=["ops"])
+    @app.get("/healthz", tags=["ops"], response_model=Health)
+    async def healthz() -> Health:
+        return Health(status="alive", service=name)
+
+    @app.get("/readyz", tags=["ops"], response_model=Readiness,
+             responses={503: {"model": Readiness, "description": ERROR_MEANING[503]}})
     async def readyz(request: Request) -> JSONResponse:
         state: ServiceState = request.app.state.service
-        body = {"service": name, "backend": getattr(state.backend, "name", "none"), "ready": state.ready}
-        if state.load_error:
-            body["error"] = state.load_error
-        return JSONResponse(status_code=200 if state.ready else 503, content=body)
+        body = Readiness(service=name, backend=getattr(state.backend, "name", "none"), ready=state.ready,
+                         error=state.load_error)
+        return JSONResponse(status_code=200 if state.ready else 503, content=body.model_dump(exclude_none=True))
 
-    @app.get("/metrics", tags=["ops"])
+    @app.get("/metrics", tags=["ops"], response_class=PlainTextResponse,
+             responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}},
+                              "description": "Prometheus text exposition format"}})
     async def metrics() -> Response:
         return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
 
     for router in routers:
         app.include_router(router)
+    authenticated = bool(settings.service_token) or public_auth
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            doc = get_openapi(title=app.title, version=app.version, routes=app.routes)
+            waits = {(m, r.path_format or "") for r in iter_route_contexts(app.routes)
+                     if _needs_backend(getattr(r, "dependant", None)) for m in r.methods or ()}
+            app.openapi_schema = declare_plumbing_errors(doc, authenticated, waits)
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app
+
+
+class Health(BaseModel):
+    status: str
+    service: str
+
+
+class Readiness(BaseModel):
+    service: str
+    backend: str
+    ready: bool
+    error: str | None = None
+
+
+def allowed_methods(app: FastAPI, scope: Scope) -> list[str]:
+    """Every method some route of the app serves on this request's path."""
+    methods: set[str] = set()
+    for route in iter_route_contexts(app.routes):
+        match, _ = route.matches({**scope, "method": "__none__"})
+        if match in (Match.PARTIAL, Match.FULL):
+            methods |= set(route.methods or ()) - {"HEAD"}
+    return sorted(methods)
+
+
+def _needs_backend(dependant: Any) -> bool:
+    """Does the route depend on ``get_backend`` (and so answer 503 while it loads)?"""
+    if dependant is None:
+        return False
+    return any(d.call is get_backend or _needs_backend(d) for d in dependant.dependencies)
+
+
+def declare_plumbing_errors(doc: dict[str, Any], authenticated: bool,
+                            waits_for_backend: set[tuple[str, str]]) -> dict[str, Any]:
+    """What the plumbing may answer on every ``/v1`` operation, declared with the shared error body: 401 (when the
+    routes need credentials), 422 (a contract error; FastAPI's own schema of it replaced), 503 (on the operations
+    that wait for the backend), and for an operation with a body 400 (it does not decode) and 413 (too large)."""
+    ref = {"$ref": "#/components/schemas/ErrorBody"}
+    doc.setdefault("components", {}).setdefault("schemas", {})["ErrorBody"] = ErrorBody.model_json_schema(
+        ref_template="#/components/schemas/{model}")
+    for path, operations in doc.get("paths", {}).items():
+        for method, op in operations.items():
+            responses = op.setdefault("responses", {})
+            statuses = {"422"} if "422" in responses or op.get("parameters") or "requestBody" in op else set()
+            if path.startswith("/v1"):
+                statuses |= {"401"} if authenticated else set()
+                statuses |= {"503"} if (method.upper(), path) in waits_for_backend else set()
+                statuses |= {"400", "413"} if "requestBody" in op else set()
+            for status in statuses:
+                responses[status] = {"description": responses.get(status, {}).get("description")
+                                     or ERROR_MEANING[int(status)], "content": {"application/json": {"schema": ref}}}
+            for status, answer in responses.items():  # a route's own errors(...) point at the same schema
+                if status[:1] in "45" and "application/json" in answer.get("content", {}):
+                    answer["content"]["application/json"]["schema"] = ref
+    for unused in ("HTTPValidationError", "ValidationError"):
+        doc["components"]["schemas"].pop(unused, None)
+    return doc
 
 
 def get_backend(request: Request) -> Any:

@@ -68,20 +68,44 @@ def ensure_secrets(env_file: Path) -> dict[str, str]:
 class Stack:
     def __init__(
         self, run_dir: Path, redis_port: int, task: str, env_overrides: dict[str, str], port_offset: int = 0,
-        service_token: str | None = None, redis_password: str | None = None,
+        service_token: str | None = None, redis_password: str | None = None, redis_fsync: str = "everysec",
     ):
         self.run_dir, self.redis_port, self.task = run_dir, redis_port, task
         self.env_overrides, self.port_offset = env_overrides, port_offset
         # Internal calls carry the token, and Redis wants its password, even on a developer's machine.
         self.service_token = service_token or secrets.token_urlsafe(24)
         self.redis_password = redis_password or secrets.token_urlsafe(24)
+        self.redis_fsync = redis_fsync
         self.procs: list[tuple[str, subprocess.Popen]] = []
+        self._launch: dict[str, tuple[list[str], dict[str, str]]] = {}  # name -> (argv, env), to restart it
+        self.env: dict[str, str] = {}
         (run_dir / "logs").mkdir(parents=True, exist_ok=True)
 
     def _spawn(self, name: str, argv: list[str], env: dict[str, str]) -> None:
         log = (self.run_dir / "logs" / f"{name}.log").open("ab")
         proc = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, cwd=ROOT)
-        self.procs.append((name, proc))
+        self.procs = [(n, p) for n, p in self.procs if n != name] + [(name, proc)]
+        self._launch[name] = (argv, env)
+
+    def spawn(self, name: str, argv: list[str]) -> None:
+        """Another process with the stack's environment (a worker, say), stopped with the stack."""
+        self._spawn(name, argv, self.env)
+
+    def process(self, name: str) -> subprocess.Popen:
+        return next(p for n, p in self.procs if n == name)
+
+    def kill(self, name: str) -> None:
+        """SIGKILL one process (its whole group): no clean-up, as in a crash."""
+        proc = self.process(name)
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait()
+
+    def restart(self, name: str) -> None:
+        argv, env = self._launch[name]
+        self._spawn(name, argv, env)
 
     def start(self, api_key: str) -> None:
         redis = shutil.which("redis-server")
@@ -92,7 +116,7 @@ class Stack:
         self._spawn(
             "redis",
             [redis, "--port", str(self.redis_port), "--bind", "127.0.0.1", "--dir", str(redis_dir),
-             "--appendonly", "yes", "--appendfsync", "everysec", "--requirepass", self.redis_password],
+             "--appendonly", "yes", "--appendfsync", self.redis_fsync, "--requirepass", self.redis_password],
             dict(os.environ),
         )
         env = dict(os.environ)
@@ -114,6 +138,7 @@ class Stack:
             env[f"COORDINATOR_{spec.name.upper()}_URL"] = spec.url(self.port_offset)
             env[f"{spec.name.upper()}_PORT"] = str(spec.port + self.port_offset)
         env.update(self.env_overrides)
+        self.env = env
         for spec in SERVICES:
             self._spawn(spec.name, [sys.executable, "-m", spec.module], env)
 

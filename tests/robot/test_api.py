@@ -125,4 +125,6 @@ def test_bad_input_gets_422_with_field_path_and_413_when_oversize(client):
     r = client.post("/v1/execute", content=b"x" * (2 * 1024 * 1024), headers={"content-type": "application/json"})
     assert r.status_code == 413
     r = client.post("/v1/reset", json={"task": "no_such_task", "seed": 0})
-    assert r.status_code == 422 and r.json()["code"] == "unknown_task"
+    assert r.status_code == 404 and r.json()["code"] == "unknown_task"  # a task that does not exist
+    r = client.post("/v1/reset", json={"task": "x" * 4000, "seed": 0})  # too long for the file system to look up
+    assert r.status_code == 404 and r.json()["code"] == "unknown_task"

@@ -10,10 +10,18 @@ def test_bad_names_are_refused(name: str) -> None:
         check_name(name)
 
 
-def test_local_store_round_trip(tmp_path) -> None:
+def test_local_store_round_trip(tmp_path, monkeypatch) -> None:
     store = ArtifactStore(str(tmp_path / "store"))
     uri = store.put("job-1", "track.json", b"{}")
+    with pytest.raises(ValueError, match="outside the folders"):  # by-reference blobs are off unless a root is named
+        read_uri(uri)
+    monkeypatch.setenv("SM_BLOB_ROOTS", str(tmp_path / "store"))
     assert uri.startswith("file://") and read_uri(uri) == b"{}"
+    (tmp_path / "secret.txt").write_text("no")
+    for outside in ((tmp_path / "secret.txt").as_uri(), uri.replace("job-1/track.json", "../secret.txt"),
+                    "file:///etc/passwd", "http://169.254.169.254/latest"):
+        with pytest.raises(ValueError):
+            read_uri(outside)
     assert store.get("job-1", "track.json") == b"{}" and store.exists("job-1", "track.json")
     assert store.list("job-1") == ["track.json"]
     store.delete_namespace("job-1")

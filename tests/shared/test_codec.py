@@ -121,7 +121,7 @@ def test_mask_png_round_trip() -> None:
     assert np.array_equal(codec.decode_mask_png(codec.encode_mask_png(mask)), mask)
 
 
-def test_blob_helpers(frames: np.ndarray, tmp_path) -> None:
+def test_blob_helpers(frames: np.ndarray, tmp_path, monkeypatch) -> None:
     img = frames[0]
     assert np.array_equal(codec.blob_image(codec.image_blob(img)), img)
     video = codec.video_message(frames, fps=10, lossless=True)
@@ -129,6 +129,11 @@ def test_blob_helpers(frames: np.ndarray, tmp_path) -> None:
     from supermimic.artifacts import ArtifactStore
 
     uri = ArtifactStore(str(tmp_path)).put("job1", "frame.png", codec.encode_png(img))
+    with pytest.raises(codec.CodecError, match="SM_BLOB_ROOTS"):  # a 400, never a 500
+        codec.blob_image(Blob(media_type=codec.PNG, uri=uri))
+    monkeypatch.setenv("SM_BLOB_ROOTS", str(tmp_path))
     assert np.array_equal(codec.blob_image(Blob(media_type=codec.PNG, uri=uri)), img)
-    with pytest.raises(codec.CodecError, match="base64"):
-        codec.blob_bytes(Blob(media_type=codec.PNG, data="@@not base64@@"))
+    with pytest.raises(ValueError, match="pattern"):  # the contract refuses it (422) before any decoding
+        Blob(media_type=codec.PNG, data="@@not base64@@")
+    with pytest.raises(codec.CodecError, match="base64"):  # and the codec too, for a blob built without checks
+        codec.blob_bytes(Blob.model_construct(media_type=codec.PNG, data="@@not base64@@", uri=None))

@@ -10,16 +10,17 @@ import secrets
 import time
 import uuid
 from pathlib import Path
-from typing import Annotated, Any, get_args
+from typing import Annotated
 
 from fastapi import APIRouter, Depends, File, Form, Header, Query, Request, UploadFile
+from fastapi import Path as PathParam
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import ValidationError
 from supermimic import codec
 from supermimic.artifacts import ArtifactNameError, ArtifactStore, check_name
-from supermimic.contracts import JobList, JobOptions, JobPublic, JobStatus
+from supermimic.contracts import ArtifactList, JobList, JobOptions, JobPublic, JobStatus
 from supermimic.contracts.errors import CommonCode, CoordinatorCode
-from supermimic.service import ServiceError
+from supermimic.service import ServiceError, errors
 
 from .ingest import IngestReport, ingest_demo
 from .settings import ApiKey, Settings
@@ -62,26 +63,29 @@ StoreDep = Annotated[JobStore, Depends(get_store)]
 ArtifactsDep = Annotated[ArtifactStore, Depends(get_artifacts)]
 CallerDep = Annotated[ApiKey, Depends(require_key)]
 
+JobId = Annotated[str, PathParam(pattern=r"^[A-Za-z0-9_-]+$", description="the job's id")]
+
 router = APIRouter(prefix="/v1", dependencies=[Depends(require_key)], tags=["jobs"])  # every route, and once
 
 
 # ---------------------------------------------------------------- submit
 
 
-@router.post("/jobs", status_code=202, response_model=JobPublic)
+@router.post("/jobs", status_code=202, response_model=JobPublic, responses=errors(409))
 async def submit_job(
     caller: CallerDep,
     settings: SettingsDep,
     store: StoreDep,
     artifacts: ArtifactsDep,
     setting: Annotated[str, Form()] = "video",
-    video: Annotated[UploadFile | None, File()] = None,
+    video: Annotated[UploadFile | str | None, File(description="the demo video (a file part; a plain field's text "
+                                                               "is taken as its bytes)")] = None,
     instruction: Annotated[str | None, Form(max_length=2000)] = None,
     ablation: Annotated[str | None, Form()] = None,
     options: Annotated[str | None, Form()] = None,
     idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key", max_length=200)] = None,
 ) -> JSONResponse:
-    payload = await video.read() if video is not None else None
+    payload = video.encode() if isinstance(video, str) else await video.read() if video is not None else None
     instruction = instruction.strip() or None if instruction else None
     ablation = ablation or None
     opts = check_submission(settings, setting, payload, instruction, ablation, options)
@@ -101,7 +105,7 @@ async def submit_job(
         # upload as it came when ingest changed it.
         files = {"demo.mp4": working, "demo-ingest.json": report.model_dump_json().encode()}
         if report.resampled:
-            files[f"demo-original{_video_suffix(video.filename if video else None)}"] = payload
+            files[f"demo-original{_video_suffix(getattr(video, 'filename', None))}"] = payload
         await asyncio.to_thread(lambda: [artifacts.put(job.id, k, v) for k, v in files.items()])
         job.artifacts.update({k: f"/v1/jobs/{job.id}/artifacts/{k}" for k in files})
     new_id = job.id
@@ -180,25 +184,21 @@ def _video_suffix(filename: str | None) -> str:
 async def list_jobs(
     caller: CallerDep,
     store: StoreDep,
-    status: Annotated[str | None, Query()] = None,
-    cursor: Annotated[str | None, Query()] = None,
+    status: Annotated[JobStatus | None, Query()] = None,
+    cursor: Annotated[str | None, Query(pattern=r"^[0-9]{1,12}$", description="a previous page's next_cursor")] = None,
     limit: Annotated[int, Query(ge=1, le=200)] = 20,
 ) -> JobList:
-    if status is not None and status not in get_args(JobStatus):
-        raise ServiceError(422, CoordinatorCode.INVALID_STATUS, f"unknown status {status!r}")
-    if cursor is not None and not cursor.isdigit():
-        raise ServiceError(422, CoordinatorCode.INVALID_CURSOR, "cursor must come from a previous page's next_cursor")
     jobs, nxt = await store.list(status, int(cursor or 0), limit, owner=None if caller.admin else caller.owner)
     return JobList(items=jobs, next_cursor=str(nxt) if nxt is not None else None)
 
 
-@router.get("/jobs/{job_id}", response_model=JobPublic)
-async def get_job(job_id: str, caller: CallerDep, settings: SettingsDep, store: StoreDep) -> JSONResponse:
+@router.get("/jobs/{job_id:id}", response_model=JobPublic, responses=errors(404))
+async def get_job(job_id: JobId, caller: CallerDep, settings: SettingsDep, store: StoreDep) -> JSONResponse:
     return _job_response(await _job(store, job_id, caller), settings)
 
 
-@router.post("/jobs/{job_id}:cancel", status_code=202, response_model=JobPublic)
-async def cancel_job(job_id: str, caller: CallerDep, settings: SettingsDep, store: StoreDep) -> JSONResponse:
+@router.post("/jobs/{job_id:id}:cancel", status_code=202, response_model=JobPublic, responses=errors(404, 409))
+async def cancel_job(job_id: JobId, caller: CallerDep, settings: SettingsDep, store: StoreDep) -> JSONResponse:
     """Cooperative: a queued job ends at once; a running one stops at the next stage boundary."""
     job = await _job(store, job_id, caller)
     if job.status in TERMINAL:
@@ -216,12 +216,14 @@ async def cancel_job(job_id: str, caller: CallerDep, settings: SettingsDep, stor
     return _job_response(job, settings, status=202)
 
 
-@router.get("/jobs/{job_id}/events")
+@router.get("/jobs/{job_id:id}/events", response_class=StreamingResponse,
+            responses={200: {"content": {"text/event-stream": {"schema": {"type": "string"}}},
+                             "description": "the job's events, as Server-Sent Events"}, **errors(400, 404)})
 async def job_events(
-    job_id: str,
+    job_id: JobId,
     caller: CallerDep,
     store: StoreDep,
-    last_event_id: Annotated[str | None, Header(alias="Last-Event-ID")] = None,
+    last_event_id: Annotated[str | None, Header(alias="Last-Event-ID", max_length=64)] = None,
     heartbeat_s: Annotated[float, Query(gt=0, le=60)] = 15.0,
 ) -> StreamingResponse:
     """Server-Sent Events from the job's stream; ``Last-Event-ID`` resumes after the event it names."""
@@ -255,14 +257,16 @@ async def job_events(
                              headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
 
-@router.get("/jobs/{job_id}/artifacts")
-async def list_artifacts(job_id: str, caller: CallerDep, store: StoreDep) -> dict[str, Any]:
+@router.get("/jobs/{job_id:id}/artifacts", response_model=ArtifactList, responses=errors(404))
+async def list_artifacts(job_id: JobId, caller: CallerDep, store: StoreDep) -> ArtifactList:
     job = await _job(store, job_id, caller)
-    return {"job_id": job_id, "artifacts": job.artifacts}
+    return ArtifactList(job_id=job_id, artifacts=job.artifacts)
 
 
-@router.get("/jobs/{job_id}/artifacts/{name:path}")
-async def get_artifact(job_id: str, name: str, caller: CallerDep, store: StoreDep, artifacts: ArtifactsDep) -> Response:
+@router.get("/jobs/{job_id:id}/artifacts/{name:path}", response_class=Response,
+            responses={200: {"content": {"*/*": {"schema": {"type": "string", "format": "binary"}}},
+                             "description": "the file, with its media type"}, **errors(400, 404)})
+async def get_artifact(job_id: JobId, name: str, caller: CallerDep, store: StoreDep, artifacts: ArtifactsDep) -> Response:
     try:
         check_name(name)
     except ArtifactNameError as exc:

@@ -39,7 +39,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings.robot_urls()  # a malformed COORDINATOR_ROBOTS refuses to start
     # The inherited service token is what this process sends to the others; the public API checks Bearer keys.
     plumbing = settings.model_copy(update={"service_token": None})
-    app = create_service_app("coordinator", plumbing, CoordinatorBackend, [router])
+    app = create_service_app("coordinator", plumbing, CoordinatorBackend, [router], public_auth=True)
     app.state.coordinator_settings = settings
     app.state.api_keys = settings.keys()
     app.state.artifacts = make_artifact_store(settings)

@@ -18,8 +18,8 @@ from supermimic.contracts import (
     VerifyRequest,
     VerifyResult,
 )
-from supermimic.contracts.errors import CommonCode, PlannerCode
-from supermimic.service import ServiceError, get_backend
+from supermimic.contracts.errors import PlannerCode
+from supermimic.service import ServiceError, errors, get_backend
 
 from sm_planner.keyframes import select_keyframes, wrist_array
 
@@ -35,8 +35,6 @@ def _settings(request: Request):
 def keyframes(req: KeyframesRequest, request: Request) -> Keyframes:
     s = _settings(request)
     track = req.track
-    if track.width <= 0 or track.height <= 0:
-        raise ServiceError(422, CommonCode.INVALID_REQUEST, "track width and height must be positive")
     res = select_keyframes(
         wrist_array(track.frames),
         fps=track.fps,
@@ -49,12 +47,12 @@ def keyframes(req: KeyframesRequest, request: Request) -> Keyframes:
     return Keyframes(indices=res.indices, speed=[round(float(v), 4) for v in res.speed], epsilon_px=res.epsilon_px)
 
 
-@router.post("/abstract", response_model=BaselinePlan)
+@router.post("/abstract", response_model=BaselinePlan, responses=errors(502))
 def abstract(req: AbstractRequest, backend: BackendDep) -> BaselinePlan:
     return backend.abstract(req)
 
 
-@router.post("/plan", response_model=PlanResponse)
+@router.post("/plan", response_model=PlanResponse, responses=errors(502))
 def plan(req: PlanRequest, request: Request, backend: BackendDep) -> PlanResponse:
     limit = _settings(request).max_instruction_chars
     if req.instruction is not None and len(req.instruction) > limit:
@@ -63,11 +61,11 @@ def plan(req: PlanRequest, request: Request, backend: BackendDep) -> PlanRespons
     return backend.plan(req)
 
 
-@router.post("/verify", response_model=VerifyResult)
+@router.post("/verify", response_model=VerifyResult, responses=errors(502))
 def verify(req: VerifyRequest, backend: BackendDep) -> VerifyResult:
     return backend.verify(req)
 
 
-@router.post("/select-grasp", response_model=SelectGraspResponse)
+@router.post("/select-grasp", response_model=SelectGraspResponse, responses=errors(502))
 def select_grasp(req: SelectGraspRequest, backend: BackendDep) -> SelectGraspResponse:
     return backend.select_grasp(req)

@@ -88,6 +88,7 @@ def select_keyframes(
     mean = np.where(n > 0, (csum[hi] - csum[lo]) / np.maximum(n, 1), np.inf)
     # a window must see at least half its steps, otherwise the speed is unknown
     usable = valid & (n >= max(1, window))
+    usable &= np.isfinite(mean)  # coordinates so large their differences overflow: the speed is unknown
     speed_out = np.where(usable, mean, -1.0)
 
     candidate = usable & (mean < eps_px)

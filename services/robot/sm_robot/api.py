@@ -18,7 +18,8 @@ from supermimic.contracts import (
     SafetyLimits,
 )
 from supermimic.contracts.errors import CommonCode
-from supermimic.service import LEASE_TOKEN_HEADER, ServiceError, get_backend
+from supermimic.contracts.robot import MAX_LEASE_TOKEN
+from supermimic.service import LEASE_TOKEN_HEADER, ServiceError, errors, get_backend
 
 from sm_robot.backends import RobotService
 from sm_robot.robot import SafetyLayer
@@ -26,14 +27,13 @@ from sm_robot.robot import SafetyLayer
 router = APIRouter(prefix="/v1", tags=["robot"])
 
 
-def get_robot(request: Request) -> SafetyLayer:
-    service: RobotService = get_backend(request)
+def get_robot(service: Annotated[RobotService, Depends(get_backend)]) -> SafetyLayer:
     assert service.robot is not None
     return service.robot
 
 
 RobotDep = Annotated[SafetyLayer, Depends(get_robot)]
-LeaseToken = Annotated[int | None, Header(alias=LEASE_TOKEN_HEADER, ge=1,
+LeaseToken = Annotated[int | None, Header(alias=LEASE_TOKEN_HEADER, ge=1, le=MAX_LEASE_TOKEN,
                                           description="the fencing token of the caller's lease on this robot")]
 
 
@@ -42,14 +42,14 @@ async def observation(robot: RobotDep) -> Observation:
     return await asyncio.to_thread(robot.observe)
 
 
-@router.post("/execute", response_model=ExecuteResult)
+@router.post("/execute", response_model=ExecuteResult, responses=errors(409, 428))
 async def execute(command: ExecuteCommand, robot: RobotDep, lease: LeaseToken = None) -> ExecuteResult:
     """One pick-and-place, under the caller's lease (409 ``stale_lease`` when a newer lease superseded it; 428
     ``lease_required`` without one where leases are required)."""
     return await asyncio.to_thread(robot.execute, command, lease)
 
 
-@router.post("/lease", response_model=LeaseState)
+@router.post("/lease", response_model=LeaseState, responses=errors(409))
 async def register_lease(grant: LeaseGrant, robot: RobotDep) -> LeaseState:
     """Register a newly drawn lease before its first command: from now on older tokens cannot move the arm."""
     return await asyncio.to_thread(robot.register_lease, grant.token, grant.holder)
@@ -76,13 +76,13 @@ async def limits(robot: RobotDep) -> SafetyLimits:
     return robot.limits()
 
 
-@router.post("/reset", response_model=RobotState)
+@router.post("/reset", response_model=RobotState, responses=errors(404, 409))
 async def reset(body: ResetRequest, robot: RobotDep) -> RobotState:
     await asyncio.to_thread(robot.reset, body.task, body.seed, body.scene)
     return robot.state()
 
 
-@router.get("/sim/evaluation", response_model=Evaluation)
+@router.get("/sim/evaluation", response_model=Evaluation, responses=errors(404))
 async def evaluation(request: Request, robot: RobotDep) -> Evaluation:
     if not request.app.state.settings.scoring:
         raise ServiceError(404, CommonCode.NOT_FOUND, "scoring is disabled (start the service with ROBOT_SCORING=true)")

@@ -10,6 +10,7 @@ the job holding the robot's current lease can move the arm (``LeaseGrant``).
 from __future__ import annotations
 
 import json
+import logging
 import sqlite3
 import threading
 from abc import ABC, abstractmethod
@@ -19,6 +20,8 @@ import numpy as np
 from supermimic.contracts import ExecuteCommand, ExecuteResult, LeaseState, Observation, RobotState, SafetyLimits
 from supermimic.contracts.errors import RobotCode
 from supermimic.service import ServiceError
+
+log = logging.getLogger("robot.motion")
 
 
 class Robot(ABC):
@@ -209,8 +212,10 @@ class SafetyLayer(Robot):
                                        {"command_id": command.command_id})
                 return seen.model_copy(update={"duplicate": True})
             speed = min(command.max_speed or self._limits.max_speed, self._limits.max_speed)
+            log.info("motion started", extra={"fields": {"command_id": command.command_id, "lease": lease}})
             result = self.inner.execute(command.model_copy(update={"max_speed": speed}))
             self.fence.record(result)
+            log.info("motion ended", extra={"fields": {"command_id": command.command_id, "status": result.status}})
             return result
         finally:
             self._executing = None

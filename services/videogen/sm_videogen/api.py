@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import threading
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Header, Query, Request, Response
 from fastapi.responses import FileResponse, JSONResponse
 from supermimic.codec import MP4, PNG_FRAMES
 from supermimic.contracts.errors import VideogenCode
 from supermimic.contracts.videogen import Generation, GenerationRequest
-from supermimic.service import error_response, get_backend
+from supermimic.service import error_response, errors, get_backend
 
 from sm_videogen.generations import GenerationManager, QueueFull
 
@@ -18,9 +18,8 @@ router = APIRouter(prefix="/v1", tags=["videogen"])
 _manager_lock = threading.Lock()
 
 
-def get_manager(request: Request) -> GenerationManager:
+def get_manager(request: Request, backend: Annotated[Any, Depends(get_backend)]) -> GenerationManager:
     """The process's manager, made on first use once the backend is ready (503 before)."""
-    backend = get_backend(request)
     with _manager_lock:
         manager = getattr(request.app.state, "generations", None)
         if manager is None:
@@ -36,7 +35,9 @@ def _location(gid: str) -> str:
     return f"/v1/generations/{gid}"
 
 
-@router.post("/generations", status_code=202, response_model=Generation, responses={429: {}, 409: {}, 400: {}})
+@router.post("/generations", status_code=202, response_model=Generation,
+             responses={200: {"model": Generation, "description": "the same request was made before: its generation"},
+                        **errors(409, 429)})
 def create_generation(
     body: GenerationRequest,
     response: Response,
@@ -55,12 +56,15 @@ def create_generation(
     return generation
 
 
-@router.get("/generations/{generation_id}", response_model=Generation)
+@router.get("/generations/{generation_id:id}", response_model=Generation, responses=errors(404))
 def read_generation(generation_id: str, manager: ManagerDep) -> Generation:
     return manager.get(generation_id)
 
 
-@router.get("/generations/{generation_id}/video", responses={200: {"content": {MP4: {}, PNG_FRAMES: {}}}})
+@router.get("/generations/{generation_id:id}/video", response_class=Response,
+            responses={200: {"content": {MP4: {"schema": {"type": "string", "format": "binary"}},
+                                         PNG_FRAMES: {"schema": {"type": "string", "format": "binary"}}},
+                             "description": "the video"}, **errors(404, 409)})
 def read_video(
     generation_id: str, manager: ManagerDep, format: Annotated[Literal["mp4", "frames"], Query()] = "mp4"
 ) -> FileResponse:
@@ -70,6 +74,6 @@ def read_video(
     return FileResponse(path, media_type=media_type, filename=f"{generation_id}{'.zip' if format == 'frames' else '.mp4'}")
 
 
-@router.post("/generations/{generation_id}:cancel", response_model=Generation)
+@router.post("/generations/{generation_id:id}:cancel", response_model=Generation, responses=errors(404))
 def cancel_generation(generation_id: str, manager: ManagerDep) -> Generation:
     return manager.cancel(generation_id)

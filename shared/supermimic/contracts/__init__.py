@@ -12,7 +12,18 @@ from .common import (
     Setting,
     Transform,
 )
-from .jobs import JobError, JobList, JobOptions, JobProgress, JobPublic, JobResult, JobStatus, Stage, SubtaskRecord
+from .jobs import (
+    ArtifactList,
+    JobError,
+    JobList,
+    JobOptions,
+    JobProgress,
+    JobPublic,
+    JobResult,
+    JobStatus,
+    Stage,
+    SubtaskRecord,
+)
 from .perception import (
     AppearanceDescriptor,
     DepthRequest,

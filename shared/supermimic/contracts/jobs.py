@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 from pydantic import Field
 
-from .common import Ablation, Contract, Setting
+from .common import MAX_SEED, Ablation, Contract, Setting
 from .planner import PlanCoverage, Subtask, VerifyCheck
 
 JobStatus = Literal["queued", "waiting_for_robot", "running", "succeeded", "failed", "cancelling", "cancelled"]
@@ -21,7 +21,7 @@ SubtaskStatus = Literal["pending", "running", "succeeded", "failed", "skipped"]
 class JobOptions(Contract):
     max_attempts_per_subtask: int = Field(default=2, ge=1, le=10)
     max_replans: int = Field(default=8, ge=0, le=50, description="failed attempts the job may replan after, in all")
-    seed: int = 0
+    seed: int = Field(default=0, ge=0, le=MAX_SEED)
     num_frames: int = Field(default=49, ge=2, le=241)
     deadline_s: float = Field(default=1800.0, gt=0, description="from the moment the job holds its robot, s")
     robot: str | None = Field(default=None, pattern=ROBOT_NAME_PATTERN,
@@ -84,6 +84,11 @@ class JobPublic(Contract):
     error: JobError | None = None
     result: JobResult | None = None
     options: dict[str, Any] = Field(default_factory=dict)
+
+
+class ArtifactList(Contract):
+    job_id: str
+    artifacts: dict[str, str] = Field(description="name -> URL")
 
 
 class JobList(Contract):

@@ -6,7 +6,19 @@ from typing import Annotated
 
 from pydantic import Field
 
-from .common import Blob, Box3D, BoxPx, CameraIntrinsics, Contract, MaskRLE, Quat, Vec2, Vec3
+from .common import (
+    MAX_FRAME_INDEX,
+    MAX_SIDE_PX,
+    Blob,
+    Box3D,
+    BoxPx,
+    CameraIntrinsics,
+    Contract,
+    MaskRLE,
+    Quat,
+    Vec2,
+    Vec3,
+)
 from .robot import Observation
 
 
@@ -14,13 +26,13 @@ class Video(Contract):
     """A video. ``blob`` is MP4 (H.264) or ``application/x-png-frames`` when exact pixels matter."""
 
     blob: Blob
-    fps: float = Field(gt=0)
+    fps: float = Field(ge=0.1, le=1000, description="frames per second")
 
 
 class HandFrame(Contract):
     """MediaPipe hand landmarks for one frame, in pixels. ``detected`` is False when no hand was found."""
 
-    index: int
+    index: int = Field(ge=0, le=MAX_FRAME_INDEX)
     detected: bool
     landmarks_px: Annotated[list[Vec2], Field(min_length=21, max_length=21)] | None = None
     wrist_px: Vec2 | None = None
@@ -31,9 +43,9 @@ class HandFrame(Contract):
 class WristTrack(Contract):
     """The demonstrator's hand over a video: one ``HandFrame`` per frame, in order."""
 
-    fps: float = Field(gt=0)
-    width: int
-    height: int
+    fps: float = Field(ge=0.1, le=1000, description="frames per second")
+    width: int = Field(gt=0, le=MAX_SIDE_PX)
+    height: int = Field(gt=0, le=MAX_SIDE_PX)
     frames: list[HandFrame]
 
 
@@ -89,7 +101,7 @@ class TrackRequest(Contract):
 
 
 class TrackFrame(Contract):
-    index: int
+    index: int = Field(ge=0, le=MAX_FRAME_INDEX)
     box: BoxPx | None
     centroid_px: Vec2 | None
     scale: float | None = Field(description="apparent size relative to frame 0")
@@ -102,9 +114,9 @@ class TrackFrame(Contract):
 class Track2D(Contract):
     """A dense 2D track of one object through a video, in pixels."""
 
-    fps: float
-    width: int
-    height: int
+    fps: float = Field(ge=0.1, le=1000, description="frames per second")
+    width: int = Field(gt=0, le=MAX_SIDE_PX)
+    height: int = Field(gt=0, le=MAX_SIDE_PX)
     frames: list[TrackFrame]
 
 

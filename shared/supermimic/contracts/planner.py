@@ -13,9 +13,10 @@ from .robot import ExecuteResult, Observation
 
 class KeyframesRequest(Contract):
     track: WristTrack
-    window: int | None = Field(default=None, ge=1, description="half window Δt in frames")
-    epsilon: float | None = Field(default=None, gt=0, description="speed threshold, fraction of the image diagonal")
-    min_gap: int | None = Field(default=None, ge=1, description="minimum frames between keyframes")
+    window: int | None = Field(default=None, ge=1, le=10_000, description="half window Δt in frames")
+    epsilon: float | None = Field(default=None, gt=0, le=1, description="speed threshold, fraction of the image "
+                                                                        "diagonal")
+    min_gap: int | None = Field(default=None, ge=1, le=10_000, description="minimum frames between keyframes")
 
 
 class Keyframes(Contract):

@@ -6,7 +6,9 @@ from typing import Literal
 
 from pydantic import Field
 
-from .common import Blob, Box3D, CameraIntrinsics, Contract, Quat, Transform, Vec3
+from .common import MAX_SEED, Blob, Box3D, CameraIntrinsics, Contract, Quat, Transform, Vec3
+
+MAX_LEASE_TOKEN = 2**53 - 1  # exact in every JSON reader, and within the robot store's 64-bit integers
 
 
 class RobotState(Contract):
@@ -95,7 +97,7 @@ class LeaseGrant(Contract):
     taken over can no longer move the arm, even if it still believes it holds it.
     """
 
-    token: int = Field(ge=1, description="fencing token, strictly increasing per robot")
+    token: int = Field(ge=1, le=MAX_LEASE_TOKEN, description="fencing token, strictly increasing per robot")
     holder: str = Field(default="", max_length=200, description="who holds it (job id and worker), for the logs")
 
 
@@ -105,8 +107,8 @@ class LeaseState(Contract):
 
 
 class ResetRequest(Contract):
-    task: str
-    seed: int = 0
+    task: str = Field(min_length=1, max_length=4096, description="a bundled task's name, or a task file's path")
+    seed: int = Field(default=0, ge=0, le=MAX_SEED)
     scene: Literal["robot", "demo"] = "robot"
 
 

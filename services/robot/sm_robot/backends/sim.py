@@ -101,7 +101,7 @@ class SimRobot(Robot):
                 try:
                     world = SimWorld(task, seed, scene, self.world.width, self.world.height)
                 except ValueError as exc:
-                    raise ServiceError(422, RobotCode.UNKNOWN_TASK, str(exc), {"task": task}) from exc
+                    raise ServiceError(404, RobotCode.UNKNOWN_TASK, str(exc), {"task": task}) from exc
                 self.world = world
                 self.table_z = world.table_z
 

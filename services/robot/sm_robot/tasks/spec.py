@@ -145,12 +145,18 @@ def task_names() -> list[str]:
 def load_task(name_or_path: str | Path) -> TaskSpec:
     """A task by bundled name (``meal_prep``) or from any YAML/JSON file path. Raises ValueError when invalid."""
     path = Path(name_or_path)
-    if not path.suffix and not path.exists():
-        path = TASKS_DIR / f"{name_or_path}.yaml"
-    if not path.is_file():
-        raise ValueError(f"unknown task {str(name_or_path)!r}: bundled tasks are {task_names()}")
+    try:
+        if not path.suffix and not path.exists():
+            path = TASKS_DIR / f"{name_or_path}.yaml"
+        found = path.is_file()
+    except OSError:  # a name the file system cannot even look up (too long, say)
+        found = False
+    if not found:
+        raise ValueError(f"unknown task {str(name_or_path)[:200]!r}: bundled tasks are {task_names()}")
     try:
         data = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"task file {path} cannot be read: {exc}") from exc
     except yaml.YAMLError as exc:
         raise ValueError(f"task file {path} is not valid YAML: {exc}") from exc
     return TaskSpec.model_validate(data)

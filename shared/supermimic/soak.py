@@ -1,0 +1,347 @@
+"""`make soak`: the local stack under a steady stream of jobs while a seeded chaos loop kills its processes.
+
+For a set time (``--minutes``, default 20) it submits a mix of good jobs, jobs it cancels, and bad uploads, and follows
+every job's Server-Sent Events (reconnecting with ``Last-Event-ID`` whenever the coordinator goes away). Meanwhile the
+chaos loop SIGKILLs a random process at random intervals, the services, the two coordinator worker processes and
+Redis (AOF, fsync always), and starts it again; every kill is logged. Then it stops the chaos, lets the jobs drain,
+and reports:
+
+- jobs submitted, succeeded, failed (by code), cancelled, and lost (no terminal state after the drain; must be 0);
+- motions executed twice for one command id, from the robot's own log (must be 0);
+- events missing or duplicated on the SSE streams, against each job's event counter in Redis (must be 0);
+- bad uploads that did not get a 4xx, or left a job behind;
+- each service's resident memory (RSS) at the start, at half time and at the end, and how often it was restarted.
+
+Results go to ``results/<time>-soak/`` (``soak.json``, ``soak.md``, ``chaos.jsonl``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import re
+import shutil
+import sys
+import threading
+import time
+import uuid
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import redis
+
+from supermimic.client import parse_sse
+from supermimic.stack import ROOT, SERVICES, Stack, ensure_secrets
+
+TERMINAL = {"succeeded", "failed", "cancelled"}
+WORKERS = ("worker-1", "worker-2")
+
+
+@dataclass
+class SoakParams:
+    minutes: float = 20.0
+    seed: int = 0
+    submit_every_s: float = 40.0  # mean gap between submissions
+    chaos_min_s: float = 25.0  # gap between kills, drawn uniformly
+    chaos_max_s: float = 75.0
+    down_s: float = 3.0  # how long a killed process stays down
+    drain_minutes: float = 15.0
+    mix: tuple[float, float, float] = (0.5, 0.25, 0.25)  # good, cancelled, bad upload
+
+
+@dataclass
+class JobWatch:
+    """One job as the soak saw it: its SSE events, in arrival order, across reconnects."""
+
+    id: str
+    kind: str
+    seqs: list[int] = field(default_factory=list)
+    status: str | None = None
+    code: str | None = None
+
+
+class Soak:
+    def __init__(self, params: SoakParams, out: Path):
+        self.p, self.out = params, out
+        self.rng = random.Random(params.seed)
+        local = ensure_secrets(ROOT / ".env")
+        self.api_key = local["SUPERMIMIC_API_KEY"]
+        run_dir = ROOT / ".run" / "soak"
+        for stale in ("redis", "artifacts", "videogen", "robot-fence.json", "logs"):
+            path = run_dir / stale
+            shutil.rmtree(path) if path.is_dir() else path.unlink(missing_ok=True)
+        self.stack = Stack(run_dir, 6470, "meal_prep", {"COORDINATOR_WORKERS": "0", "COORDINATOR_LEASE_S": "15"},
+                           port_offset=700, redis_fsync="always")
+        self.jobs: dict[str, JobWatch] = {}
+        self.bad: list[dict[str, Any]] = []
+        self.chaos: list[dict[str, Any]] = []
+        self.restarts: Counter[str] = Counter()
+        self.rss: dict[str, dict[str, float | None]] = {}
+        self.stop = threading.Event()
+        self.t0 = time.monotonic()
+        self.lock = threading.Lock()
+
+    # ------------------------------------------------------------ the run
+
+    def run(self) -> dict[str, Any]:
+        self.stack.start(self.api_key)
+        try:
+            self.stack.wait_ready(300)
+            for name in WORKERS:
+                self.stack.spawn(name, [sys.executable, "-m", "sm_coordinator", "worker", "--count", "1"])
+            self.demo = self._demo()
+            self._sample_rss("start")
+            chaos = threading.Thread(target=self._chaos, daemon=True)
+            chaos.start()
+            half = threading.Timer(self.p.minutes * 30, self._sample_rss, args=("half",))
+            half.start()
+            end = self.t0 + self.p.minutes * 60
+            while time.monotonic() < end:
+                self._submit_one()
+                time.sleep(self.rng.expovariate(1.0 / self.p.submit_every_s))
+            self.stop.set()
+            chaos.join()
+            self._revive()
+            self._drain()
+            self._sample_rss("end")
+            return self._report()
+        finally:
+            self.stop.set()
+            self.stack.stop()
+
+    def _demo(self) -> bytes:
+        from sm_robot.demo.render import cached_demo
+
+        info = cached_demo("meal_prep", 3, ROOT / ".cache" / "demos")
+        return Path(getattr(info, "video_path", info)).read_bytes()
+
+    def _http(self) -> httpx.Client:
+        return httpx.Client(base_url=self.stack.url("coordinator"), timeout=30,
+                            headers={"Authorization": f"Bearer {self.api_key}"})
+
+    # ------------------------------------------------------------ submissions
+
+    def _submit_one(self) -> None:
+        good, cancel, _ = self.p.mix
+        draw = self.rng.random()
+        kind = "good" if draw < good else "cancel" if draw < good + cancel else "bad"
+        if kind == "bad":
+            self._bad_upload()
+            return
+        job_id = self._post(self.demo)
+        if job_id is None:
+            return
+        watch = JobWatch(job_id, kind)
+        with self.lock:
+            self.jobs[job_id] = watch
+        threading.Thread(target=self._follow, args=(watch,), daemon=True).start()
+        if kind == "cancel":
+            delay = self.rng.uniform(1.0, 30.0)
+            threading.Timer(delay, self._cancel, args=(job_id,)).start()
+
+    def _post(self, video: bytes) -> str | None:
+        """Submit with one Idempotency-Key, retried while the coordinator is down: one job, however many tries."""
+        key = uuid.uuid4().hex
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            try:
+                with self._http() as http:
+                    r = http.post("/v1/jobs", data={"setting": "video"}, headers={"Idempotency-Key": key},
+                                  files={"video": ("demo.mp4", video, "video/mp4")})
+                if r.status_code == 202:
+                    return r.json()["id"]
+                if r.status_code < 500:
+                    self.bad.append({"kind": "good-refused", "status": r.status_code, "body": r.text[:200]})
+                    return None
+            except httpx.HTTPError:
+                pass
+            time.sleep(1.0)
+        self.bad.append({"kind": "good-never-accepted"})
+        return None
+
+    def _bad_upload(self) -> None:
+        payload = self.rng.choice([b"", self.demo[: len(self.demo) // 3], b"not a video at all" * 50])
+        for _ in range(60):
+            try:
+                with self._http() as http:
+                    r = http.post("/v1/jobs", data={"setting": "video"},
+                                  files={"video": ("bad.mp4", payload, "video/mp4")})
+                if r.status_code < 500:
+                    body = r.json() if r.headers.get("content-type", "").startswith("application/json") else {}
+                    self.bad.append({"kind": "bad", "status": r.status_code, "code": body.get("code")})
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(1.0)
+        self.bad.append({"kind": "bad", "status": None})
+
+    def _cancel(self, job_id: str) -> None:
+        for _ in range(60):
+            try:
+                with self._http() as http:
+                    r = http.post(f"/v1/jobs/{job_id}:cancel")
+                if r.status_code in (202, 409):  # 409: it had already finished
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(1.0)
+
+    def _follow(self, watch: JobWatch) -> None:
+        """The job's SSE stream to its end, resuming after the last event seen on every disconnect."""
+        last: str | None = None
+        while True:
+            try:
+                headers = {"Last-Event-ID": last} if last else {}
+                with self._http() as http, http.stream("GET", f"/v1/jobs/{watch.id}/events", headers=headers,
+                                                       timeout=httpx.Timeout(30, read=60)) as resp:
+                    if resp.status_code != 200:
+                        raise httpx.TransportError(f"HTTP {resp.status_code}")
+                    for event in parse_sse(resp.iter_lines()):
+                        last = event.get("id", last)
+                        data = event["data"]
+                        watch.seqs.append(int(data["seq"]))
+                        if event.get("event") == "job_finished" and data.get("status") in TERMINAL:
+                            watch.status = data["status"]
+                            watch.code = (data.get("error") or {}).get("code")
+                            return
+            except (httpx.HTTPError, ValueError, KeyError):
+                pass
+            if self.stop.is_set() and time.monotonic() > self._drain_end:
+                return
+            time.sleep(1.0)
+
+    _drain_end = float("inf")
+
+    # ------------------------------------------------------------ chaos
+
+    def _chaos(self) -> None:
+        targets = [s.name for s in SERVICES] + list(WORKERS) + ["redis"]
+        while not self.stop.wait(self.rng.uniform(self.p.chaos_min_s, self.p.chaos_max_s)):
+            name = self.rng.choice(targets)
+            t = round(time.monotonic() - self.t0, 1)
+            self.stack.kill(name)
+            self.stop.wait(self.p.down_s)
+            self.stack.restart(name)
+            self.restarts[name] += 1
+            entry = {"t_s": t, "killed": name, "down_s": self.p.down_s}
+            self.chaos.append(entry)
+            with (self.out / "chaos.jsonl").open("a") as fh:
+                fh.write(json.dumps(entry) + "\n")
+            print(f"  [{t:7.1f} s] chaos: killed and restarted {name}", flush=True)
+
+    def _revive(self) -> None:
+        for name, proc in list(self.stack.procs):
+            if proc.poll() is not None:
+                self.stack.restart(name)
+        self.stack.wait_ready(300)
+
+    def _drain(self) -> None:
+        self._drain_end = time.monotonic() + self.p.drain_minutes * 60
+        while time.monotonic() < self._drain_end:
+            with self.lock:
+                open_jobs = [w for w in self.jobs.values() if w.status is None]
+            if not open_jobs:
+                return
+            time.sleep(2.0)
+
+    # ------------------------------------------------------------ measures
+
+    def _sample_rss(self, when: str) -> None:
+        for name, proc in self.stack.procs:
+            self.rss.setdefault(name, {})[when] = _rss_mb(proc.pid)
+
+    def _report(self) -> dict[str, Any]:
+        r = redis.Redis.from_url(self.stack.redis_url, decode_responses=True)
+        statuses: Counter[str] = Counter()
+        codes: Counter[str] = Counter()
+        lost, sse_bad = [], []
+        with self._http() as http:
+            for watch in self.jobs.values():
+                job = http.get(f"/v1/jobs/{watch.id}").json()
+                statuses[job["status"]] += 1
+                if job["status"] not in TERMINAL:
+                    lost.append(watch.id)
+                elif job["status"] == "failed":
+                    codes[(job.get("error") or {}).get("code", "?")] += 1
+                count = int(r.get(f"sm:seq:{watch.id}") or 0)
+                dupes = len(watch.seqs) - len(set(watch.seqs))
+                missing = sorted(set(range(1, count + 1)) - set(watch.seqs))
+                if dupes or missing:
+                    sse_bad.append({"job": watch.id, "duplicated": dupes, "missing": missing[:20], "events": count})
+        motions = _motions(self.stack.run_dir / "logs" / "robot.log")
+        twice = {cid: n for cid, n in motions.items() if n > 1}
+        report = {
+            "minutes": self.p.minutes, "seed": self.p.seed, "wall_s": round(time.monotonic() - self.t0, 1),
+            "jobs_submitted": len(self.jobs), "by_status": dict(statuses), "failed_by_code": dict(codes),
+            "jobs_lost": lost, "bad_uploads": len([b for b in self.bad if b["kind"] == "bad"]),
+            "bad_uploads_not_4xx": [b for b in self.bad if b["kind"] == "bad" and not (400 <= (b["status"] or 0) < 500)],
+            "good_submissions_refused": [b for b in self.bad if b["kind"] != "bad"],
+            "motions": sum(motions.values()), "motions_executed_twice": twice,
+            "sse_streams_with_gaps_or_duplicates": sse_bad, "chaos_kills": dict(self.restarts),
+            "rss_mb": self.rss,
+        }
+        (self.out / "soak.json").write_text(json.dumps(report, indent=2))
+        (self.out / "soak.md").write_text(_markdown(report))
+        return report
+
+
+def _rss_mb(pid: int) -> float | None:
+    try:
+        match = re.search(r"VmRSS:\s+(\d+) kB", Path(f"/proc/{pid}/status").read_text())
+    except OSError:
+        return None
+    return round(int(match.group(1)) / 1024, 1) if match else None
+
+
+def _motions(log: Path) -> Counter[str]:
+    """Motions the robot started, per command id, from its structured log (across its restarts)."""
+    seen: Counter[str] = Counter()
+    if not log.exists():
+        return seen
+    for line in log.read_text(errors="replace").splitlines():
+        if '"motion started"' in line:
+            try:
+                seen[json.loads(line)["command_id"]] += 1
+            except (ValueError, KeyError):
+                continue
+    return seen
+
+
+def _markdown(rep: dict[str, Any]) -> str:
+    lines = [f"# Soak: {rep['minutes']} min, seed {rep['seed']} ({rep['wall_s']} s with the drain)", "",
+             f"- jobs submitted: {rep['jobs_submitted']}; by status: {rep['by_status']}",
+             f"- failed, by code: {rep['failed_by_code']}",
+             f"- lost (no terminal state): {len(rep['jobs_lost'])}",
+             f"- motions: {rep['motions']}; executed twice for one command id: {len(rep['motions_executed_twice'])}",
+             f"- SSE streams with missing or duplicated events: {len(rep['sse_streams_with_gaps_or_duplicates'])}",
+             f"- bad uploads: {rep['bad_uploads']}; answered other than 4xx: {len(rep['bad_uploads_not_4xx'])}",
+             f"- chaos kills: {rep['chaos_kills']}", "", "| process | RSS start (MB) | half time | end |",
+             "| --- | --- | --- | --- |"]
+    for name, rss in rep["rss_mb"].items():
+        lines.append(f"| {name} | {rss.get('start')} | {rss.get('half')} | {rss.get('end')} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m supermimic.soak", description=__doc__.splitlines()[0])
+    parser.add_argument("--minutes", type=float, default=SoakParams.minutes)
+    parser.add_argument("--seed", type=int, default=SoakParams.seed)
+    parser.add_argument("--drain-minutes", type=float, default=SoakParams.drain_minutes)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args(argv)
+    out = args.out or ROOT / "results" / f"{time.strftime('%Y%m%d-%H%M%S')}-soak"
+    out.mkdir(parents=True, exist_ok=True)
+    params = SoakParams(minutes=args.minutes, seed=args.seed, drain_minutes=args.drain_minutes)
+    report = Soak(params, out).run()
+    print((out / "soak.md").read_text())
+    ok = not report["jobs_lost"] and not report["motions_executed_twice"] and \
+        not report["sse_streams_with_gaps_or_duplicates"] and not report["bad_uploads_not_4xx"]
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
