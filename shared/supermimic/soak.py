@@ -67,7 +67,8 @@ class JobWatch:
 class Soak:
     def __init__(self, params: SoakParams, out: Path):
         self.p, self.out = params, out
-        self.rng = random.Random(params.seed)
+        self.rng = random.Random(params.seed)  # the submissions
+        self.chaos_rng = random.Random(params.seed + 1)  # the kills: a sequence of their own, whatever the timing
         local = ensure_secrets(ROOT / ".env")
         self.api_key = local["SUPERMIMIC_API_KEY"]
         run_dir = ROOT / ".run" / "soak"
@@ -94,6 +95,7 @@ class Soak:
             for name in WORKERS:
                 self.stack.spawn(name, [sys.executable, "-m", "sm_coordinator", "worker", "--count", "1"])
             self.demo = self._demo()
+            self.t0 = time.monotonic()  # the clock starts with the load, not with the stack's start-up
             self._sample_rss("start")
             chaos = threading.Thread(target=self._chaos, daemon=True)
             chaos.start()
@@ -220,8 +222,8 @@ class Soak:
 
     def _chaos(self) -> None:
         targets = [s.name for s in SERVICES] + list(WORKERS) + ["redis"]
-        while not self.stop.wait(self.rng.uniform(self.p.chaos_min_s, self.p.chaos_max_s)):
-            name = self.rng.choice(targets)
+        while not self.stop.wait(self.chaos_rng.uniform(self.p.chaos_min_s, self.p.chaos_max_s)):
+            name = self.chaos_rng.choice(targets)
             t = round(time.monotonic() - self.t0, 1)
             self.stack.kill(name)
             self.stop.wait(self.p.down_s)
@@ -319,10 +321,12 @@ def _markdown(rep: dict[str, Any]) -> str:
              f"- motions: {rep['motions']}; executed twice for one command id: {len(rep['motions_executed_twice'])}",
              f"- SSE streams with missing or duplicated events: {len(rep['sse_streams_with_gaps_or_duplicates'])}",
              f"- bad uploads: {rep['bad_uploads']}; answered other than 4xx: {len(rep['bad_uploads_not_4xx'])}",
-             f"- chaos kills: {rep['chaos_kills']}", "", "| process | RSS start (MB) | half time | end |",
-             "| --- | --- | --- | --- |"]
+             f"- chaos kills: {rep['chaos_kills']}", "",
+             "RSS of each process (a restarted process starts again from its own start-up):", "",
+             "| process | RSS start (MB) | half time | end | restarts |", "| --- | --- | --- | --- | --- |"]
     for name, rss in rep["rss_mb"].items():
-        lines.append(f"| {name} | {rss.get('start')} | {rss.get('half')} | {rss.get('end')} |")
+        lines.append(f"| {name} | {rss.get('start')} | {rss.get('half')} | {rss.get('end')} | "
+                     f"{rep['chaos_kills'].get(name, 0)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -338,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
     params = SoakParams(minutes=args.minutes, seed=args.seed, drain_minutes=args.drain_minutes)
     report = Soak(params, out).run()
     print((out / "soak.md").read_text())
-    ok = not report["jobs_lost"] and not report["motions_executed_twice"] and \
+    ok = report["jobs_submitted"] > 0 and not report["jobs_lost"] and not report["motions_executed_twice"] and \
         not report["sse_streams_with_gaps_or_duplicates"] and not report["bad_uploads_not_4xx"]
     return 0 if ok else 1
 
