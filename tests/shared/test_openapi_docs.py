@@ -52,3 +52,10 @@ def test_framework_errors_use_the_shared_body_and_allow_lists_every_method():
     coordinator = TestClient(_app("coordinator"))
     verb = coordinator.request("PUT", "/v1/jobs/abc123:cancel", headers={"Authorization": "Bearer k"})
     assert verb.status_code == 405 and verb.headers["allow"] == "POST"  # the :cancel route, not GET /v1/jobs/{id}
+
+
+def test_a_body_that_is_not_multipart_gets_the_shared_error_body():
+    coordinator = TestClient(_app("coordinator"))
+    r = coordinator.post("/v1/jobs", content=b"--nope\r\nContent-Disposition: form-data\r\n\r\nbroken",
+                         headers={"Authorization": "Bearer k", "Content-Type": "multipart/form-data; boundary=nope"})
+    assert r.status_code == 400 and r.json()["code"] == "bad_payload" and set(r.json()) == {"code", "message", "details"}
