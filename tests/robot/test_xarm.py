@@ -475,3 +475,13 @@ def test_camera_frame_must_match_calibration(calib_path):
 def test_fake_factory_is_the_sdk_shape():
     arm = fake_xarm_factory("10.0.0.1")
     assert arm.port == "10.0.0.1" and arm.is_radian is True
+
+
+def test_a_second_robot_service_on_the_same_store_refuses_to_start(calib_path, tmp_path):
+    from sm_robot.backends import RobotService
+
+    first = RobotService(_settings(calib_path, tmp_path))
+    with pytest.raises(RuntimeError, match="one arm is driven by one robot service"):
+        RobotService(_settings(calib_path, tmp_path))
+    first.close()
+    RobotService(_settings(calib_path, tmp_path)).close()  # free again once the first is gone

@@ -3,7 +3,9 @@ wrapped by `SafetyLayer`."""
 
 from __future__ import annotations
 
+import fcntl
 from pathlib import Path
+from typing import IO
 
 from supermimic.contracts import Box3D, SafetyLimits
 
@@ -18,7 +20,12 @@ def safety_limits(settings: Settings, table_z: float) -> SafetyLimits:
 
 
 class RobotService:
-    """What the app holds: the safety-wrapped robot, built in ``load()`` (the sim build takes seconds)."""
+    """What the app holds: the safety-wrapped robot, built in ``load()`` (the sim build takes seconds).
+
+    One arm is one device: the service holds an exclusive lock beside its fence store for as long as it runs, so a
+    second robot service on the same store (a second replica, a stray process) refuses to start instead of driving
+    the same arm with a fence of its own.
+    """
 
     def __init__(self, settings: Settings):
         if settings.backend not in ("sim", "xarm"):
@@ -26,6 +33,7 @@ class RobotService:
         self.settings = settings
         self.name = settings.backend
         self.robot: SafetyLayer | None = None
+        self._device_lock = hold_device_lock(Path(settings.fence_path))
 
     def load(self) -> None:
         s = self.settings
@@ -49,3 +57,18 @@ class RobotService:
         if self.robot is not None:
             self.robot.stop()
             self.robot.fence.close()
+        self._device_lock.close()  # the lock goes with the file descriptor (and with the process, if it dies)
+
+
+def hold_device_lock(fence_path: Path) -> IO[bytes]:
+    """An exclusive, non-blocking lock on ``<fence>.lock``; RuntimeError when another process holds it."""
+    lock_path = fence_path.with_name(fence_path.name + ".lock")
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    handle = lock_path.open("a+b")
+    try:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.close()
+        raise RuntimeError(f"another robot service holds {lock_path}: one arm is driven by one robot service, "
+                           "so this one does not start") from None
+    return handle
