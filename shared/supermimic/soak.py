@@ -255,6 +255,17 @@ class Soak:
     def _sample_rss(self, when: str) -> None:
         for name, proc in self.stack.procs:
             self.rss.setdefault(name, {})[when] = _rss_mb(proc.pid)
+            self.rss[name][f"{when}_pid"] = proc.pid
+
+    def _growth(self) -> dict[str, float | None]:
+        """RSS growth from half time to the end, in percent, of each process that was not restarted in between
+        (None where it was: its end figure is a new process's)."""
+        out: dict[str, float | None] = {}
+        for name, rss in self.rss.items():
+            half, end = rss.get("half"), rss.get("end")
+            same = rss.get("half_pid") == rss.get("end_pid")
+            out[name] = round(100.0 * (end - half) / half, 1) if same and half and end else None
+        return out
 
     def _report(self) -> dict[str, Any]:
         r = redis.Redis.from_url(self.stack.redis_url, decode_responses=True)
@@ -284,7 +295,8 @@ class Soak:
             "good_submissions_refused": [b for b in self.bad if b["kind"] != "bad"],
             "motions": sum(motions.values()), "motions_executed_twice": twice,
             "sse_streams_with_gaps_or_duplicates": sse_bad, "chaos_kills": dict(self.restarts),
-            "rss_mb": self.rss,
+            "rss_mb": {n: {k: v for k, v in r.items() if not k.endswith("_pid")} for n, r in self.rss.items()},
+            "rss_growth_second_half_pct": self._growth(),
         }
         (self.out / "soak.json").write_text(json.dumps(report, indent=2))
         (self.out / "soak.md").write_text(_markdown(report))
@@ -323,10 +335,13 @@ def _markdown(rep: dict[str, Any]) -> str:
              f"- bad uploads: {rep['bad_uploads']}; answered other than 4xx: {len(rep['bad_uploads_not_4xx'])}",
              f"- chaos kills: {rep['chaos_kills']}", "",
              "RSS of each process (a restarted process starts again from its own start-up):", "",
-             "| process | RSS start (MB) | half time | end | restarts |", "| --- | --- | --- | --- | --- |"]
+             "| process | RSS start (MB) | half time | end | restarts | growth, half time to end |",
+             "| --- | --- | --- | --- | --- | --- |"]
     for name, rss in rep["rss_mb"].items():
+        growth = rep["rss_growth_second_half_pct"].get(name)
+        shown = f"{growth:+.1f} %" if growth is not None else "restarted in between"
         lines.append(f"| {name} | {rss.get('start')} | {rss.get('half')} | {rss.get('end')} | "
-                     f"{rep['chaos_kills'].get(name, 0)} |")
+                     f"{rep['chaos_kills'].get(name, 0)} | {shown} |")
     return "\n".join(lines) + "\n"
 
 
