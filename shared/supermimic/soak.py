@@ -51,6 +51,8 @@ class SoakParams:
     down_s: float = 3.0  # how long a killed process stays down
     drain_minutes: float = 15.0
     mix: tuple[float, float, float] = (0.5, 0.25, 0.25)  # good, cancelled, bad upload
+    rss_every_s: float = 30.0  # RSS of every process, sampled this often
+    min_life_s: float = 180.0  # a process must live this long in the second half for its growth to count
 
 
 @dataclass
@@ -82,6 +84,7 @@ class Soak:
         self.chaos: list[dict[str, Any]] = []
         self.restarts: Counter[str] = Counter()
         self.rss: dict[str, dict[str, float | None]] = {}
+        self.samples: list[tuple[float, str, int, float]] = []  # (t, process, pid, RSS MB)
         self.stop = threading.Event()
         self.t0 = time.monotonic()
         self.lock = threading.Lock()
@@ -99,6 +102,7 @@ class Soak:
             self._sample_rss("start")
             chaos = threading.Thread(target=self._chaos, daemon=True)
             chaos.start()
+            threading.Thread(target=self._sample_loop, daemon=True).start()
             half = threading.Timer(self.p.minutes * 30, self._sample_rss, args=("half",))
             half.start()
             end = self.t0 + self.p.minutes * 60
@@ -108,6 +112,8 @@ class Soak:
             self.stop.set()
             chaos.join()
             self._revive()
+            self.stop.clear()  # the RSS sampling goes on through the drain (chaos has ended)
+            threading.Thread(target=self._sample_loop, daemon=True).start()
             self._drain()
             self._sample_rss("end")
             return self._report()
@@ -255,16 +261,31 @@ class Soak:
     def _sample_rss(self, when: str) -> None:
         for name, proc in self.stack.procs:
             self.rss.setdefault(name, {})[when] = _rss_mb(proc.pid)
-            self.rss[name][f"{when}_pid"] = proc.pid
 
-    def _growth(self) -> dict[str, float | None]:
-        """RSS growth from half time to the end, in percent, of each process that was not restarted in between
-        (None where it was: its end figure is a new process's)."""
-        out: dict[str, float | None] = {}
-        for name, rss in self.rss.items():
-            half, end = rss.get("half"), rss.get("end")
-            same = rss.get("half_pid") == rss.get("end_pid")
-            out[name] = round(100.0 * (end - half) / half, 1) if same and half and end else None
+    def _sample_loop(self) -> None:
+        while not self.stop.wait(self.p.rss_every_s):
+            t = time.monotonic() - self.t0
+            for name, proc in list(self.stack.procs):
+                rss = _rss_mb(proc.pid)
+                if rss is not None:
+                    self.samples.append((t, name, proc.pid, rss))
+
+    def _growth(self) -> dict[str, dict[str, float] | None]:
+        """RSS growth over the second half of each process's longest life in it: its first and last samples after
+        half time, of the one process id that lived longest there (a restart starts a new life). None when no life
+        there lasted ``min_life_s``."""
+        half = self.p.minutes * 30
+        out: dict[str, dict[str, float] | None] = {}
+        for name in {n for _, n, _, _ in self.samples}:
+            lives: dict[int, list[tuple[float, float]]] = {}
+            for t, n, pid, rss in self.samples:
+                if n == name and t >= half:
+                    lives.setdefault(pid, []).append((t, rss))
+            best = max(lives.values(), key=lambda life: life[-1][0] - life[0][0], default=[])
+            span = best[-1][0] - best[0][0] if best else 0.0
+            out[name] = None if span < self.p.min_life_s else {
+                "from_mb": best[0][1], "to_mb": best[-1][1], "over_s": round(span),
+                "growth_pct": round(100.0 * (best[-1][1] - best[0][1]) / best[0][1], 1)}
         return out
 
     def _report(self) -> dict[str, Any]:
@@ -295,8 +316,7 @@ class Soak:
             "good_submissions_refused": [b for b in self.bad if b["kind"] != "bad"],
             "motions": sum(motions.values()), "motions_executed_twice": twice,
             "sse_streams_with_gaps_or_duplicates": sse_bad, "chaos_kills": dict(self.restarts),
-            "rss_mb": {n: {k: v for k, v in r.items() if not k.endswith("_pid")} for n, r in self.rss.items()},
-            "rss_growth_second_half_pct": self._growth(),
+            "rss_mb": self.rss, "rss_growth_second_half": self._growth(),
         }
         (self.out / "soak.json").write_text(json.dumps(report, indent=2))
         (self.out / "soak.md").write_text(_markdown(report))
@@ -335,11 +355,12 @@ def _markdown(rep: dict[str, Any]) -> str:
              f"- bad uploads: {rep['bad_uploads']}; answered other than 4xx: {len(rep['bad_uploads_not_4xx'])}",
              f"- chaos kills: {rep['chaos_kills']}", "",
              "RSS of each process (a restarted process starts again from its own start-up):", "",
-             "| process | RSS start (MB) | half time | end | restarts | growth, half time to end |",
+             "| process | RSS start (MB) | half time | end | restarts | growth in the second half (longest life) |",
              "| --- | --- | --- | --- | --- | --- |"]
     for name, rss in rep["rss_mb"].items():
-        growth = rep["rss_growth_second_half_pct"].get(name)
-        shown = f"{growth:+.1f} %" if growth is not None else "restarted in between"
+        g = rep["rss_growth_second_half"].get(name)
+        shown = f"{g['growth_pct']:+.1f} % ({g['from_mb']} to {g['to_mb']} MB over {g['over_s']} s)" if g else \
+            "no life long enough"
         lines.append(f"| {name} | {rss.get('start')} | {rss.get('half')} | {rss.get('end')} | "
                      f"{rep['chaos_kills'].get(name, 0)} | {shown} |")
     return "\n".join(lines) + "\n"
