@@ -52,7 +52,7 @@ class SoakParams:
     drain_minutes: float = 15.0
     mix: tuple[float, float, float] = (0.5, 0.25, 0.25)  # good, cancelled, bad upload
     rss_every_s: float = 30.0  # RSS of every process, sampled this often
-    min_life_s: float = 180.0  # a process must live this long in the second half for its growth to count
+    min_life_s: float = 300.0  # a process must live this long in the second half for its growth to count
 
 
 @dataclass
@@ -271,9 +271,9 @@ class Soak:
                     self.samples.append((t, name, proc.pid, rss))
 
     def _growth(self) -> dict[str, dict[str, float] | None]:
-        """RSS growth over the second half of each process's longest life in it: its first and last samples after
-        half time, of the one process id that lived longest there (a restart starts a new life). None when no life
-        there lasted ``min_life_s``."""
+        """RSS growth of each process's longest life in the second half of the run (a restart starts a new life),
+        from that life's midpoint to its end, so its warm-up (models loaded, first job) is not taken for growth.
+        None when no life there lasted ``min_life_s``."""
         half = self.p.minutes * 30
         out: dict[str, dict[str, float] | None] = {}
         for name in {n for _, n, _, _ in self.samples}:
@@ -283,9 +283,12 @@ class Soak:
                     lives.setdefault(pid, []).append((t, rss))
             best = max(lives.values(), key=lambda life: life[-1][0] - life[0][0], default=[])
             span = best[-1][0] - best[0][0] if best else 0.0
-            out[name] = None if span < self.p.min_life_s else {
-                "from_mb": best[0][1], "to_mb": best[-1][1], "over_s": round(span),
-                "growth_pct": round(100.0 * (best[-1][1] - best[0][1]) / best[0][1], 1)}
+            if span < self.p.min_life_s:
+                out[name] = None
+                continue
+            mid = next(sample for sample in best if sample[0] >= best[0][0] + span / 2)
+            out[name] = {"from_mb": mid[1], "to_mb": best[-1][1], "over_s": round(best[-1][0] - mid[0]),
+                         "life_s": round(span), "growth_pct": round(100.0 * (best[-1][1] - mid[1]) / mid[1], 1)}
         return out
 
     def _report(self) -> dict[str, Any]:
@@ -317,6 +320,7 @@ class Soak:
             "motions": sum(motions.values()), "motions_executed_twice": twice,
             "sse_streams_with_gaps_or_duplicates": sse_bad, "chaos_kills": dict(self.restarts),
             "rss_mb": self.rss, "rss_growth_second_half": self._growth(),
+            "rss_samples": [{"t_s": round(t, 1), "process": n, "pid": pid, "mb": mb} for t, n, pid, mb in self.samples],
         }
         (self.out / "soak.json").write_text(json.dumps(report, indent=2))
         (self.out / "soak.md").write_text(_markdown(report))
@@ -359,8 +363,8 @@ def _markdown(rep: dict[str, Any]) -> str:
              "| --- | --- | --- | --- | --- | --- |"]
     for name, rss in rep["rss_mb"].items():
         g = rep["rss_growth_second_half"].get(name)
-        shown = f"{g['growth_pct']:+.1f} % ({g['from_mb']} to {g['to_mb']} MB over {g['over_s']} s)" if g else \
-            "no life long enough"
+        shown = f"{g['growth_pct']:+.1f} % ({g['from_mb']} to {g['to_mb']} MB, the last {g['over_s']} s of a " \
+            f"{g['life_s']} s life)" if g else "no life long enough"
         lines.append(f"| {name} | {rss.get('start')} | {rss.get('half')} | {rss.get('end')} | "
                      f"{rep['chaos_kills'].get(name, 0)} | {shown} |")
     return "\n".join(lines) + "\n"
