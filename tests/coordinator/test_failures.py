@@ -253,3 +253,21 @@ def test_a_service_slower_than_its_deadline_is_deadline_exceeded_not_unavailable
     assert done["status"] == "failed" and err["code"] == "deadline_exceeded", err
     assert err["service"] == "planner" and err["stage"] == "verify" and err["retryable"] is False
     assert "did not answer in time" in err["message"]
+
+
+def test_a_generation_videogen_forgot_is_submitted_again(coordinator, demo_mp4, world):
+    """videogen restarted between the POST and the poll (it keeps generations in memory): the job submits the same
+    request again and goes on, instead of failing with videogen's 404."""
+    world.forget_generations = 1
+    job = coordinator.submit(demo_mp4).json()
+    done = coordinator.wait(job["id"], timeout_s=60)
+    assert done["status"] == "succeeded", done["error"]
+    assert world.calls["generate"] == 3  # two subtasks, one of them imagined twice
+
+
+def test_a_generation_lost_every_time_fails_the_job_with_the_code(make_coordinator, demo_mp4, world):
+    world.forget_generations = 10
+    coordinator = make_coordinator(generation_resubmits="1")
+    done = coordinator.wait(coordinator.submit(demo_mp4).json()["id"], timeout_s=60)
+    assert done["status"] == "failed" and done["error"]["code"] == "not_found"
+    assert done["error"]["service"] == "videogen" and world.calls["generate"] == 2  # the first try and one resubmit

@@ -58,7 +58,14 @@ from supermimic.contracts import (
     Video,
     WristTrack,
 )
-from supermimic.contracts.errors import Category, CoordinatorCode, TrajectoryError, UnmatchedDetails, meaning
+from supermimic.contracts.errors import (
+    Category,
+    CommonCode,
+    CoordinatorCode,
+    TrajectoryError,
+    UnmatchedDetails,
+    meaning,
+)
 
 from .context import JobCancelled, JobContext, JobFailed
 
@@ -407,9 +414,18 @@ async def imagine(ctx: JobContext, aid: AttemptId, obs: Observation, sub: Subtas
                 K=obs.K, T_base_cam=obs.T_base_cam,
             ),
         )
-        gen = await ctx.call("videogen", "POST", "/v1/generations", request, Generation, key=f"{p}-gen")
-        gen = await _await_generation(ctx, gen)
-        body, media = await ctx.raw("videogen", "GET", f"/v1/generations/{gen.id}/video", {"format": "frames"})
+        for resubmit in range(ctx.settings.generation_resubmits + 1):
+            gen = await ctx.call("videogen", "POST", "/v1/generations", request, Generation, key=f"{p}-gen")
+            try:
+                gen = await _await_generation(ctx, gen)
+                body, media = await ctx.raw("videogen", "GET", f"/v1/generations/{gen.id}/video", {"format": "frames"})
+                break
+            except JobFailed as exc:
+                # videogen no longer knows the generation (it restarted and kept it in memory): the same request,
+                # under the same key, makes it again on the videogen now running
+                if exc.error.code != CommonCode.NOT_FOUND or resubmit == ctx.settings.generation_resubmits:
+                    raise
+                await ctx.progress(None, 0.0, f"videogen lost generation {gen.id}: submitting it again")
         if "json" in media:  # a Video message rather than raw bytes
             body = codec.blob_bytes(Video.model_validate_json(body).blob)
         name = f"{p}-imagined-frames.zip"

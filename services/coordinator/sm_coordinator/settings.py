@@ -63,6 +63,8 @@ class Settings(ServiceSettings):
     service_timeout_s: float = Field(default=120.0, gt=0, description="per HTTP call to another service")
     service_retry_budget_s: float = Field(default=60.0, gt=0, description="how long a down service is retried")
     generation_poll_s: float = Field(default=0.5, gt=0)
+    generation_resubmits: int = Field(default=2, ge=0, description="times a generation videogen lost (404: it "
+                                      "restarted) is submitted again before the job fails")
     retry_after_s: int = Field(default=2, ge=1, description="poll hint on a running job")
 
     max_video_s: float = Field(default=600.0, gt=0, description="longest demo accepted, seconds")

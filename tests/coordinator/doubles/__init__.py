@@ -54,7 +54,7 @@ from supermimic.contracts import (
     WristTrack,
 )
 from supermimic.contracts.common import Box3D
-from supermimic.contracts.errors import ErrorCode, PlannerCode, RobotCode, UnmatchedDetails
+from supermimic.contracts.errors import CommonCode, ErrorCode, PlannerCode, RobotCode, UnmatchedDetails
 from supermimic.service import LEASE_TOKEN_HEADER
 
 W, H = 64, 48
@@ -72,6 +72,7 @@ class World:
     execute_delay_s: float = 0.0
     verify_delay_s: float = 0.0  # /v1/verify answers this late (slower work than the caller's deadline)
     generation_never_ends: bool = False
+    forget_generations: int = 0  # videogen "restarts" and forgets this many generations right after creating them
     verify_failures: int = 0  # this many verifications fail before the rest succeed
     reject_grasps: ErrorCode | None = None  # /v1/grasps answers 422 with this error code
     unmatched_step: int | None = None  # /v1/plan answers 422 unmatched_objects for this step while it is not done
@@ -94,7 +95,8 @@ class World:
 
     def reset(self) -> None:
         fresh = World()
-        for name in ("M", "execute_delay_s", "verify_delay_s", "generation_never_ends", "verify_failures", "reject_grasps",
+        for name in ("M", "execute_delay_s", "verify_delay_s", "generation_never_ends", "forget_generations",
+                     "verify_failures", "reject_grasps",
                      "unmatched_step", "unexplained"):
             setattr(self, name, getattr(fresh, name))
         with self.lock:
@@ -280,12 +282,19 @@ def videogen_app(world: World) -> FastAPI:
         gen = Generation(id=uuid.uuid4().hex, status="running" if world.generation_never_ends else "succeeded",
                          backend="double", created_at=time.time(), num_frames=IMAGINED_FRAMES, fps=8.0,
                          height=body["height"], width=body["width"])
-        world.generations[gen.id] = gen
+        with world.lock:
+            forget = world.forget_generations > 0
+            world.forget_generations -= 1 if forget else 0
+        if not forget:
+            world.generations[gen.id] = gen
         return gen
 
     @app.get("/v1/generations/{gen_id}")
-    async def get(gen_id: str) -> Generation:
-        return world.generations[gen_id]
+    async def get(gen_id: str) -> Response:
+        if gen_id not in world.generations:
+            return JSONResponse(status_code=404, content={"code": CommonCode.NOT_FOUND, "details": {},
+                                                          "message": f"no generation {gen_id}"})
+        return JSONResponse(world.generations[gen_id].model_dump(mode="json"))
 
     @app.post("/v1/generations/{gen_id}:cancel")
     async def cancel(gen_id: str) -> Generation:
@@ -296,6 +305,9 @@ def videogen_app(world: World) -> FastAPI:
     @app.get("/v1/generations/{gen_id}/video")
     async def video(gen_id: str, format: str = "mp4") -> Response:
         assert format == "frames"
+        if gen_id not in world.generations:
+            return JSONResponse(status_code=404, content={"code": CommonCode.NOT_FOUND, "details": {},
+                                                          "message": f"no generation {gen_id}"})
         return Response(frames_zip, media_type=codec.PNG_FRAMES)
 
     return app
