@@ -93,7 +93,9 @@ class CommandFence:
             current = LeaseState(token=row[0], holder=row[1] or "") if row else LeaseState(token=0)
             if token < current.token:
                 raise StaleLease(token, current)
-            name = current.holder if holder is None and token == current.token else (holder or "")
+            if token == current.token and holder is None:
+                return current  # the current lease's own command: nothing to write
+            name = holder or ""
             self._db.execute("INSERT INTO lease (one, token, holder) VALUES (1, ?, ?) ON CONFLICT(one) DO UPDATE SET "
                              "token = excluded.token, holder = excluded.holder", (token, name))
             return LeaseState(token=token, holder=name)
