@@ -11,6 +11,12 @@ from typing import Literal
 from pydantic import Field
 from supermimic.settings import ServiceSettings, service_config
 
+from sm_perception.algorithms.grasps import GripperGeometry
+from sm_perception.algorithms.table import TabletopParams
+
+# The algorithms' parameter objects hold the defaults (with their units and reasons); a setting only exposes one.
+_TABLE, _GRIPPER = TabletopParams(), GripperGeometry()
+
 Family = Literal["reference", "foundation"]
 ENDPOINTS = ("hands", "objects", "track", "depth", "grasps")
 
@@ -32,16 +38,21 @@ class Settings(ServiceSettings):
     hands_min_tracking_confidence: float = Field(default=0.5, ge=0.0, le=1.0)
 
     # objects (reference tabletop segmentation)
-    table_distance_m: float = Field(default=0.006, gt=0, description="RANSAC inlier distance to the table plane")
-    min_height_m: float = Field(default=0.008, gt=0, description="points lower than this above the table are table")
-    cluster_eps_m: float = Field(default=0.02, gt=0, description="DBSCAN neighbourhood radius (minimum)")
-    min_cluster_points: int = Field(default=40, ge=1, description="on the stride-subsampled cloud")
-    max_object_height_m: float = Field(default=0.40, gt=0, description="clusters taller than this are not objects")
-    robot_base_radius_m: float = Field(default=0.12, ge=0, description="clusters this close to the base are the arm")
-    cloud_stride: int = Field(default=2, ge=1, description="pixel stride of the clustered cloud")
+    table_distance_m: float = Field(default=_TABLE.table_distance, gt=0,
+                                    description="RANSAC inlier distance to the table plane")
+    min_height_m: float = Field(default=_TABLE.min_height, gt=0,
+                                description="points lower than this above the table are table")
+    cluster_eps_m: float = Field(default=_TABLE.eps, gt=0, description="DBSCAN neighbourhood radius (minimum)")
+    min_cluster_points: int = Field(default=_TABLE.min_points, ge=1, description="on the stride-subsampled cloud")
+    max_object_height_m: float = Field(default=_TABLE.max_height, gt=0,
+                                       description="clusters taller than this are not objects")
+    robot_base_radius_m: float = Field(default=_TABLE.robot_base_radius, ge=0,
+                                       description="clusters this close to the base are the arm")
+    cloud_stride: int = Field(default=_TABLE.stride, ge=1, description="pixel stride of the clustered cloud")
 
     # grasps (reference antipodal sampler)
-    gripper_max_opening_m: float = Field(default=0.085, gt=0, description="xArm gripper's maximum opening")
+    gripper_max_opening_m: float = Field(default=_GRIPPER.max_opening, gt=0,
+                                         description="xArm gripper's maximum opening")
     min_grasp_points: int = Field(default=50, ge=3, description="fewer valid depth points -> insufficient_points")
 
     # foundation checkpoints: local folders in Hugging Face layout (save_pretrained), never downloaded
