@@ -35,6 +35,7 @@ import httpx
 import redis
 
 from supermimic.client import parse_sse
+from supermimic.demos import fetch_demo
 from supermimic.stack import ROOT, SERVICES, Stack, ensure_secrets
 
 TERMINAL = {"succeeded", "failed", "cancelled"}
@@ -122,10 +123,7 @@ class Soak:
             self.stack.stop()
 
     def _demo(self) -> bytes:
-        from sm_robot.demo.render import cached_demo
-
-        info = cached_demo("meal_prep", 3, ROOT / ".cache" / "demos")
-        return Path(getattr(info, "video_path", info)).read_bytes()
+        return fetch_demo(self.stack.url("robot"), "meal_prep", 3, token=self.stack.service_token)
 
     def _http(self) -> httpx.Client:
         return httpx.Client(base_url=self.stack.url("coordinator"), timeout=30,

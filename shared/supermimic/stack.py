@@ -172,6 +172,8 @@ class Stack:
                 "VIDEOGEN_REDIS_URL": self.redis_url,
                 "VIDEOGEN_ARTIFACT_ROOT": artifacts,
                 "ROBOT_FENCE_PATH": str(self.run_dir / "robot-fence.json"),
+                # one demo cache for every stack of this checkout: a demo of a seed is rendered once, ever
+                "ROBOT_DEMO_CACHE": str(ROOT / ".cache" / "demos"),
             }
         )
         for spec in SERVICES:
@@ -305,17 +307,17 @@ def haproxy_config(frontends: dict[str, tuple[int, list[int]]], stats_socket: Pa
     return "\n".join(lines) + "\n"
 
 
-def demo_job(task: str, seed: int, setting: str) -> int:
-    """Render a human demo of ``task`` in its analogous demo scene and submit it, following its progress."""
-    import logging
+def demo_job(task: str, seed: int, setting: str, robot_url: str, token: str | None) -> int:
+    """Have the simulated robot render a human demo of ``task`` in its analogous demo scene, and submit it, following
+    its progress."""
+    from supermimic.demos import fetch_demo
 
-    from sm_robot.demo.render import cached_demo
-
-    logging.getLogger("robosuite_logs").setLevel(logging.ERROR)  # its controller-config warnings are noise here
     t0 = time.monotonic()
-    print(f"rendering a human demonstration of {task} (demo scene, seed {seed}) ...", flush=True)
-    info = cached_demo(task, seed, ROOT / ".cache" / "demos")
-    video = Path(getattr(info, "video_path", info))
+    print(f"rendering a human demonstration of {task} (demo scene, seed {seed}) on the robot at {robot_url} ...",
+          flush=True)
+    video = ROOT / ".run" / f"demo_{Path(task).stem}_seed{seed}.mp4"
+    video.parent.mkdir(parents=True, exist_ok=True)
+    video.write_bytes(fetch_demo(robot_url, task, seed, token=token))
     print(f"  demo video: {video} ({time.monotonic() - t0:.1f} s)", flush=True)
     cli = [sys.executable, "-m", "sm_coordinator.cli", "submit", str(video), "--setting", setting, "--watch"]
     return subprocess.call(cli, cwd=ROOT)
@@ -328,6 +330,8 @@ def main(argv: list[str] | None = None) -> int:
     demo.add_argument("--task", default=os.environ.get("TASK", "meal_prep"))
     demo.add_argument("--seed", type=int, default=3)
     demo.add_argument("--setting", default="video")
+    demo.add_argument("--robot-url", default=os.environ.get("SUPERMIMIC_ROBOT_URL", SERVICES[0].url()),
+                      help="the simulated robot service that renders the demo")
     sub.add_parser("secrets", help="write the local secrets to the ignored .env if missing (compose reads it)")
     up = sub.add_parser("up", help="start redis and the five services, wait until ready")
     up.add_argument("--task", default=os.environ.get("TASK", "meal_prep"))
@@ -342,7 +346,8 @@ def main(argv: list[str] | None = None) -> int:
     up.add_argument("--robots", type=int, default=1, help="simulated arms, one robot service each")
     args = parser.parse_args(argv)
     if args.cmd == "demo":
-        return demo_job(args.task, args.seed, args.setting)
+        token = os.environ.get("SM_SERVICE_TOKEN") or ensure_secrets(ROOT / ".env")["SM_SERVICE_TOKEN"]
+        return demo_job(args.task, args.seed, args.setting, args.robot_url, token)
     if args.cmd == "secrets":
         written = ensure_secrets(ROOT / ".env")
         print(f"{ROOT / '.env'} holds {', '.join(sorted(written))} (mode 600)")
@@ -370,7 +375,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"API key (stored in .env): export SUPERMIMIC_API_KEY={api_key}", flush=True)
         print(f"  curl -H \"Authorization: Bearer $SUPERMIMIC_API_KEY\" {stack.url('coordinator')}/v1/jobs", flush=True)
         if args.then:
-            env = dict(os.environ, SUPERMIMIC_API_KEY=api_key, SUPERMIMIC_URL=stack.url("coordinator"), TASK=args.task)
+            env = dict(os.environ, SUPERMIMIC_API_KEY=api_key, SUPERMIMIC_URL=stack.url("coordinator"), TASK=args.task,
+                       SUPERMIMIC_ROBOT_URL=stack.url("robot"), SM_SERVICE_TOKEN=stack.service_token)
             rc = subprocess.call(args.then, shell=True, env=env, cwd=ROOT)
             if args.exit_after:
                 return rc

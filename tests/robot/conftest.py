@@ -22,7 +22,8 @@ def client(tmp_path_factory):
     from supermimic.service import LEASE_TOKEN_HEADER
 
     settings = Settings(task="irregular_traversal", seed=0, scoring=True, max_upload_mb=1.0,
-                        fence_path=str(tmp_path_factory.mktemp("fence") / "fence.sqlite"))
+                        fence_path=str(tmp_path_factory.mktemp("fence") / "fence.sqlite"),
+                        demo_cache=str(tmp_path_factory.mktemp("demos")))
     with TestClient(create_app(settings), headers={LEASE_TOKEN_HEADER: "1"}) as c:  # the tests hold lease 1
         deadline = time.monotonic() + 120
         while c.get("/readyz").status_code != 200:

@@ -25,7 +25,7 @@ def test_health_ready_openapi(client):
     assert client.get("/readyz").status_code == 200
     paths = client.get("/openapi.json").json()["paths"]
     for p in ["/v1/observation", "/v1/execute", "/v1/stop", "/v1/state", "/v1/limits", "/v1/reset",
-              "/v1/sim/evaluation"]:
+              "/v1/sim/evaluation", "/v1/demos"]:
         assert p in paths
 
 
@@ -128,3 +128,35 @@ def test_bad_input_gets_422_with_field_path_and_413_when_oversize(client):
     assert r.status_code == 404 and r.json()["code"] == "unknown_task"  # a task that does not exist
     r = client.post("/v1/reset", json={"task": "x" * 4000, "seed": 0})  # too long for the file system to look up
     assert r.status_code == 404 and r.json()["code"] == "unknown_task"
+
+
+def test_a_demo_is_rendered_once_then_served_from_the_cache(client):
+    from pathlib import Path
+
+    from sm_robot.demo.render import DemoInfo
+    from supermimic.codec import decode_video
+
+    body = {"task": "irregular_traversal", "seed": 5, "subtasks": 1}
+    t0 = time.monotonic()
+    first = client.post("/v1/demos", json=body)
+    render_s = time.monotonic() - t0
+    assert first.status_code == 200 and first.headers["content-type"] == "video/mp4"
+    frames, _fps = decode_video(first.content)
+    cache = Path(client.app.state.settings.demo_cache)
+    info = DemoInfo.load(next(cache.glob("irregular_traversal_seed5_n1.mp4.json")))
+    assert len(frames) == info.n_frames and len(info.subtasks) == 1
+    t0 = time.monotonic()
+    again = client.post("/v1/demos", json=body)
+    assert again.status_code == 200 and again.content == first.content
+    assert time.monotonic() - t0 < render_s / 2  # answered from the cache, not rendered again
+    other = client.post("/v1/demos", json={**body, "seed": 6})
+    assert other.status_code == 200 and other.content != first.content  # another seed, another demo scene
+
+
+def test_a_demo_of_an_unknown_task_or_too_many_steps_is_refused(client):
+    r = client.post("/v1/demos", json={"task": "no_such_task", "seed": 0})
+    assert r.status_code == 404 and r.json()["code"] == "unknown_task"
+    r = client.post("/v1/demos", json={"task": "../../etc/passwd", "seed": 0})
+    assert r.status_code == 404 and r.json()["code"] == "unknown_task"
+    r = client.post("/v1/demos", json={"task": "meal_prep", "seed": 0, "subtasks": 99})
+    assert r.status_code == 422 and r.json()["code"] == "too_many_subtasks"

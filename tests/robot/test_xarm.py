@@ -398,6 +398,11 @@ def test_api_reset_is_refused_on_hardware(api):
     assert r.status_code == 409 and r.json()["code"] == "reset_unsupported"
 
 
+def test_api_demos_are_simulation_only(api):
+    r = api.post("/v1/demos", json={"task": "meal_prep", "seed": 0})
+    assert r.status_code == 404 and r.json()["code"] == "not_found" and "simulation" in r.json()["message"]
+
+
 # ------------------------------------------------------------------ calibration and camera
 
 

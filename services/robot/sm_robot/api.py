@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import asyncio
+import re
+from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Header, Request
+from fastapi.responses import Response
 from supermimic.contracts import (
+    DemoRequest,
     Evaluation,
     ExecuteCommand,
     ExecuteResult,
@@ -33,6 +37,7 @@ def get_robot(service: Annotated[RobotService, Depends(get_backend)]) -> SafetyL
 
 
 RobotDep = Annotated[SafetyLayer, Depends(get_robot)]
+ServiceDep = Annotated[RobotService, Depends(get_backend)]
 LeaseToken = Annotated[int | None, Header(alias=LEASE_TOKEN_HEADER, ge=1, le=MAX_LEASE_TOKEN,
                                           description="the fencing token of the caller's lease on this robot")]
 
@@ -90,3 +95,21 @@ async def evaluation(request: Request, robot: RobotDep) -> Evaluation:
     if evaluate is None:
         raise ServiceError(404, CommonCode.NOT_FOUND, "evaluation exists only in simulation")
     return await asyncio.to_thread(evaluate)
+
+
+MP4 = {"video/mp4": {"schema": {"type": "string", "format": "binary"}}}
+
+
+@router.post("/demos", response_class=Response, responses={
+    200: {"content": MP4, "description": "the demo video, H.264 MP4"}, **errors(404, 422)})
+async def demo(body: DemoRequest, service: ServiceDep) -> Response:
+    """Render a synthetic human demonstration of a task in its demo scene (simulation only: 404 ``not_found`` on
+    hardware; 404 ``unknown_task``; 422 ``too_many_subtasks``). Rendered once per (task, seed, subtasks) and then
+    answered from the cache (``ROBOT_DEMO_CACHE``); a first render takes seconds to tens of seconds."""
+    if service.demos is None:
+        raise ServiceError(404, CommonCode.NOT_FOUND, "demos are rendered only in simulation (ROBOT_BACKEND=sim)")
+    info = await asyncio.to_thread(service.demos.render, body)
+    video = Path(info.video_path)
+    filename = re.sub(r"[^A-Za-z0-9._-]", "_", video.name)
+    return Response(video.read_bytes(), media_type="video/mp4",
+                    headers={"Content-Disposition": f'inline; filename="{filename}"'})

@@ -23,6 +23,9 @@ class Settings(ServiceSettings):
     sim_reset_per_job: bool = Field(default=False, description="simulation only: the first lease a new job registers "
                                     "re-lays the scene (task, seed, scene above), as a lab resets the table between "
                                     "jobs; for soaks and scale-out tests that run many jobs on one arm")
+    demo_cache: str = Field(default="var/robot/demos", description="simulation only: folder where POST /v1/demos "
+                            "keeps each rendered demo (MP4 and ground-truth sidecar), reused for the same task, seed "
+                            "and subtasks")
     require_lease: bool = Field(default=True, description="refuse POST /v1/execute without a current lease token "
                                 "(X-Lease-Token): only the job holding the robot's lease moves the arm")
     # Safety limits, base frame, metres. The grip point must stay inside the box.

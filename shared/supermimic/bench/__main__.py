@@ -225,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
                 except queue.Empty:
                     return
                 try:
-                    trial = run_trial(lane, spec, ROOT / ".cache" / "demos", out / "trials")
+                    trial = run_trial(lane, spec, out / "trials")
                 except Exception as exc:  # a broken trial is recorded, never silently dropped
                     trial = Trial(spec.task, spec.setting, spec.ablation, spec.seed, [False], "error", None, repr(exc)[:200])
                 with lock:

@@ -1,7 +1,7 @@
 """Runs benchmark trials against a running stack through its public APIs.
 
 Each trial: reset the simulator with the trial seed, render the demo of the analogous scene from a different seed
-(cached per seed), submit the job to the coordinator, wait for it, then score every subtask with the simulator's
+(the robot renders it and caches it per seed), submit the job to the coordinator, wait for it, then score every subtask with the simulator's
 evaluation endpoint. Only this scorer reads that endpoint; the pipeline never does.
 """
 
@@ -15,6 +15,7 @@ from pathlib import Path
 import httpx
 
 from supermimic.bench.scoring import Trial
+from supermimic.demos import fetch_demo
 from supermimic.service import SERVICE_TOKEN_HEADER
 
 TERMINAL = {"succeeded", "failed", "cancelled"}
@@ -51,11 +52,10 @@ class TrialSpec:
     demo_seed: int
 
 
-def demo_for(task_ref: str, demo_seed: int, cache_dir: Path) -> Path:
-    from sm_robot.demo.render import cached_demo
-
-    info = cached_demo(task_ref, demo_seed, cache_dir)
-    return Path(getattr(info, "video_path", info))
+def demo_for(lane: Lane, task_ref: str, demo_seed: int) -> bytes:
+    """The MP4 of the task's demo from ``demo_seed``, rendered by the lane's simulated robot (``POST /v1/demos``),
+    which caches it per seed: only the first trial of a seed waits for the render."""
+    return fetch_demo(lane.robot_url, task_ref, demo_seed, token=lane.service_token)
 
 
 def job_events(http: httpx.Client, lane: Lane, job_id: str, headers: dict[str, str]) -> list[dict]:
@@ -96,13 +96,13 @@ def verifier_verdicts(job_id: str, events: list[dict], motions: list[dict]) -> l
     return out
 
 
-def run_trial(lane: Lane, spec: TrialSpec, demo_cache: Path, log_dir: Path, timeout_s: float = 900.0) -> Trial:
+def run_trial(lane: Lane, spec: TrialSpec, log_dir: Path, timeout_s: float = 900.0) -> Trial:
     headers = {"Authorization": f"Bearer {lane.api_key}"}
     files = {}
     if spec.setting != "short_language" and spec.ablation != "no_hit":
-        # rendered once per seed and cached: the first render is not part of the trial's wall time
-        video = demo_for(spec.task_ref, spec.demo_seed, demo_cache)
-        files["video"] = (video.name, video.read_bytes(), "video/mp4")
+        # rendered once per seed and cached by the robot: the first render is not part of the trial's wall time
+        video = demo_for(lane, spec.task_ref, spec.demo_seed)
+        files["video"] = (f"demo_seed{spec.demo_seed}.mp4", video, "video/mp4")
     t0 = time.monotonic()
     with httpx.Client(timeout=60.0) as http:
         r = http.post(f"{lane.robot_url}/v1/reset", json={"task": spec.task_ref, "seed": spec.seed, "scene": "robot"},

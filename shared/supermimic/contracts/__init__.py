@@ -61,6 +61,7 @@ from .planner import (
     VerifyResult,
 )
 from .robot import (
+    DemoRequest,
     Evaluation,
     ExecuteCommand,
     ExecuteResult,

@@ -117,6 +117,7 @@ class RobotCode(StrEnum):
     INVALID_GRASP = "invalid_grasp"
     LEASE_REQUIRED = "lease_required"
     STALE_LEASE = "stale_lease"
+    TOO_MANY_SUBTASKS = "too_many_subtasks"  # a demo of more steps than the task has
     RESET_UNSUPPORTED = "reset_unsupported"
     ROBOT_UNAVAILABLE = "robot_unavailable"
     UNKNOWN_TASK = "unknown_task"

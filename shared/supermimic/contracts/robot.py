@@ -112,6 +112,17 @@ class ResetRequest(Contract):
     scene: Literal["robot", "demo"] = "robot"
 
 
+class DemoRequest(Contract):
+    """A synthetic human demonstration of a task (``POST /v1/demos``, simulation only): a hand moves the task's objects
+    in its order through the task's *demo scene* (same kinds of objects, another layout and table, no robot)."""
+
+    task: str = Field(min_length=1, max_length=4096,
+                      description="a bundled task's name, or the path of a task file the robot service can read")
+    seed: int = Field(default=0, ge=0, le=MAX_SEED, description="layout seed of the demo scene")
+    subtasks: int | None = Field(default=None, ge=1, le=100,
+                                 description="render only the first n steps of the task's sequence (short demos)")
+
+
 class SubtaskEvaluation(Contract):
     index: int
     object: str

@@ -9,6 +9,7 @@ from typing import IO
 
 from supermimic.contracts import Box3D, SafetyLimits
 
+from sm_robot.demo.serve import DemoRenderer
 from sm_robot.robot import CommandFence, Robot, SafetyLayer
 from sm_robot.settings import Settings
 
@@ -20,7 +21,8 @@ def safety_limits(settings: Settings, table_z: float) -> SafetyLimits:
 
 
 class RobotService:
-    """What the app holds: the safety-wrapped robot, built in ``load()`` (the sim build takes seconds).
+    """What the app holds: the safety-wrapped robot, built in ``load()`` (the sim build takes seconds), and in
+    simulation the demo renderer (``POST /v1/demos``; ``None`` on hardware).
 
     One arm is one device: the service holds an exclusive lock beside its fence store for as long as it runs, so a
     second robot service on the same store (a second replica, a stray process) refuses to start instead of driving
@@ -33,6 +35,7 @@ class RobotService:
         self.settings = settings
         self.name = settings.backend
         self.robot: SafetyLayer | None = None
+        self.demos: DemoRenderer | None = None
         self._device_lock = hold_device_lock(Path(settings.fence_path))
 
     def load(self) -> None:
@@ -43,6 +46,7 @@ class RobotService:
             from sm_robot.backends.sim import SimRobot
 
             inner = SimRobot(s.task, s.seed, s.scene, s.width, s.height, s.gl)
+            self.demos = DemoRenderer(s.demo_cache)
             if s.sim_reset_per_job:
                 def relay() -> None:
                     inner.reset(s.task, s.seed, s.scene)
@@ -58,6 +62,8 @@ class RobotService:
         self.robot.observe()
 
     def close(self) -> None:
+        if self.demos is not None:
+            self.demos.close()
         if self.robot is not None:
             self.robot.stop()
             self.robot.fence.close()

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import threading
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -297,20 +299,30 @@ def render_demo(
     return info
 
 
+def demo_cache_name(task: str) -> str:
+    """The cache's name for a task: a bundled task's own name; for a task file, its stem plus a digest of its content,
+    so edited or same-named files never share a cache entry (and a path never names a place outside the cache)."""
+    from sm_robot.tasks.spec import TASKS_DIR, task_names
+
+    if task in task_names():
+        return task
+    path = Path(task)
+    if not path.suffix and not path.exists():  # resolved as ``load_task`` resolves a name
+        path = TASKS_DIR / f"{task}.yaml"
+    digest = hashlib.sha1(path.read_bytes()).hexdigest()[:10]
+    return f"{path.stem}-{digest}"
+
+
 def cached_demo(task: str, seed: int, cache_dir: str | Path, subtasks: int | None = None) -> DemoInfo:
     """The demo of (task, seed), rendered once into `cache_dir` and reused (MP4 + sidecar) on later calls."""
     suffix = f"_n{subtasks}" if subtasks else ""
-    name = task
-    if Path(task).suffix in (".yaml", ".yml", ".json"):
-        # A task file: its stem plus a digest of its content, so edited or same-named files never share a cache entry.
-        digest = hashlib.sha1(Path(task).read_bytes()).hexdigest()[:10]
-        name = f"{Path(task).stem}-{digest}"
-    out = Path(cache_dir) / f"{name}_seed{seed}{suffix}.mp4"
+    out = Path(cache_dir) / f"{demo_cache_name(task)}_seed{seed}{suffix}.mp4"
     out.parent.mkdir(parents=True, exist_ok=True)
     sidecar = out.with_name(out.name + ".json")
     if out.is_file() and sidecar.is_file():
         return DemoInfo.load(sidecar)
-    tmp = out.with_name(f".{out.stem}.tmp.mp4")
+    # A name of this renderer's own: two processes (bench lanes) rendering the same demo never share a temporary file.
+    tmp = out.with_name(f".{out.stem}.{os.getpid()}-{threading.get_ident()}.tmp.mp4")
     info = render_demo(task, seed, tmp, subtasks=subtasks)
     info.video_path, info.sidecar_path = str(out), str(sidecar)
     tmp.with_name(tmp.name + ".json").write_text(json.dumps(info.to_json(), indent=1))
