@@ -26,11 +26,8 @@ def sim_worlds():
 
     def get(task: str):
         if task not in cache:
-            world = sim_world.SimWorld(task, seed=0)
-            # robosuite draws its grip-site marker (a thin cylinder down from the gripper) in site group 1; a depth
-            # camera does not see markers, so they are hidden from this test's renders
-            world._vopt.sitegroup[:] = 0
-            cache[task] = world
+            # SimWorld's renders hide robosuite's grip-site marker (site group 1) as a depth camera would not see it
+            cache[task] = sim_world.SimWorld(task, seed=0)
         return cache[task]
 
     return get

@@ -79,11 +79,11 @@ def test_home_brings_drifted_joints_back_from_their_limits(world) -> None:
     import numpy as np
     from sm_robot.sim.world import HOME_Q
 
-    q = world.data.qpos[world._arm_qpos].copy()
+    q = world.data.qpos[world.physics.arm_qpos].copy()
     q[5], q[6] = -1.68, -2.8
-    world.data.qpos[world._arm_qpos] = q
+    world.data.qpos[world.physics.arm_qpos] = q
     world.home()
-    assert np.abs(world.data.qpos[world._arm_qpos] - HOME_Q).max() < 0.05
+    assert np.abs(world.data.qpos[world.physics.arm_qpos] - HOME_Q).max() < 0.05
 
 
 def test_a_step_that_a_later_step_supersedes_is_scored_when_it_was_achieved():

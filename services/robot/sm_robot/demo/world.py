@@ -37,7 +37,7 @@ class SimDemoWorld:
         rec = task.receptacle(destination)
         centre, _ = self.sim.object_pose(destination)  # the body origin is the floor's top centre
         r = footprint_radius(task.object(obj))
-        z = centre[2] + self.sim._obj_bottom[obj] + PLACE_CLEARANCE
+        z = centre[2] + self.sim.object_bottom(obj) + PLACE_CLEARANCE
         hx, hy = max(0.0, rec.size[0] / 2 - r), max(0.0, rec.size[1] / 2 - r)
         # Candidate spots from the centre outward on a 1 cm grid; the first clear of every resting object wins.
         gx, gy = np.meshgrid(np.arange(-hx, hx + 1e-9, 0.01), np.arange(-hy, hy + 1e-9, 0.01))

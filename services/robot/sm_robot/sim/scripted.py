@@ -22,19 +22,7 @@ def object_extents(world: SimWorld, name: str) -> tuple[np.ndarray, np.ndarray, 
     geoms, plus their top and bottom heights in the base frame."""
     _, q = world.object_pose(name)
     rot = quat_to_mat(q)
-    m, d = world.model, world.data
-    pts = []
-    for g in world._object_geoms[name]:
-        if not (m.geom_contype[g] or m.geom_conaffinity[g]):
-            continue
-        r = world._T_base_world[:3, :3] @ d.geom_xmat[g].reshape(3, 3)
-        c = world._to_base(d.geom_xpos[g]) + r @ m.geom_aabb[g][:3]
-        h = m.geom_aabb[g][3:]
-        for sx in (-1, 1):
-            for sy in (-1, 1):
-                for sz in (-1, 1):
-                    pts.append(c + r @ (h * [sx, sy, sz]))
-    pts = np.array(pts)
+    pts = world.collision_corners(name)
     centre, _ = world.object_pose(name)
     local = (pts - centre) @ rot
     return rot, local.min(axis=0), local.max(axis=0), float(pts[:, 2].max()), float(pts[:, 2].min())
