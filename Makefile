@@ -9,7 +9,7 @@ STAMP := $(VENV)/.setup-stamp
 TOOLS := .tools
 NPM_STAMP := $(TOOLS)/.setup-stamp
 APT_PACKAGES := redis-server haproxy libusb-1.0-0 libfribidi0 fonts-noto-color-emoji libegl1 libgl1 libgles2 libosmesa6 libegl-mesa0 libgl1-mesa-dri chromium
-EDITABLES := -e shared -e services/coordinator -e services/planner -e services/videogen -e services/perception -e services/robot
+EDITABLES := -e shared -e services/coordinator -e services/planner -e services/videogen -e services/perception -e services/robot -e services/bench
 export MUJOCO_GL ?= egl
 
 .PHONY: setup run test lint bench bench-coordinator bench-gpu soak secrets deploy-secrets images compose-smoke clean

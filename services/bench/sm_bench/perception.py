@@ -1,7 +1,7 @@
 """Perception benchmark: frames per second and memory per endpoint on the reference backends (and the foundation
 ones when their checkpoints are configured through ``PERCEPTION_*`` settings). Prints a Markdown table.
 
-    .venv/bin/python -m sm_perception.bench [--frames 81] [--hands-video demo.mp4]
+    .venv/bin/python -m sm_bench.perception [--frames 81] [--hands-video demo.mp4]
 
 Inputs: hands on a 640x480 rendered demo (the robot service's demo renderer; a synthetic hand-free video otherwise),
 track and depth on an 81-frame 480x640 lift-carry-place video of an object's pixels (what the reference imaginer
@@ -21,8 +21,7 @@ from collections.abc import Callable
 
 import cv2
 import numpy as np
-
-from .settings import Settings
+from sm_perception.settings import Settings
 
 
 def measure(fn: Callable[[], object], repeat: int = 1) -> tuple[float, float]:
@@ -81,7 +80,6 @@ def scene_observation():
         from sm_robot.sim.world import SimWorld
 
         world = SimWorld("meal_prep", seed=0)
-        world._vopt.sitegroup[:] = 0  # robosuite's grip-site marker is not something a depth camera sees
         rgb, depth = world.render_rgbd()
         mask = world.segmentation()[world.object_names[0]]
         return rgb, depth, world.camera.K.matrix(), np.asarray(world.camera.T_base_cam, float), mask, "sim meal_prep"
@@ -94,7 +92,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=81)
     args = ap.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from .backends import reference
+    from sm_perception.backends import reference
 
     settings = Settings()
     rows: list[tuple[str, str, str, float, float, float]] = []

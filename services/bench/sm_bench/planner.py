@@ -1,6 +1,6 @@
 """Planner benchmark: keyframes, sequence recovery, endpoint latency and VLM request sizes.
 
-    .venv/bin/python -m sm_planner.bench [--tasks meal_prep tidy_up irregular_traversal] [--seeds 3]
+    .venv/bin/python -m sm_bench.planner [--tasks meal_prep tidy_up irregular_traversal] [--seeds 3]
         [--cache-dir /tmp/supermimic_demos] [--hands sidecar|mediapipe] [--json out.json]
 
 Per (task, seed): the demo renderer's video (``sm_robot.demo.render.cached_demo``), the wrist track (the sidecar's
@@ -69,11 +69,10 @@ def robot_scene(task: str, seed: int):
 
 
 def run_demo(task: str, seed: int, cache_dir: str, hands_mode: str, settings) -> dict[str, Any]:
-    from sm_robot.demo.render import cached_demo
-
     from sm_planner.abstraction import DemoImage, baseline_plan, find_events, plan_coverage
     from sm_planner.keyframes import select_keyframes, wrist_array
     from sm_planner.planning import PlanningError, plan_subtasks
+    from sm_robot.demo.render import cached_demo
 
     info = cached_demo(task, seed, cache_dir)
     frames, fps = decode_video(open(info.video_path, "rb").read())
@@ -111,11 +110,10 @@ def run_demo(task: str, seed: int, cache_dir: str, hands_mode: str, settings) ->
 def latency(settings, reps: int = 5) -> dict[str, float]:
     """Mean latency per endpoint (reference backend, in-process HTTP) on a small synthetic scene."""
     from fastapi.testclient import TestClient
+    from sm_planner.app import create_app
     from supermimic.codec import mask_to_rle, video_message
     from supermimic.contracts import CameraIntrinsics, Observation, RobotState, Transform, WristTrack
     from supermimic.contracts import HandFrame as HF
-
-    from sm_planner.app import create_app
 
     rng = np.random.default_rng(0)
     h, w = 240, 320
@@ -200,9 +198,8 @@ class DryRunChat:
     def complete(self, messages, schema, schema_name, max_tokens):
         import base64
 
-        from supermimic.codec import decode_png
-
         from sm_planner.backends.foundation import ChatAnswer
+        from supermimic.codec import decode_png
 
         text_chars, image_tokens, images = 0, 0, 0
         for m in messages:
@@ -223,6 +220,7 @@ class DryRunChat:
 
 def vlm_sizes(result: dict[str, Any] | None, settings) -> list[dict[str, Any]]:
     """Request sizes of the VLM backend for one real robot scene (or a blank one)."""
+    from sm_planner.backends.foundation import VLMPlanner
     from supermimic.contracts import (
         AbstractRequest,
         DemoFrame,
@@ -234,8 +232,6 @@ def vlm_sizes(result: dict[str, Any] | None, settings) -> list[dict[str, Any]]:
         Transform,
         VerifyRequest,
     )
-
-    from sm_planner.backends.foundation import VLMPlanner
 
     world, rgb, depth, objects, _ = robot_scene("meal_prep", 0)
     ids = [o.id for o in objects]
