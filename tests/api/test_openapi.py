@@ -52,7 +52,7 @@ def test_the_openapi_document_matches_what_the_service_does(stack: Stack, servic
     assert exe, "schemathesis is not installed: run `make setup`"
     cmd = [exe, "--config-file", str(CONFIG), "run", f"{stack.url(service)}/openapi.json", "--checks", "all",
            "--seed", str(SEED), "--generation-deterministic", "--max-time", str(BUDGET_S[service]),
-           "--request-timeout", "60",
+           "--request-timeout", "150",  # a first demo render (POST /v1/demos) takes up to a minute
            "-H", f"{SERVICE_TOKEN_HEADER}: {stack.service_token}", "-H", f"Authorization: Bearer {API_KEY}",
            "--report", "junit", "--report-dir", str(tmp_path)]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
