@@ -1,7 +1,7 @@
 """End to end on the reference backends: real services, real Redis, the simulated xArm7 and a rendered human demo.
 
-A two-subtask variant of Meal Preparation is written to a task file; its demo is rendered in the analogous demo
-scene, submitted as a `video` job, and each subtask is scored by the simulator's evaluation endpoint (which only the
+A two-subtask variant of Meal Preparation is written to a task file; the simulated robot renders its demo in the
+analogous demo scene (``POST /v1/demos``, as the bench gets its demos), it is submitted as a `video` job, and each subtask is scored by the simulator's evaluation endpoint (which only the
 scorer reads).
 """
 
@@ -12,6 +12,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+from supermimic.demos import fetch_demo
 from supermimic.service import SERVICE_TOKEN_HEADER
 from supermimic.stack import Stack, free_port, write_task_prefix
 
@@ -33,21 +34,18 @@ def stack(tmp_path_factory: pytest.TempPathFactory, short_task: Path):
 
 
 def test_meal_prep_job_succeeds_in_simulation(stack: Stack, short_task: Path, tmp_path: Path) -> None:
-    from sm_robot.demo.render import cached_demo
-
-    demo = cached_demo(str(short_task), 3, tmp_path / "demos")
+    video = fetch_demo(stack.url("robot"), str(short_task), 3, token=stack.service_token)
     headers = {"Authorization": "Bearer e2e-test-key"}
     with httpx.Client(timeout=60) as http:
         internal = {SERVICE_TOKEN_HEADER: stack.service_token}
         r = http.post(f"{stack.url('robot')}/v1/reset", json={"task": str(short_task), "seed": 1000, "scene": "robot"},
                       headers=internal)
         assert r.status_code == 200, r.text
-        video = Path(demo.video_path)
         r = http.post(
             f"{stack.url('coordinator')}/v1/jobs",
             headers=headers,
             data={"setting": "video"},
-            files={"video": (video.name, video.read_bytes(), "video/mp4")},
+            files={"video": ("demo.mp4", video, "video/mp4")},
         )
         assert r.status_code == 202, r.text
         job = r.json()
