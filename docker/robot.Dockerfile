@@ -52,6 +52,7 @@ ENV ROBOT_HOST=0.0.0.0 \
     ROBOT_PORT=8004 \
     ROBOT_BACKEND=sim \
     ROBOT_FENCE_PATH=/var/lib/supermimic/robot/fence.sqlite \
+    ROBOT_DEMO_CACHE=/var/lib/supermimic/robot/demos \
     MUJOCO_GL=egl \
     PYOPENGL_PLATFORM=egl
 # Relative paths in settings (the robot's fence store, ...) resolve under a folder the service may write.

@@ -1,4 +1,5 @@
-"""`create_app()`: the robot service (observations, fenced safe execution, stop, state, limits, reset, scoring)."""
+"""`create_app()`: the robot service (observations, fenced safe execution, stop, state, limits, reset, scoring,
+and in simulation synthetic human demos)."""
 
 from __future__ import annotations
 
