@@ -10,7 +10,15 @@ and reports:
 - motions executed twice for one command id, from the robot's own log (must be 0);
 - events missing or duplicated on the SSE streams, against each job's event counter in Redis (must be 0);
 - bad uploads that did not get a 4xx, or left a job behind;
-- each service's resident memory (RSS) at the start, at half time and at the end, and how often it was restarted.
+- each service's resident memory (RSS) at the start, at half time and at the end, and how often it was restarted;
+- each worker process's idle RSS: what it holds with no job in hand. A worker's RSS while it runs a job says how
+  big that job is (its demo, imagined video and depth arrays take it from ~130 MB to over 1.5 GB), not whether the
+  process leaks, so for workers the growth target is judged on the idle RSS that every worker process records in
+  Redis after each job (``sm_coordinator.worker.ProcessMemory``), beside the raw swings.
+
+The memory target: no service's RSS, and no worker's idle RSS, grows by more than ``rss_growth_max_pct`` (20 %) in
+the second half of the run (the issue's "from the tenth minute to the end" of a 20-minute soak). Redis's growth is
+reported but not judged: it holds every job's record and events for ``COORDINATOR_RETENTION_S``, by design.
 
 Results go to ``results/<time>-soak/`` (``soak.json``, ``soak.md``, ``chaos.jsonl``).
 """
@@ -53,6 +61,7 @@ class SoakParams:
     mix: tuple[float, float, float] = (0.5, 0.25, 0.25)  # good, cancelled, bad upload
     rss_every_s: float = 30.0  # RSS of every process, sampled this often
     min_life_s: float = 300.0  # a process must live this long in the second half for its growth to count
+    rss_growth_max_pct: float = 20.0  # the memory target: a service's RSS, a worker's idle RSS, in the second half
 
 
 @dataclass
@@ -85,6 +94,8 @@ class Soak:
         self.restarts: Counter[str] = Counter()
         self.rss: dict[str, dict[str, float | None]] = {}
         self.samples: list[tuple[float, str, int, float]] = []  # (t, process, pid, RSS MB)
+        self.pid_names: dict[int, str] = {}  # every pid the stack ran, to its process name
+        self.idle: dict[tuple[int, int], dict[str, Any]] = {}  # (pid, jobs done) -> the worker's idle record
         self.stop = threading.Event()
         self.t0 = time.monotonic()
         self.lock = threading.Lock()
@@ -99,6 +110,7 @@ class Soak:
                 self.stack.spawn(name, [sys.executable, "-m", "sm_coordinator", "worker", "--count", "1"])
             self.demo = self._demo()
             self.t0 = time.monotonic()  # the clock starts with the load, not with the stack's start-up
+            self.wall0 = time.time()
             self._sample_rss("start")
             chaos = threading.Thread(target=self._chaos, daemon=True)
             chaos.start()
@@ -116,6 +128,7 @@ class Soak:
             threading.Thread(target=self._sample_loop, daemon=True).start()
             self._drain()
             self._sample_rss("end")
+            self._sample_idle()
             return self._report()
         finally:
             self.stop.set()
@@ -269,6 +282,69 @@ class Soak:
                 rss = _rss_mb(proc.pid)
                 if rss is not None:
                     self.samples.append((t, name, proc.pid, rss))
+            self._sample_idle()
+
+    def _sample_idle(self) -> None:
+        """The worker processes' idle-memory records in Redis (one per process, rewritten after each of its jobs)."""
+        for name, proc in list(self.stack.procs):
+            self.pid_names[proc.pid] = name
+        try:
+            r = redis.Redis.from_url(self.stack.redis_url, decode_responses=True, socket_timeout=5)
+            try:
+                keys = list(r.scan_iter("sm:proc-memory:*", count=100))
+                found = [v for v in r.mget(keys) if v] if keys else []
+            finally:
+                r.close()
+        except (redis.RedisError, OSError):
+            return  # Redis is down (chaos): the records are still there at the next sample (AOF)
+        for raw in found:
+            try:
+                rec = json.loads(raw)
+                process = self.pid_names.get(int(rec["pid"]))
+                if process is None or rec.get("idle_rss_bytes") is None:
+                    continue  # not a process of this stack (the API process runs no worker here)
+                self.idle.setdefault((int(rec["pid"]), int(rec["jobs"])), {
+                    "t_s": round(float(rec["t"]) - self.wall0, 1), "process": process, "pid": int(rec["pid"]),
+                    "jobs": int(rec["jobs"]), "mb": round(rec["idle_rss_bytes"] / 2**20, 1),
+                    "before_trim_mb": round(rec["rss_before_trim_bytes"] / 2**20, 1)
+                    if rec.get("rss_before_trim_bytes") else None,
+                    "malloc_trim": rec.get("malloc_trim"), "gc_objects": rec.get("gc_objects")})
+            except (KeyError, TypeError, ValueError):
+                continue  # not a record this soak understands
+
+    def _idle_growth(self) -> dict[str, dict[str, float] | None]:
+        """Idle-RSS growth of each worker process in the second half of the run, after its first job (which imports
+        the pipeline's lazy modules: SciPy, OpenCV, Rerun): from the record in force at half time (the last one
+        before it, else the first after it) to the life's last record, for the life that spans the longest such
+        stretch. None when no life had two idle records after a job, reaching into the second half."""
+        half = self.p.minutes * 30
+        out: dict[str, dict[str, float] | None] = {}
+        for name in sorted({rec["process"] for rec in self.idle.values()}):
+            best: tuple[float, dict[str, Any], dict[str, Any]] | None = None
+            for pid in {rec["pid"] for rec in self.idle.values() if rec["process"] == name}:
+                life = sorted((rec for rec in self.idle.values() if rec["pid"] == pid and rec["jobs"] >= 1),
+                              key=lambda rec: rec["jobs"])
+                if len(life) < 2 or life[-1]["t_s"] < half:
+                    continue
+                before = [rec for rec in life[:-1] if rec["t_s"] <= half]
+                start = before[-1] if before else life[0]
+                span = life[-1]["t_s"] - start["t_s"]
+                if best is None or span > best[0]:
+                    best = (span, start, life[-1])
+            if best is None:
+                out[name] = None
+                continue
+            span, start, last = best
+            out[name] = {"from_mb": start["mb"], "to_mb": last["mb"], "from_jobs": start["jobs"],
+                         "to_jobs": last["jobs"], "over_s": round(span),
+                         "growth_pct": round(100.0 * (last["mb"] - start["mb"]) / start["mb"], 1)}
+        return out
+
+    def _over_limit(self, growth: dict[str, Any], idle: dict[str, Any]) -> dict[str, float]:
+        """Processes past the memory target: the services on their RSS, the workers on their idle RSS."""
+        judged = {**{n: g for n, g in growth.items() if n not in WORKERS and n != "redis"},
+                  **{n: idle.get(n) for n in WORKERS}}
+        return {n: g["growth_pct"] for n, g in judged.items() if g and g["growth_pct"] > self.p.rss_growth_max_pct}
 
     def _growth(self) -> dict[str, dict[str, float] | None]:
         """RSS growth of each process's longest life in the second half of the run (a restart starts a new life),
@@ -311,6 +387,7 @@ class Soak:
                     sse_bad.append({"job": watch.id, "duplicated": dupes, "missing": missing[:20], "events": count})
         motions = _motions(self.stack.run_dir / "logs" / "robot.log")
         twice = {cid: n for cid, n in motions.items() if n > 1}
+        growth, idle_growth = self._growth(), self._idle_growth()
         report = {
             "minutes": self.p.minutes, "seed": self.p.seed, "wall_s": round(time.monotonic() - self.t0, 1),
             "jobs_submitted": len(self.jobs), "by_status": dict(statuses), "failed_by_code": dict(codes),
@@ -319,7 +396,11 @@ class Soak:
             "good_submissions_refused": [b for b in self.bad if b["kind"] != "bad"],
             "motions": sum(motions.values()), "motions_executed_twice": twice,
             "sse_streams_with_gaps_or_duplicates": sse_bad, "chaos_kills": dict(self.restarts),
-            "rss_mb": self.rss, "rss_growth_second_half": self._growth(),
+            "rss_mb": self.rss, "rss_growth_second_half": growth,
+            "worker_idle_rss_growth_second_half": idle_growth,
+            "rss_growth_max_pct": self.p.rss_growth_max_pct,
+            "rss_over_limit": self._over_limit(growth, idle_growth),
+            "worker_idle_rss": sorted(self.idle.values(), key=lambda rec: (rec["process"], rec["t_s"])),
             "rss_samples": [{"t_s": round(t, 1), "process": n, "pid": pid, "mb": mb} for t, n, pid, mb in self.samples],
         }
         (self.out / "soak.json").write_text(json.dumps(report, indent=2))
@@ -367,6 +448,24 @@ def _markdown(rep: dict[str, Any]) -> str:
             f"{g['life_s']} s life)" if g else "no life long enough"
         lines.append(f"| {name} | {rss.get('start')} | {rss.get('half')} | {rss.get('end')} | "
                      f"{rep['chaos_kills'].get(name, 0)} | {shown} |")
+    lines += ["", "Idle RSS of each worker process (recorded by the worker when it holds no job, after its garbage "
+              "collection and heap trim; a restart starts a new life):", "",
+              "| worker | idle-RSS growth in the second half (after a first job) | idle records: MB (jobs done, "
+              "t in s, RSS before the trim) |", "| --- | --- | --- |"]
+    for name in WORKERS:
+        g = rep["worker_idle_rss_growth_second_half"].get(name)
+        shown = f"{g['growth_pct']:+.1f} % ({g['from_mb']} MB after job {g['from_jobs']} to {g['to_mb']} MB after " \
+            f"job {g['to_jobs']}, over {g['over_s']} s)" if g else "no life with two idle records after a job"
+        lives: dict[int, list[str]] = {}
+        for rec in rep["worker_idle_rss"]:
+            if rec["process"] == name:
+                lives.setdefault(rec["pid"], []).append(
+                    f"{rec['mb']} ({rec['jobs']}, {rec['t_s']:.0f} s, {rec['before_trim_mb']})")
+        records = "; ".join(f"pid {pid}: " + ", ".join(recs) for pid, recs in lives.items()) or "none"
+        lines.append(f"| {name} | {shown} | {records} |")
+    over = rep["rss_over_limit"]
+    lines += ["", f"Memory target (services' RSS and workers' idle RSS grow at most {rep['rss_growth_max_pct']} % in "
+              f"the second half; Redis not judged): " + (f"missed by {over}" if over else "met")]
     return "\n".join(lines) + "\n"
 
 
@@ -383,7 +482,8 @@ def main(argv: list[str] | None = None) -> int:
     report = Soak(params, out).run()
     print((out / "soak.md").read_text())
     ok = report["jobs_submitted"] > 0 and not report["jobs_lost"] and not report["motions_executed_twice"] and \
-        not report["sse_streams_with_gaps_or_duplicates"] and not report["bad_uploads_not_4xx"]
+        not report["sse_streams_with_gaps_or_duplicates"] and not report["bad_uploads_not_4xx"] and \
+        not report["rss_over_limit"]
     return 0 if ok else 1
 
 

@@ -56,6 +56,10 @@ class Settings(ServiceSettings):
     block_ms: int = Field(default=1000, ge=1, description="how long an idle worker blocks on the queue")
     retention_s: float = Field(default=7 * 24 * 3600.0, gt=0, description="finished jobs and artifacts expire after")
     events_maxlen: int = Field(default=10000, ge=100, description="cap of each job's event stream (approximate)")
+    # Memory between jobs (worker.ProcessMemory).
+    malloc_trim: bool = Field(default=True, description="when a worker process's last job ends, return the C "
+                              "allocator's free pages to the system (glibc malloc_trim(0); no-op elsewhere), so its "
+                              "idle RSS falls back instead of holding the biggest job's peak")
 
     trajectory_fn: str = Field(
         default="supermimic.geometry:trajectory_from_imagination", description="the one trajectory boundary, module:function"

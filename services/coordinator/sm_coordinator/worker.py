@@ -4,16 +4,30 @@ only while it holds its robot's lease (``robots.py``): until then it waits in th
 
 Workers run as coroutines inside the API process (``COORDINATOR_WORKERS``) or as ``python -m sm_coordinator worker``
 processes; any number of them, on any number of hosts, can share one Redis.
+
+Memory between jobs (``ProcessMemory``): a job's arrays (demo frames, imagined video, depth, clouds) take a worker
+process from ~130 MB to over 1.5 GB. When the process's last job ends, the worker collects garbage, hands the
+allocator's free pages back to the system (glibc ``malloc_trim(0)``, ``COORDINATOR_MALLOC_TRIM``), and records the
+process's idle RSS in Redis at ``<p>:proc-memory:<host>:<pid>`` (JSON; see ``ProcessMemory.record``), which is what
+`make soak` compares over a run: a worker's RSS with a job in hand says how big that job is, not whether it leaks.
 """
 
 from __future__ import annotations
 
 import asyncio
+import ctypes
+import ctypes.util
+import gc
+import json
 import logging
 import os
+import re
 import socket
+import sys
 import time
 import uuid
+from pathlib import Path
+from typing import Any
 
 from redis.exceptions import ConnectionError as RedisConnectionError
 from redis.exceptions import ResponseError
@@ -31,11 +45,88 @@ from .store import GROUP, TERMINAL, JobStore, connect
 
 log = logging.getLogger("coordinator.worker")
 
+MEMORY_RECORD_TTL_S = 24 * 3600  # a dead process's idle-memory record goes away after a day
+
+
+def rss_bytes(pid: int | str = "self") -> int | None:
+    """Resident set size of a process (Linux ``/proc``), None where it cannot be read."""
+    try:
+        match = re.search(r"VmRSS:\s+(\d+) kB", Path(f"/proc/{pid}/status").read_text())
+    except OSError:
+        return None
+    return int(match.group(1)) * 1024 if match else None
+
+
+def _libc_malloc_trim() -> Any:
+    """glibc's ``malloc_trim``, or None on another C library (musl, macOS), where there is nothing to call."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim = libc.malloc_trim
+    except (OSError, AttributeError):
+        return None
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return trim
+
+
+class ProcessMemory:
+    """The memory of this process between jobs, shared by every worker it runs (RSS is per process).
+
+    ``job_started``/``job_finished`` count the jobs in hand; when the last one ends, ``release`` collects garbage
+    and, with ``trim``, returns the allocator's free pages to the system, then measures the process idle. The
+    measurement is kept (``last``) and written to Redis by the worker (``record``)."""
+
+    def __init__(self, trim: bool = True):
+        self.trim, self.busy, self.jobs = trim, 0, 0
+        self._malloc_trim = _libc_malloc_trim() if trim else None
+        self.last: dict[str, Any] | None = None
+
+    def job_started(self) -> None:
+        self.busy += 1
+
+    def job_finished(self) -> bool:
+        """Count one job as done; True when the process now holds none (time to ``release``)."""
+        self.busy, self.jobs = max(0, self.busy - 1), self.jobs + 1
+        return self.busy == 0
+
+    def release(self) -> dict[str, Any]:
+        """Collect garbage, trim the heap (when enabled and glibc), and measure: blocking, run it off the loop."""
+        gc.collect()
+        before = rss_bytes()
+        trimmed = bool(self._malloc_trim(0)) if self._malloc_trim is not None else None
+        self.last = {
+            "host": socket.gethostname(), "pid": os.getpid(), "t": time.time(), "jobs": self.jobs,
+            "idle_rss_bytes": rss_bytes(), "rss_before_trim_bytes": before, "malloc_trim": trimmed,
+            "gc_objects": len(gc.get_objects()), "allocated_blocks": sys.getallocatedblocks(),
+        }
+        return self.last
+
+    def key(self, prefix: str) -> str:
+        return f"{prefix}:proc-memory:{socket.gethostname()}:{os.getpid()}"
+
+    async def record(self, r: Any, prefix: str) -> None:
+        """Write the last idle measurement to Redis (``key``), for `make soak` and anyone watching the workers."""
+        if self.last is not None:
+            await r.set(self.key(prefix), json.dumps(self.last), ex=MEMORY_RECORD_TTL_S)
+
+
+_PROCESS_MEMORY: ProcessMemory | None = None
+
+
+def process_memory(settings: Settings) -> ProcessMemory:
+    """The one ``ProcessMemory`` of this process (made on first use with ``settings.malloc_trim``)."""
+    global _PROCESS_MEMORY
+    if _PROCESS_MEMORY is None:
+        _PROCESS_MEMORY = ProcessMemory(trim=settings.malloc_trim)
+    return _PROCESS_MEMORY
+
 
 class Worker:
     def __init__(self, settings: Settings, store: JobStore, artifacts: ArtifactStore, clients: ServiceClients,
-                 name: str | None = None):
+                 name: str | None = None, memory: ProcessMemory | None = None):
         self.settings, self.store, self.artifacts, self.clients = settings, store, artifacts, clients
+        self.memory = memory or process_memory(settings)
         self.name = name or f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
         self._stopping = asyncio.Event()
         self._lost: set[str] = set()  # jobs whose lease this worker lost while running them
@@ -50,6 +141,10 @@ class Worker:
     async def run(self) -> None:
         """Claim and run jobs until stopped. Redis going away only pauses the loop."""
         await self.store.ensure_group()
+        if self.memory.last is None and self.memory.busy == 0:  # the idle baseline, before any job
+            await self._release_memory()
+        else:  # another worker of this process measured it: this one's store gets the record too
+            await self._record_memory()
         while not self._stopping.is_set():
             try:
                 await self.run_once()
@@ -106,6 +201,16 @@ class Worker:
             return
         if not await self.store.acquire_lease(job_id, self.name, self.settings.lease_s):
             return  # a live worker holds it; the delivery stays pending
+        self.memory.job_started()
+        try:
+            await self._handle_leased(msg_id, job)
+        finally:
+            idle = self.memory.job_finished()
+        if idle:  # not on the way out of a cancelled (shutting down) worker
+            await self._release_memory()
+
+    async def _handle_leased(self, msg_id: str, job: JobPublic) -> None:
+        job_id = job.id
         task = asyncio.create_task(self._run(job))
         renew = asyncio.create_task(self._keep_lease(job_id, msg_id, task))
         try:
@@ -129,6 +234,18 @@ class Worker:
         await self._done(msg_id)
         await self.store.release_lease(job_id, self.name)
         self.completed += 1
+
+    async def _release_memory(self) -> None:
+        """This process holds no job now: give its free memory back and record its idle RSS (``ProcessMemory``)."""
+        idle = await asyncio.to_thread(self.memory.release)
+        log.info("idle memory", extra={"fields": {k: v for k, v in idle.items() if k not in ("host", "t")}})
+        await self._record_memory()
+
+    async def _record_memory(self) -> None:
+        try:
+            await self.memory.record(self.store.r, self.store.p)
+        except (RedisConnectionError, RedisTimeoutError, OSError):
+            pass  # a record is written again after the next job
 
     async def _done(self, msg_id: str) -> None:
         """Ack and drop the delivery, so the queue stream holds only jobs not yet finished."""
