@@ -308,15 +308,18 @@ class Soak:
                     "jobs": int(rec["jobs"]), "mb": round(rec["idle_rss_bytes"] / 2**20, 1),
                     "before_trim_mb": round(rec["rss_before_trim_bytes"] / 2**20, 1)
                     if rec.get("rss_before_trim_bytes") else None,
-                    "malloc_trim": rec.get("malloc_trim"), "gc_objects": rec.get("gc_objects")})
+                    "malloc_trim": rec.get("malloc_trim"), "gc_objects": rec.get("gc_objects"),
+                    "modules": rec.get("modules")})
             except (KeyError, TypeError, ValueError):
                 continue  # not a record this soak understands
 
     def _idle_growth(self) -> dict[str, dict[str, float] | None]:
-        """Idle-RSS growth of each worker process in the second half of the run, after its first job (which imports
-        the pipeline's lazy modules: SciPy, OpenCV, Rerun): from the record in force at half time (the last one
+        """Idle-RSS growth of each worker process in the second half of the run, once it has loaded its code: a
+        life's records count from the first job on, and from the first record with as many modules loaded as its
+        last one (the pipeline imports SciPy, OpenCV and Rerun in the first job that gets that far: code, not
+        growth; a job cancelled before it ran loads none). From the record in force at half time (the last one
         before it, else the first after it) to the life's last record, for the life that spans the longest such
-        stretch. None when no life had two idle records after a job, reaching into the second half."""
+        stretch. None when no life had two such records reaching into the second half."""
         half = self.p.minutes * 30
         out: dict[str, dict[str, float] | None] = {}
         for name in sorted({rec["process"] for rec in self.idle.values()}):
@@ -324,6 +327,8 @@ class Soak:
             for pid in {rec["pid"] for rec in self.idle.values() if rec["process"] == name}:
                 life = sorted((rec for rec in self.idle.values() if rec["pid"] == pid and rec["jobs"] >= 1),
                               key=lambda rec: rec["jobs"])
+                if life and life[-1].get("modules") is not None:  # its code loaded: as many modules as at its end
+                    life = [rec for rec in life if (rec.get("modules") or 0) >= life[-1]["modules"]]
                 if len(life) < 2 or life[-1]["t_s"] < half:
                     continue
                 before = [rec for rec in life[:-1] if rec["t_s"] <= half]

@@ -34,7 +34,7 @@ def test_release_trims_the_heap_when_enabled_and_measures_the_process():
     assert trim.calls == [0]
     assert idle["jobs"] == 2 and idle["pid"] == os.getpid() and idle["malloc_trim"] is True
     assert idle["idle_rss_bytes"] > 10 * 2**20 and idle["rss_before_trim_bytes"] > 10 * 2**20
-    assert idle["gc_objects"] > 0 and memory.last is idle
+    assert idle["gc_objects"] > 0 and idle["modules"] > 100 and memory.last is idle
 
 
 def test_release_leaves_the_heap_alone_when_disabled():

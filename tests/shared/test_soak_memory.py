@@ -12,9 +12,9 @@ def _soak(minutes: float = 20.0) -> Soak:
     return soak
 
 
-def _rec(soak: Soak, name: str, pid: int, jobs: int, t_s: float, mb: float) -> None:
+def _rec(soak: Soak, name: str, pid: int, jobs: int, t_s: float, mb: float, modules: int = 900) -> None:
     soak.idle[(pid, jobs)] = {"t_s": t_s, "process": name, "pid": pid, "jobs": jobs, "mb": mb,
-                              "before_trim_mb": mb * 1.5, "malloc_trim": True, "gc_objects": 1}
+                              "before_trim_mb": mb * 1.5, "malloc_trim": True, "gc_objects": 1, "modules": modules}
 
 
 def test_idle_growth_is_from_the_record_in_force_at_half_time_to_the_lifes_last_after_a_first_job():
@@ -35,6 +35,15 @@ def test_idle_growth_is_from_the_record_in_force_at_half_time_to_the_lifes_last_
     services = {"planner": {"growth_pct": 25.0}, "robot": {"growth_pct": 1.0}, "redis": {"growth_pct": 40.0},
                 "worker-1": {"growth_pct": 200.0}}  # raw worker swings and Redis's records are not judged
     assert soak._over_limit(services, growth) == {"planner": 25.0, "worker-2": 30.0}
+
+
+def test_records_before_the_worker_has_loaded_its_code_are_not_taken_for_a_baseline():
+    soak = _soak()
+    _rec(soak, "worker-1", 11, 1, 650, 149.0, modules=700)  # a job cancelled before it ran: no pipeline imports
+    _rec(soak, "worker-1", 11, 2, 800, 300.0)  # the first job that ran imported SciPy, OpenCV, Rerun
+    _rec(soak, "worker-1", 11, 3, 1100, 306.0)
+    assert soak._idle_growth()["worker-1"] == {"from_mb": 300.0, "to_mb": 306.0, "from_jobs": 2, "to_jobs": 3,
+                                                "over_s": 300, "growth_pct": 2.0}
 
 
 def test_a_worker_without_two_idle_records_after_a_job_in_the_second_half_is_not_judged():
@@ -74,7 +83,7 @@ def test_the_soak_reads_the_workers_idle_records_from_redis(redis_url: str):
 
     r = redis.Redis.from_url(redis_url)
     rec = {"host": "h", "pid": 4242, "t": time.time(), "jobs": 3, "idle_rss_bytes": 300 * 2**20,
-           "rss_before_trim_bytes": 450 * 2**20, "malloc_trim": True, "gc_objects": 7}
+           "rss_before_trim_bytes": 450 * 2**20, "malloc_trim": True, "gc_objects": 7, "modules": 900}
     r.set("sm:proc-memory:h:4242", json.dumps(rec))
     r.set("sm:proc-memory:h:1", json.dumps({**rec, "pid": 1}))  # not a process of this stack
     r.set("sm:proc-memory:h:2", "{not json")
@@ -84,5 +93,6 @@ def test_the_soak_reads_the_workers_idle_records_from_redis(redis_url: str):
     soak.stack = SimpleNamespace(redis_url=redis_url, procs=[("worker-2", SimpleNamespace(pid=4242))])
     soak._sample_idle()
     assert list(soak.idle.values()) == [{"t_s": 100.0, "process": "worker-2", "pid": 4242, "jobs": 3, "mb": 300.0,
-                                         "before_trim_mb": 450.0, "malloc_trim": True, "gc_objects": 7}]
+                                         "before_trim_mb": 450.0, "malloc_trim": True, "gc_objects": 7,
+                                         "modules": 900}]
     r.close()

@@ -99,6 +99,7 @@ class ProcessMemory:
             "host": socket.gethostname(), "pid": os.getpid(), "t": time.time(), "jobs": self.jobs,
             "idle_rss_bytes": rss_bytes(), "rss_before_trim_bytes": before, "malloc_trim": trimmed,
             "gc_objects": len(gc.get_objects()), "allocated_blocks": sys.getallocatedblocks(),
+            "modules": len(sys.modules),  # code loaded so far: a job's first lazy imports are not growth
         }
         return self.last
 
