@@ -109,3 +109,143 @@ def test_default_min_gap_drops_a_second_pause_right_after_a_grasp():
     one = select_keyframes(wrist, 30, s.keyframe_window, s.keyframe_epsilon, s.keyframe_min_gap, diagonal_px=400)
     assert len(one.indices) == 2
     assert abs(one.indices[1] - 117) <= 3
+
+
+# --- MediaPipe-like tracks: jitter on a still hand, a wrist jump when the hand changes shape, the grip aperture ---
+
+GRASP, RELEASE = 52, 103  # the first frame closed / open, in the middle of 15-frame pauses, as the demo renderer has
+
+
+def hand_landmarks(wrist: np.ndarray, aperture: np.ndarray, size: float = 58.0) -> np.ndarray:
+    """(T, 21, 2) landmarks: middle knuckle ``size`` px above the wrist, thumb and index tips ``aperture`` hand sizes
+    apart; the other landmarks sit on the knuckle (only 0, 4, 8 and 9 matter to the cue)."""
+    t_len = len(wrist)
+    lm = np.repeat(wrist[:, None, :], 21, axis=1) + np.array([0.0, -size])
+    lm[:, 0] = wrist
+    lm[:, 4] = wrist + np.stack([-aperture * size / 2, np.full(t_len, -1.5 * size)], 1)
+    lm[:, 8] = wrist + np.stack([aperture * size / 2, np.full(t_len, -1.5 * size)], 1)
+    return lm
+
+
+def mediapipe_like(seed: int = 0, jump_px: float = 9.0, jitter_px: float = 2.0):
+    """One pick-and-place as the demo renderer draws it and as MediaPipe reports it: rest, reach, a 15-frame grasp
+    pause, carry, a 15-frame release pause, retreat, rest. While closed, the wrist alternates by ±``jitter_px`` frame
+    to frame (MediaPipe's fist); at the grasp and the release the wrist landmark jumps by ``jump_px`` (its place on the
+    hand moves with the hand's shape). Returns (wrist, landmarks, closed)."""
+    rng = np.random.default_rng(seed)
+    dwells = [(0, 20), (GRASP - 7, GRASP + 7), (RELEASE - 7, RELEASE + 7), (140, 160)]
+    points = [(320, 300), (220, 260), (430, 330), (320, 300)]
+    wrist = track(dwells, points, 161, noise=0.4, seed=seed)
+    closed = np.zeros(161, bool)
+    closed[GRASP:RELEASE] = True
+    offset = np.where(closed[:, None], [jump_px * 0.6, jump_px * 0.8], 0.0)  # the fist's wrist sits elsewhere
+    alternate = np.where(np.arange(161) % 2 == 0, 1.0, -1.0)[:, None] * jitter_px * closed[:, None]
+    wrist = wrist + offset + alternate * rng.uniform(0.6, 1.0, (161, 2))
+    aperture = np.where(closed, 0.37, 1.27) + rng.normal(0, 0.06, 161)
+    return wrist, hand_landmarks(wrist, aperture), closed
+
+
+def test_jittered_track_with_a_shape_jump_gives_keyframes_at_the_grip_changes():
+    from sm_planner.keyframes import GripCue, KeyframeParams
+
+    wrist, lm, _ = mediapipe_like()
+    p = KeyframeParams()
+    bare = select_keyframes(wrist, 30, p.window, p.epsilon, p.min_gap, diagonal_px=800)
+    # the failure measured on the renderer with MediaPipe: the picks land at a pause's ends, not at its event
+    assert len(bare.indices) == 2 and max(abs(k - t) for k, t in zip(bare.indices, (GRASP, RELEASE))) >= 4
+    res = select_keyframes(wrist, 30, p.window, p.epsilon, p.min_gap, diagonal_px=800, smooth_sigma_s=p.smooth_sigma_s,
+                           landmarks_px=lm, grip=GripCue())
+    assert res.indices == [GRASP, RELEASE]
+    assert res.grip_changes == [GRASP, RELEASE]
+    assert res.aperture is not None and res.aperture[GRASP - 3] > 1.0 > 0.6 > res.aperture[GRASP + 3]
+
+
+def test_smoothing_alone_keeps_a_jittered_pause_whole_and_centred():
+    from sm_planner.keyframes import KeyframeParams
+
+    wrist, _, _ = mediapipe_like(jump_px=0.0, jitter_px=3.0)
+    p = KeyframeParams()
+    raw = select_keyframes(wrist, 30, p.window, p.epsilon, p.min_gap, diagonal_px=800)
+    smooth = select_keyframes(wrist, 30, p.window, p.epsilon, p.min_gap, diagonal_px=800,
+                              smooth_sigma_s=p.smooth_sigma_s)
+    # ±3 px alternating jitter on the closed hand is a mean step of about 5 px/frame, over ε = 2.8 px/frame: the
+    # pauses' closed halves are not still to the raw track
+    assert (raw.speed[GRASP + 2:RELEASE - 2] > raw.epsilon_px).all() or len(raw.indices) < 2
+    assert len(smooth.indices) == 2
+    assert all(abs(k - t) <= 3 for k, t in zip(smooth.indices, (GRASP, RELEASE), strict=True))
+
+
+def test_smooth_track_keeps_still_points_and_segments_apart():
+    from sm_planner.keyframes import smooth_track
+
+    p = np.zeros((40, 2))
+    p[::2] += 2.0  # alternating jitter about (1, 1)
+    p[15:20] = np.nan  # two segments: never smoothed across the gap
+    p[20:] = [100.0, 50.0]
+    out = smooth_track(p, sigma_frames=2.0)
+    assert np.isnan(out[15:20]).all() and np.isfinite(out[:15]).all() and np.isfinite(out[20:]).all()
+    assert np.abs(out[3:12] - 1.0).max() < 0.1  # the jitter averages out around its centre
+    assert np.allclose(out[20:], [100.0, 50.0])  # an end is not pulled towards zero or towards the other segment
+    assert np.array_equal(smooth_track(p, 0.0), p, equal_nan=True)
+
+
+def test_grip_changes_ignore_a_one_frame_flicker_and_small_changes():
+    from sm_planner.keyframes import GripCue, grip_changes
+
+    a = np.full(120, 1.2)
+    a[40:80] = 0.4  # closed from 40, open again from 80
+    a[20] = 0.3  # the detector saw a fist for one frame
+    a[100:] = 1.0  # the open hand relaxes by 0.2 hand sizes: not a grip change
+    a[60:63] = np.nan  # a short dropout while closed
+    assert grip_changes(a, 30, GripCue()) == [40, 80]
+    assert grip_changes(a, 30, GripCue(min_change=1.0)) == []
+    assert grip_changes(np.full(120, np.nan), 30, GripCue()) == []
+
+
+def test_a_grip_change_during_motion_is_not_a_keyframe():
+    from sm_planner.keyframes import GripCue, KeyframeParams
+
+    wrist, lm, closed = mediapipe_like()
+    aperture = np.where(closed, 0.37, 1.27)
+    aperture[75:85] = 1.27  # the fist looks open for ten frames mid-carry
+    lm = hand_landmarks(wrist, aperture)
+    p = KeyframeParams()
+    res = select_keyframes(wrist, 30, p.window, p.epsilon, p.min_gap, diagonal_px=800,
+                           smooth_sigma_s=p.smooth_sigma_s, landmarks_px=lm, grip=GripCue())
+    assert 75 in res.grip_changes and 85 in res.grip_changes
+    assert res.indices == [GRASP, RELEASE]
+
+
+def test_a_grasp_in_the_opening_rest_is_kept():
+    """A demo that starts with the hand already on its first object: the rest rule would drop that pause, but the
+    hand closes in it, so it is an interaction."""
+    from sm_planner.keyframes import GripCue, KeyframeParams
+
+    wrist, lm, closed = mediapipe_like()
+    wrist, lm = wrist[GRASP - 7:], lm[GRASP - 7:]  # the video starts 7 frames before the grasp
+    p = KeyframeParams()
+    kw = dict(diagonal_px=800, smooth_sigma_s=p.smooth_sigma_s)
+    without = select_keyframes(wrist, 30, p.window, p.epsilon, p.min_gap, **kw)
+    assert without.indices == [RELEASE - GRASP + 7] or abs(without.indices[0] - (RELEASE - GRASP + 7)) <= 5
+    res = select_keyframes(wrist, 30, p.window, p.epsilon, p.min_gap, landmarks_px=lm, grip=GripCue(), **kw)
+    assert res.indices == [7, RELEASE - GRASP + 7]
+
+
+def test_track_keyframes_uses_landmarks_when_the_track_has_them():
+    from sm_planner.keyframes import KeyframeParams, landmark_array, track_keyframes
+    from sm_planner.settings import Settings
+    from supermimic.contracts import HandFrame
+
+    wrist, lm, _ = mediapipe_like()
+    with_lm = [HandFrame(index=i, detected=True, wrist_px=w.tolist(), landmarks_px=m.tolist())
+               for i, (w, m) in enumerate(zip(wrist, lm, strict=True))]
+    wrist_only = [HandFrame(index=i, detected=True, wrist_px=w.tolist()) for i, w in enumerate(wrist)]
+    params = KeyframeParams.from_settings(Settings(), min_gap=None)
+    assert params.min_gap == Settings().keyframe_min_gap
+    assert KeyframeParams.from_settings(Settings(), window=7).window == 7
+    assert landmark_array(wrist_only) is None
+    res = track_keyframes(with_lm, 30, 640, 480, params)
+    assert res.indices == [GRASP, RELEASE] and res.grip_changes == [GRASP, RELEASE]
+    assert track_keyframes(wrist_only, 30, 640, 480, params).grip_changes == []
+    with pytest.raises(ValueError):
+        select_keyframes(wrist, 30, 4, 0.0035, 20, landmarks_px=lm[:10], grip=None)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-import numpy as np
 from fastapi import APIRouter, Depends, Request
 from supermimic.contracts import (
     AbstractRequest,
@@ -21,7 +20,7 @@ from supermimic.contracts import (
 from supermimic.contracts.errors import PlannerCode
 from supermimic.service import ServiceError, errors, get_backend
 
-from sm_planner.keyframes import select_keyframes, wrist_array
+from sm_planner.keyframes import KeyframeParams, track_keyframes
 
 router = APIRouter(prefix="/v1", tags=["planner"])
 BackendDep = Annotated[Any, Depends(get_backend)]
@@ -35,16 +34,10 @@ def _settings(request: Request):
 def keyframes(req: KeyframesRequest, request: Request) -> Keyframes:
     s = _settings(request)
     track = req.track
-    res = select_keyframes(
-        wrist_array(track.frames),
-        fps=track.fps,
-        window=req.window or s.keyframe_window,
-        epsilon=req.epsilon or s.keyframe_epsilon,
-        min_gap=req.min_gap or s.keyframe_min_gap,
-        diagonal_px=float(np.hypot(track.width, track.height)),
-        max_interp_gap=s.keyframe_max_interp_gap,
-    )
-    return Keyframes(indices=res.indices, speed=[round(float(v), 4) for v in res.speed], epsilon_px=res.epsilon_px)
+    params = KeyframeParams.from_settings(s, window=req.window, epsilon=req.epsilon, min_gap=req.min_gap)
+    res = track_keyframes(track.frames, track.fps, track.width, track.height, params)
+    return Keyframes(indices=res.indices, speed=[round(float(v), 4) for v in res.speed], epsilon_px=res.epsilon_px,
+                     grip_changes=res.grip_changes)
 
 
 @router.post("/abstract", response_model=BaselinePlan, responses=errors(502))

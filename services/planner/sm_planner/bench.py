@@ -72,16 +72,14 @@ def run_demo(task: str, seed: int, cache_dir: str, hands_mode: str, settings) ->
     from sm_robot.demo.render import cached_demo
 
     from sm_planner.abstraction import DemoImage, baseline_plan, find_events, plan_coverage
-    from sm_planner.keyframes import select_keyframes, wrist_array
+    from sm_planner.keyframes import KeyframeParams, track_keyframes
     from sm_planner.planning import PlanningError, plan_subtasks
 
     info = cached_demo(task, seed, cache_dir)
     frames, fps = decode_video(open(info.video_path, "rb").read())
     hands = hands_for(info, frames, hands_mode)
-    diag = float(np.hypot(info.width, info.height))
     t0 = time.perf_counter()
-    kf = select_keyframes(wrist_array(hands), fps, settings.keyframe_window, settings.keyframe_epsilon,
-                          settings.keyframe_min_gap, diagonal_px=diag, max_interp_gap=settings.keyframe_max_interp_gap)
+    kf = track_keyframes(hands, fps, info.width, info.height, KeyframeParams.from_settings(settings))  # as the route
     truth = sorted([s.grasp for s in info.subtasks] + [s.release for s in info.subtasks])
     t1 = time.perf_counter()
     demo = [DemoImage(i, f, h) for i, (f, h) in enumerate(zip(frames, hands, strict=True))]

@@ -25,6 +25,9 @@ class Keyframes(Contract):
     indices: list[int]
     speed: list[float] = Field(description="windowed mean wrist speed per frame, px/frame (NaN-free; -1 = no hand)")
     epsilon_px: float
+    grip_changes: list[int] = Field(
+        default_factory=list, description="frames where the hand closed or opened (grip aperture from the 21 "
+                                          "landmarks); empty for a track of wrists only")
 
 
 class DemoFrame(Contract):
