@@ -249,3 +249,26 @@ def test_track_keyframes_uses_landmarks_when_the_track_has_them():
     assert track_keyframes(wrist_only, 30, 640, 480, params).grip_changes == []
     with pytest.raises(ValueError):
         select_keyframes(wrist, 30, 4, 0.0035, 20, landmarks_px=lm[:10], grip=None)
+
+
+def test_keyframes_route_answers_the_grip_changes():
+    import time
+
+    from fastapi.testclient import TestClient
+    from sm_planner.app import create_app
+    from sm_planner.settings import Settings
+    from supermimic.contracts import HandFrame, Keyframes, WristTrack
+
+    wrist, lm, _ = mediapipe_like(seed=3)
+    frames = [HandFrame(index=i, detected=True, wrist_px=w.tolist(), landmarks_px=m.tolist())
+              for i, (w, m) in enumerate(zip(wrist, lm, strict=True))]
+    body = {"track": WristTrack(fps=30, width=640, height=480, frames=frames).model_dump(mode="json")}
+    with TestClient(create_app(Settings())) as c:
+        for _ in range(100):
+            if c.get("/readyz").status_code == 200:
+                break
+            time.sleep(0.05)
+        r = c.post("/v1/keyframes", json=body)
+    assert r.status_code == 200, r.text
+    kf = Keyframes.model_validate(r.json())
+    assert kf.indices == [GRASP, RELEASE] and kf.grip_changes == [GRASP, RELEASE]

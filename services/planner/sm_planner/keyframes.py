@@ -20,7 +20,8 @@ Two mechanisms answer them:
   tip distance (landmarks 4 and 8) in hand sizes (wrist to middle-finger knuckle, landmarks 0 and 9), drops when a
   hand closes on an object and rises when it lets go. A grip change is a frame where the mean aperture over the
   ``span_s`` after it differs from the mean over the ``span_s`` before it by at least ``min_change`` hand sizes, and
-  by more than at any frame within ``span_s`` of it. A stationary run holding grip changes contributes those frames
+  by more than at any frame within ``span_s`` of it. A stationary run holding grip changes (within the half window
+  Δt of its ends, the frames its windows averaged) contributes those frames
   (the grasp or release itself) instead of its most stationary frame; a run without one contributes its most
   stationary frame, the centre of its near-minimal plateau, so detector jitter on a still hand does not pull the pick
   towards the run's edge. A grip change outside every stationary run (a hand shape flickering during a carry) is not
@@ -69,9 +70,11 @@ class KeyframeParams:
     epsilon: float = 0.0035  # ε, fraction of the image diagonal per frame at 30 fps
     min_gap: int = 20  # frames between keyframes
     max_interp_gap: int = 6  # frames: no-hand runs up to this long are interpolated
-    # Standard deviation of the Gaussian the wrist track is smoothed with, seconds (3 frames at 30 fps): it spans a
-    # couple of periods of the fist's alternating jitter and is short against a 0.5 s grasp pause.
-    smooth_sigma_s: float = 0.1
+    # Standard deviation of the Gaussian the wrist track is smoothed with, seconds: 2 frames at 30 fps. MediaPipe's
+    # jitter on a still fist alternates frame to frame (a period of 2 frames), which this kernel removes; it must stay
+    # well inside the half window Δt, or it flattens a short reach's speed below ε and merges its pause into the rest
+    # before it (0.1 s did so on the sidecar track of one demo in two per task, seeds 7000-7001).
+    smooth_sigma_s: float = 2 / 30
     grip: GripCue | None = field(default_factory=GripCue)  # None: the wrist alone decides
 
     @classmethod
@@ -230,9 +233,13 @@ def select_keyframes(
     candidate = usable & (mean < eps_px)
     first_valid, last_valid = (np.flatnonzero(usable)[[0, -1]] if usable.any() else (0, -1))
     picks: list[tuple[int, int]] = []  # (0 for a grip change, 1 for a plateau centre; frame)
+    claimed: set[int] = set()
     for start, stop in _runs(candidate):
         run = np.arange(start, stop)
-        inside = [c for c in changes if start <= c < stop]
+        # the run's windows saw the hand slow over [start - Δt, stop - 1 + Δt]: a grip change there happened during
+        # the pause (a shape jump or jitter at the event itself can lift the event's own window over ε)
+        inside = [c for c in changes if start - window <= c <= stop - 1 + window and c not in claimed]
+        claimed.update(inside)
         if inside:
             picks += [(0, c) for c in inside]
             continue
