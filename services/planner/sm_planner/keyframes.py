@@ -70,11 +70,13 @@ class KeyframeParams:
     epsilon: float = 0.0035  # ε, fraction of the image diagonal per frame at 30 fps
     min_gap: int = 20  # frames between keyframes
     max_interp_gap: int = 6  # frames: no-hand runs up to this long are interpolated
-    # Standard deviation of the Gaussian the wrist track is smoothed with, seconds: 2 frames at 30 fps. MediaPipe's
-    # jitter on a still fist alternates frame to frame (a period of 2 frames), which this kernel removes; it must stay
-    # well inside the half window Δt, or it flattens a short reach's speed below ε and merges its pause into the rest
-    # before it (0.1 s did so on the sidecar track of one demo in two per task, seeds 7000-7001).
-    smooth_sigma_s: float = 2 / 30
+    # Standard deviation of the Gaussian the wrist track is smoothed with, seconds: 1 frame at 30 fps. MediaPipe's
+    # jitter on a still fist alternates frame to frame (a period of 2 frames), which a σ of one frame attenuates
+    # about 140-fold (exp(-π²σ²/2) at that frequency) while spreading a movement by only ±3 frames, inside the half
+    # window Δt. A wider kernel flattens a short reach's speed below ε and merges its pause into the rest before it:
+    # on the sidecar's exact wrist track (seeds 7000-7002), σ = 2 frames lost 1 of 40 Tidy Up events so, 3 frames
+    # lost 3 of 40; 1 frame lost none.
+    smooth_sigma_s: float = 1 / 30
     grip: GripCue | None = field(default_factory=GripCue)  # None: the wrist alone decides
 
     @classmethod
