@@ -66,6 +66,9 @@ x-gpu-service: &gpu-service
 x-internal-env: &internal-env
   SM_PROFILE: deployed
   SM_SERVICE_TOKEN: ${SM_SERVICE_TOKEN:?run `make secrets` (writes .env) or export SM_SERVICE_TOKEN}
+  # The coordinator sends large media (demo, frames, observations, imagined videos) as file:///artifacts/... URIs;
+  # every service mounts the artifacts volume there and reads blobs only under it.
+  SM_BLOB_ROOTS: /artifacts
 
 x-coordinator-env: &coordinator-env
   <<: *internal-env

@@ -32,6 +32,9 @@ configMapGenerator:
       - COORDINATOR_PERCEPTION_URL=http://perception:8003
       - COORDINATOR_ROBOT_URL=http://robot:8004
       - COORDINATOR_ARTIFACT_ROOT=/artifacts
+      # Large media travel between services as file:///artifacts/... URIs: every pod mounts supermimic-artifacts at
+      # /artifacts and reads blobs only under it.
+      - SM_BLOB_ROOTS=/artifacts
       # The job queue is the Redis stream <prefix>:queue (consumer group workers); the coordinator's KEDA triggers read
       # sm:queue, and its held-jobs trigger counts COORDINATOR_WORKERS jobs per replica (keda-coordinator.yaml).
       - COORDINATOR_KEY_PREFIX=sm

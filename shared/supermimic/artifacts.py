@@ -21,9 +21,12 @@ def check_name(name: str) -> str:
 
 
 class ArtifactStore:
-    """Stores bytes under ``<namespace>/<name>``. ``root`` is a folder path or an ``s3://bucket/prefix`` URI."""
+    """Stores bytes under ``<namespace>/<name>``. ``root`` is a folder path or an ``s3://bucket/prefix`` URI.
 
-    def __init__(self, root: str, s3_endpoint: str | None = None):
+    ``read_back``: this process may read the folder store's ``file://`` URIs with ``read_uri`` (the coordinator decodes
+    the observations it passes to the services by reference); otherwise only the folders ``SM_BLOB_ROOTS`` names."""
+
+    def __init__(self, root: str, s3_endpoint: str | None = None, read_back: bool = False):
         self.root = root
         self._s3 = None
         if root.startswith("s3://"):
@@ -36,6 +39,15 @@ class ArtifactStore:
             self._bucket, self._prefix = parsed.netloc, parsed.path.strip("/")
         else:
             Path(root).mkdir(parents=True, exist_ok=True)
+            if read_back:  # the folder comes from this process's settings, never from a caller
+                _OWN_ROOTS.add(Path(root).resolve())
+
+    @property
+    def shared_by_uri(self) -> bool:
+        """Can another process read this store's URIs with ``read_uri``? A folder store can, where the folder is
+        mounted at the same path and listed in ``SM_BLOB_ROOTS`` (the shared artifact volume); an S3 store's URIs
+        need S3 credentials the services do not hold."""
+        return self._s3 is None
 
     def _key(self, namespace: str, name: str) -> str:
         check_name(namespace)
@@ -58,6 +70,13 @@ class ArtifactStore:
         tmp.write_bytes(payload)
         os.replace(tmp, path)  # atomic: a reader never sees half a file
         return path.resolve().as_uri()
+
+    def uri(self, namespace: str, name: str) -> str:
+        """The URI of a stored artifact, as ``put`` returned it."""
+        key = self._key(namespace, name)
+        if self._s3 is not None:
+            return f"s3://{self._bucket}/{self._object_key(key)}"
+        return (Path(self.root) / key).resolve().as_uri()
 
     def get(self, namespace: str, name: str) -> bytes:
         key = self._key(namespace, name)
@@ -108,18 +127,19 @@ class ArtifactStore:
 
 
 BLOB_ROOTS_ENV = "SM_BLOB_ROOTS"  # where a service may read blobs sent by reference (os.pathsep-separated folders)
+_OWN_ROOTS: set[Path] = set()  # the folders of the stores this process opened with read_back
 
 
 def read_uri(uri: str) -> bytes:
     """Bytes behind a ``file://`` URI inside one of the folders ``$SM_BLOB_ROOTS`` names (the shared artifact
-    volume), never elsewhere: a caller cannot make a service read its own files. An S3 URI needs the store that wrote
-    it. Raises ``ValueError`` for anything else."""
+    volume) or inside a store this process opened with ``read_back``, never elsewhere: a caller cannot make a service read its own files.
+    An S3 URI needs the store that wrote it. Raises ``ValueError`` for anything else."""
     parsed = urlparse(uri)
     if parsed.scheme != "file":
         raise ValueError(f"cannot resolve artifact URI {uri!r} here: only file:// URIs are readable without a store")
     from urllib.request import url2pathname
 
-    roots = [Path(r).resolve() for r in os.environ.get(BLOB_ROOTS_ENV, "").split(os.pathsep) if r]
+    roots = [Path(r).resolve() for r in os.environ.get(BLOB_ROOTS_ENV, "").split(os.pathsep) if r] + [*_OWN_ROOTS]
     path = Path(url2pathname(parsed.path)).resolve()
     if not any(path.is_relative_to(root) for root in roots):
         raise ValueError(f"{uri!r} is outside the folders blobs may be read from ({BLOB_ROOTS_ENV})")

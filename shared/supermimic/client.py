@@ -19,7 +19,7 @@ import httpx
 from pydantic import BaseModel
 
 from supermimic.contracts.errors import DECLARED, Category, meaning
-from supermimic.service import REQUEST_ID_HEADER, SERVICE_TOKEN_HEADER, request_id_var
+from supermimic.service import REQUEST_ID_HEADER, SERVICE_TOKEN_HEADER, TIMEOUT_HEADER, request_id_var
 
 M = TypeVar("M", bound=BaseModel)
 IDEMPOTENCY_HEADER = "Idempotency-Key"
@@ -92,8 +92,13 @@ class ServiceClient:
         idempotency_key: str | None = None,
         retries: int | None = None,
         headers: dict[str, str] | None = None,
+        retry_timeouts: bool = True,
     ) -> httpx.Response:
-        """Send with retries. ``deadline`` is an absolute ``time.monotonic()`` bound over all attempts."""
+        """Send with retries. ``deadline`` is an absolute ``time.monotonic()`` bound over all attempts.
+
+        Every attempt tells the service how long its caller waits (``X-Timeout-S``, seconds from receipt), so the
+        service stops work nobody will read. ``retry_timeouts=False``: a timed-out attempt is not sent again (the
+        caller gave the work all the time it may take; the same work would time out again)."""
         call = f"{method} {path}"
         headers = {**(headers or {}),
                    REQUEST_ID_HEADER: request_id_var.get() if request_id_var.get() != "-" else uuid.uuid4().hex[:16]}
@@ -110,11 +115,14 @@ class ServiceClient:
                 if remaining <= 0:
                     break
                 per_call = min(per_call, remaining)
+            headers[TIMEOUT_HEADER] = f"{per_call:.3f}"
             try:
                 resp = await self._http.request(method, path, json=json, params=params, headers=headers, timeout=per_call)
             except httpx.TimeoutException as exc:
                 last = ServiceTimedOut(self.service, call, f"timed out after {per_call:.1f} s ({type(exc).__name__})",
                                        retryable=True)
+                if not retry_timeouts:
+                    break
             except httpx.TransportError as exc:
                 last = ServiceUnavailable(self.service, call, f"unreachable ({type(exc).__name__}: {exc})", retryable=True)
             else:

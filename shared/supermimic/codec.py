@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from supermimic.abandon import check_abandoned
 from supermimic.contracts import Blob, MaskRLE, Video
 
 PNG = "image/png"
@@ -192,6 +193,7 @@ class VideoStream:
         t0, n = None, 0
         try:
             for frame in self._container.decode(self._stream):
+                check_abandoned()  # a request whose caller left stops decoding here
                 t = float(frame.time) if frame.time is not None else n / self.fps
                 t0 = t if t0 is None else t0
                 n += 1
@@ -238,7 +240,10 @@ def decode_png_frames(payload: bytes) -> np.ndarray:
     names = sorted(n for n in zf.namelist() if n.endswith(".png"))
     if not names:
         raise CodecError("PNG frame archive holds no frames")
-    frames = [decode_png(zf.read(n)) for n in names]
+    frames = []
+    for n in names:
+        check_abandoned()
+        frames.append(decode_png(zf.read(n)))
     if len({f.shape for f in frames}) != 1:
         raise CodecError("PNG frames differ in size")
     return np.stack(frames)

@@ -38,6 +38,8 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from supermimic.abandon import WorkAbandoned, stop_flag
+from supermimic.abandon import check_abandoned as check_abandoned  # re-exported: the routes' work checks it
 from supermimic.codec import CodecError
 from supermimic.contracts.common import ErrorBody
 from supermimic.contracts.errors import CommonCode
@@ -47,6 +49,7 @@ request_id_var: contextvars.ContextVar[str] = contextvars.ContextVar("request_id
 REQUEST_ID_HEADER = "X-Request-ID"
 SERVICE_TOKEN_HEADER = "X-Service-Token"
 LEASE_TOKEN_HEADER = "X-Lease-Token"  # the fencing token of a job's lease on the robot it drives
+TIMEOUT_HEADER = "X-Timeout-S"  # seconds the caller waits for the answer, counted from when the service receives it
 
 
 # ---------------------------------------------------------------- errors
@@ -109,6 +112,60 @@ class IdConvertor(Convertor[str]):
 
 
 register_url_convertor("id", IdConvertor())
+
+
+# ---------------------------------------------------------------- work whose caller has gone
+
+ABANDON_POLL_S = 0.1  # how often a watched request checks its caller, s: the longest work runs on after it left
+
+
+def caller_deadline(request: Request) -> float | None:
+    """The ``time.monotonic()`` after which the caller no longer waits (``X-Timeout-S``), None without one."""
+    raw = request.headers.get(TIMEOUT_HEADER, "")
+    try:
+        seconds = float(raw)
+    except ValueError:
+        return None
+    return time.monotonic() + seconds if seconds > 0 else None
+
+
+async def run_abandonable(request: Request, fn: Callable[..., Any], *args: Any, poll_s: float = ABANDON_POLL_S) -> Any:
+    """``fn(*args)`` in a worker thread while its caller is watched: when the client disconnects, or its
+    ``X-Timeout-S`` passes, the work is told to stop (``check_abandoned`` raises at its next frame), counted in
+    ``supermimic_requests_abandoned_total`` and logged, and the request answers 503 ``request_abandoned`` (which
+    nobody reads when the client has gone). A thread cannot be killed: the work stops at its next check."""
+    import asyncio
+
+    stop = threading.Event()
+    context = contextvars.copy_context()
+    context.run(stop_flag.set, stop)
+    deadline = caller_deadline(request)
+    t0 = time.monotonic()
+    watch: CallerWatch | None = request.scope.get(DISCONNECTED_KEY)
+    if watch is not None:
+        watch.start()  # the handler holds its body: from here a message can only say the client has gone
+    work = asyncio.ensure_future(asyncio.to_thread(context.run, fn, *args))
+    reason: str | None = None
+    while reason is None:
+        done, _ = await asyncio.wait({work}, timeout=poll_s)
+        if done:
+            return work.result()
+        if (watch.gone.is_set() if watch is not None else await request.is_disconnected()):
+            reason = "disconnected"
+        elif deadline is not None and time.monotonic() > deadline:
+            reason = "deadline"
+    stop.set()
+    try:
+        await work  # until the work reaches its next check_abandoned
+    except WorkAbandoned:
+        pass
+    route = getattr(request.scope.get("route"), "path", request.url.path)
+    abandoned = getattr(request.app.state, "abandoned", None)
+    if abandoned is not None:
+        abandoned.labels(route, reason).inc()
+    logging.getLogger("supermimic.service").warning("request abandoned: work stopped", extra={"fields": {
+        "route": route, "reason": reason, "after_s": round(time.monotonic() - t0, 3)}})
+    raise ServiceError(503, CommonCode.REQUEST_ABANDONED, f"the caller went away ({reason}): the work was stopped")
 
 
 # ---------------------------------------------------------------- backends
@@ -193,6 +250,68 @@ class BodyLimitMiddleware:
             await _too_large(self.max_bytes)(scope, receive, send)
 
 
+DISCONNECTED_KEY = "supermimic.caller"  # scope key: the request's ``CallerWatch``
+
+
+class CallerWatch:
+    """Whether the client of one request has gone. Once the body has been read, the server's next message can only
+    be ``http.disconnect``, so ``start`` (called by the app once it holds the body) waits for it in a listener; a
+    later ``receive`` of the app gets the same disconnect."""
+
+    def __init__(self, receive: Receive):
+        import asyncio
+
+        self._receive = receive
+        self.gone = asyncio.Event()
+        self.listener: asyncio.Future[None] | None = None
+
+    def start(self) -> None:
+        import asyncio
+
+        if self.listener is None and not self.gone.is_set():
+            self.listener = asyncio.ensure_future(self._listen())
+
+    async def _listen(self) -> None:
+        while (await self._receive())["type"] != "http.disconnect":
+            pass  # the rest of a body the app did not read
+        self.gone.set()
+
+    async def receive(self) -> Message:
+        if self.listener is not None:
+            await self.gone.wait()
+            return {"type": "http.disconnect"}
+        message = await self._receive()
+        if message["type"] == "http.disconnect":
+            self.gone.set()
+        elif message["type"] == "http.request" and not message.get("more_body", False):
+            self.start()
+        return message
+
+    def stop(self) -> None:
+        if self.listener is not None:
+            self.listener.cancel()
+
+
+class DisconnectWatch:
+    """Gives every HTTP request a ``CallerWatch`` (``scope[DISCONNECTED_KEY]``). ``Request.is_disconnected`` alone
+    cannot see a client leave from inside the app: ``BaseHTTPMiddleware`` stands between the route and the server's
+    channel, so this sits outermost."""
+
+    def __init__(self, app: ASGIApp):
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        watch = CallerWatch(receive)
+        scope[DISCONNECTED_KEY] = watch
+        try:
+            await self.app(scope, watch.receive, send)
+        finally:
+            watch.stop()
+
+
 class _BodyTooLarge(Exception):
     pass
 
@@ -247,6 +366,9 @@ def create_service_app(
     ready_gauge = Gauge("supermimic_ready", "1 when the backend is loaded and warm", ["service"], registry=registry)
     # The autoscaling signal of a synchronous service (perception): requests it is serving now, /v1 only.
     in_flight = Gauge("supermimic_requests_in_flight", "/v1 requests being served now", ["service"], registry=registry)
+    abandoned = Counter("supermimic_requests_abandoned", "requests whose work stopped because the caller went away "
+                        "(reason: disconnected, or deadline: past its X-Timeout-S)", ["service", "route", "reason"],
+                        registry=registry)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -280,6 +402,7 @@ def create_service_app(
     app = FastAPI(title=f"Super-Mimic {name}", version=version, lifespan=lifespan)
     app.state.settings = settings
     app.state.registry = registry
+    app.state.abandoned = _Labelled(abandoned, name)
 
     @app.middleware("http")
     async def observe(request: Request, call_next):
@@ -311,6 +434,7 @@ def create_service_app(
         return response
 
     app.add_middleware(BodyLimitMiddleware, max_bytes=int(settings.max_upload_mb * 1024 * 1024))
+    app.add_middleware(DisconnectWatch)  # outermost: it sees the server's own channel
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -372,6 +496,16 @@ def create_service_app(
 
     app.openapi = openapi  # type: ignore[method-assign]
     return app
+
+
+class _Labelled:
+    """A metric with its ``service`` label already given."""
+
+    def __init__(self, metric: Any, service: str):
+        self.metric, self.service = metric, service
+
+    def labels(self, *values: str) -> Any:
+        return self.metric.labels(self.service, *values)
 
 
 class Health(BaseModel):

@@ -167,6 +167,7 @@ class Stack:
                 "SM_SERVICE_TOKEN": self.service_token,
                 "COORDINATOR_API_KEYS": api_key,
                 "COORDINATOR_ARTIFACT_ROOT": artifacts,
+                "SM_BLOB_ROOTS": artifacts,  # the services read the media the coordinator sends by reference here
                 "VIDEOGEN_RESULTS_DIR": str(self.run_dir / "videogen"),
                 # generations in Redis and videos in the artifact root, as deployed (distributed.py)
                 "VIDEOGEN_REDIS_URL": self.redis_url,

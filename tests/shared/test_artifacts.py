@@ -54,3 +54,15 @@ def test_s3_store_round_trip_under_a_prefix(monkeypatch) -> None:
         assert s3.get_object(Bucket="artifacts", Key="job-1/outside.txt")["Body"].read() == b"not the store's"
         with pytest.raises(ArtifactNameError):
             store.put("job-1", "../escape", b"")
+
+
+def test_a_store_opened_to_read_back_reads_its_own_uris_and_no_other(tmp_path, monkeypatch) -> None:
+    monkeypatch.delenv("SM_BLOB_ROOTS", raising=False)
+    mine = ArtifactStore(str(tmp_path / "mine"), read_back=True)
+    theirs = ArtifactStore(str(tmp_path / "theirs"))
+    uri = mine.put("job-1", "obs.png", b"png")
+    assert mine.shared_by_uri and mine.uri("job-1", "obs.png") == uri and read_uri(uri) == b"png"
+    with pytest.raises(ValueError, match="outside the folders"):
+        read_uri(theirs.put("job-1", "obs.png", b"png"))
+    with pytest.raises(ValueError):
+        read_uri(uri.replace("job-1/obs.png", "../theirs/job-1/obs.png"))

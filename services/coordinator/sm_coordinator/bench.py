@@ -71,6 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     except ImportError as exc:
         raise SystemExit(f"the instant service doubles live in tests/coordinator/doubles: {exc}") from exc
     from supermimic import codec
+    from supermimic.artifacts import BLOB_ROOTS_ENV
 
     tmp = Path(tempfile.mkdtemp(prefix="sm-coord-bench-"))
     procs: list[subprocess.Popen] = []
@@ -82,6 +83,7 @@ def main(argv: list[str] | None = None) -> None:
              "--appendonly", "yes", "--appendfsync", "everysec", "--save", ""],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         world = d.World(M=args.subtasks)
+        os.environ[BLOB_ROOTS_ENV] = str(tmp / "artifacts")  # the doubles here read what the coordinator sends by URI
         apps = {"perception": d.perception_app(world), "planner": d.planner_app(world),
                 "videogen": d.videogen_app(world), "robot": d.robot_app(world)}
         servers = [d.DoubleServer(app).start() for app in apps.values()]

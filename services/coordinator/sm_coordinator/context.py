@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 from pydantic import BaseModel
 from supermimic.artifacts import ArtifactStore
 from supermimic.client import ServiceClient, ServiceRejected, ServiceTimedOut, ServiceUnavailable
-from supermimic.contracts import JobError, JobOptions, JobPublic, JobResult, Stage
+from supermimic.contracts import Blob, JobError, JobOptions, JobPublic, JobResult, Stage
 from supermimic.contracts.errors import CoordinatorCode
 from supermimic.service import LEASE_TOKEN_HEADER
 
@@ -75,6 +75,7 @@ class JobContext:
         self.stage_name: Stage | None = None
         self.robot_lease: RobotLease | None = None  # the robot this job holds, and the token its commands carry
         self.recording = Recorder.off()  # the job's Rerun recording: the worker running the job opens it
+        self.deadlines = settings.stage_deadlines()
 
     @property
     def id(self) -> str:
@@ -152,6 +153,17 @@ class JobContext:
     async def put_artifact(self, name: str, payload: bytes) -> None:
         await self.put_artifacts({name: payload})
 
+    async def blob(self, name: str, payload: bytes, media_type: str, stored: bool = False) -> Blob:
+        """``payload`` as a blob for a service call: by reference to the artifact ``name`` (written here unless
+        ``stored``) when it is large and the services can read the store, else inline. A 1080p demo made a 29 MB JSON
+        request inline; by reference a request carries a URI of ~100 bytes and the service reads the shared volume."""
+        if (not self.settings.blobs_by_reference or not self.artifacts.shared_by_uri
+                or len(payload) <= self.settings.blob_inline_max_bytes):
+            return Blob.from_bytes(payload, media_type)
+        if not stored:
+            await asyncio.to_thread(self.artifacts.put, self.id, name, payload)
+        return Blob(media_type=media_type, uri=self.artifacts.uri(self.id, name))
+
     async def put_artifacts(self, items: dict[str, bytes]) -> None:
         """Store files, then link them from the job record in one update."""
 
@@ -168,17 +180,19 @@ class JobContext:
 
     async def call(self, service: str, method: str, path: str, body: BaseModel | None, model: type[M],
                    key: str | None = None, timeout_s: float | None = None) -> M:
-        """One service call, parsed into ``model``; ``key`` makes its Idempotency-Key stable across retries."""
+        """One service call, parsed into ``model``; ``key`` makes its Idempotency-Key stable across retries.
+        ``timeout_s``: how long the work may take (a ``StageDeadlines`` entry), else ``service_timeout_s``."""
         client, headers = self._client(service)
         idem = f"{self.id}:{key}" if key else None
-        return await self._within_budget(service, lambda deadline: client.call(
-            method, path, body, model, deadline=deadline, timeout_s=timeout_s, idempotency_key=idem, headers=headers))
+        return await self._within_budget(service, timeout_s, lambda deadline, per_call: client.call(
+            method, path, body, model, deadline=deadline, timeout_s=per_call, idempotency_key=idem, headers=headers,
+            retry_timeouts=False))
 
     async def raw(self, service: str, method: str, path: str, params: dict[str, Any] | None = None) -> tuple[bytes, str]:
         """A call whose answer is bytes (a video): (body, content type)."""
         client, headers = self._client(service)
-        resp = await self._within_budget(service, lambda deadline: client.request(
-            method, path, params=params, deadline=deadline, headers=headers))
+        resp = await self._within_budget(service, None, lambda deadline, per_call: client.request(
+            method, path, params=params, deadline=deadline, timeout_s=per_call, headers=headers, retry_timeouts=False))
         return resp.content, resp.headers.get("content-type", "")
 
     def _client(self, service: str) -> tuple[ServiceClient, dict[str, str]]:
@@ -189,24 +203,26 @@ class JobContext:
             raise RuntimeError("a robot call before the job holds a robot's lease")
         return self.clients.robots[self.robot_lease.robot], {LEASE_TOKEN_HEADER: str(self.robot_lease.token)}
 
-    async def _within_budget(self, service: str, send: Callable[[float], Awaitable[Any]]) -> Any:
-        """Down or timing out: retried with backoff within the retry budget and the job's deadline, then the job
-        fails naming the service and the stage (retryable). A 4xx fails the stage with the service's message.
+    async def _within_budget(self, service: str, timeout_s: float | None,
+                             send: Callable[[float, float], Awaitable[Any]]) -> Any:
+        """One call given ``timeout_s`` for its work (capped by the job's deadline). Slower than that, the job fails
+        ``deadline_exceeded`` (not retryable: the same work would time out again, and the service stops it when the
+        connection closes). Down (unreachable, 5xx, 429): retried with backoff within the retry budget, then the job
+        fails ``service_unavailable`` (retryable). A 4xx fails the stage with the service's message.
         """
-        budget_end = time.monotonic() + min(self.settings.service_retry_budget_s, max(0.0, self.remaining_s()))
+        remaining = max(0.0, self.remaining_s())
+        per_call = max(0.001, min(timeout_s or self.settings.service_timeout_s, remaining))
+        budget_end = time.monotonic() + min(per_call + self.settings.service_retry_budget_s, remaining)
         delay = 0.1
         while True:
             try:
-                return await send(budget_end)
+                return await send(budget_end, per_call)
             except ServiceTimedOut as exc:
-                if time.monotonic() + delay >= budget_end:
-                    # slower than the deadline allows, not down: retrying the same work would time out again
-                    raise JobFailed(JobError(
-                        code=CoordinatorCode.DEADLINE_EXCEEDED, message=f"{service} did not answer in time: "
-                        f"{exc.call}: {exc.message}", stage=self.stage_name, retryable=False, service=service,
-                    )) from exc
-                await asyncio.sleep(delay)
-                delay = min(2.0, delay * 2)
+                raise JobFailed(JobError(
+                    code=CoordinatorCode.DEADLINE_EXCEEDED, message=f"{service} did not answer in time: "
+                    f"{exc.call}: {exc.message}", stage=self.stage_name, retryable=False, service=service,
+                    details={"timeout_s": round(per_call, 3)},
+                )) from exc
             except ServiceUnavailable as exc:
                 if time.monotonic() + delay >= budget_end:
                     raise JobFailed(JobError(

@@ -21,7 +21,6 @@ from supermimic import codec
 from supermimic.contracts import (
     AbstractRequest,
     BaselinePlan,
-    Blob,
     DemoFrame,
     DepthRequest,
     DepthVideo,
@@ -348,13 +347,16 @@ async def watch_demo(ctx: JobContext) -> BaselinePlan | None:
         return None
     payload = await asyncio.to_thread(ctx.artifacts.get, ctx.id, "demo.mp4")
     frames, fps = await asyncio.to_thread(codec.decode_video, payload, ctx.settings.max_video_frames)
-    video = Video(blob=Blob.from_bytes(payload, "video/mp4"), fps=fps)
+    # The demo and its frames go by reference to the artifact store (inline, a 1080p demo made a 29 MB request).
+    video = Video(blob=await ctx.blob("demo.mp4", payload, "video/mp4", stored=True), fps=fps)
     await ctx.progress(1.0, 0.0, "tracking the demonstrator's hand")
+    work = _mpx_frames(len(frames), frames.shape[1], frames.shape[2])  # the demo's size, for the deadlines
     hands = await ctx.stage("hands", "hands", WristTrack, lambda: ctx.call(
-        "perception", "POST", "/v1/hands", HandsRequest(video=video), WristTrack, key="hands"))
+        "perception", "POST", "/v1/hands", HandsRequest(video=video), WristTrack, key="hands",
+        timeout_s=ctx.deadlines.hands.seconds(work)))
     if ctx.job.ablation == "no_parsing":
         indices = np.linspace(0, len(frames) - 1, min(len(frames), ctx.settings.demo_max_frames)).round().astype(int)
-        request = AbstractRequest(frames=_demo_frames(frames, hands, sorted(set(indices.tolist()))), fps=fps,
+        request = AbstractRequest(frames=await _demo_frames(ctx, frames, hands, sorted(set(indices.tolist()))), fps=fps,
                                   mode="raw", setting=ctx.job.setting, video=video, track=hands)
         await ctx.recording.demo(frames, fps, hands, None)
     else:
@@ -366,10 +368,11 @@ async def watch_demo(ctx: JobContext) -> BaselinePlan | None:
         c = ctx.settings.demo_context
         around = sorted({i + d for i in keyframes.indices for d in range(-c, c + 1) if 0 <= i + d < len(frames)})
         # The whole demo and its hand track go along: the reference parser builds hand-free scene states from them.
-        request = AbstractRequest(frames=_demo_frames(frames, hands, around), keyframe_indices=keyframes.indices,
+        request = AbstractRequest(frames=await _demo_frames(ctx, frames, hands, around), keyframe_indices=keyframes.indices,
                                   fps=fps, mode="keyframes", setting=ctx.job.setting, video=video, track=hands)
     baseline = await ctx.stage("abstract", "abstract", BaselinePlan, lambda: ctx.call(
-        "planner", "POST", "/v1/abstract", request, BaselinePlan, key="abstract"))
+        "planner", "POST", "/v1/abstract", request, BaselinePlan, key="abstract",
+        timeout_s=ctx.deadlines.abstract.seconds(work)))
     await evidence.publish_baseline(ctx, baseline)
     await ctx.recording.baseline(baseline)
     await ctx.progress(DEMO_SHARE, 100.0, f"baseline plan: {len(baseline.steps)} steps")
@@ -380,8 +383,18 @@ async def watch_demo(ctx: JobContext) -> BaselinePlan | None:
 
 
 async def observe(ctx: JobContext, key: str, timings: dict[str, float] | None = None) -> Observation:
-    obs = await ctx.stage(key, "observe", Observation, lambda: ctx.call(
-        "robot", "GET", "/v1/observation", None, Observation), timings)
+    """The robot's observation, its images stored once (``<key>.png``, ``<key>-depth.npz``) and passed by reference to
+    every stage that reads them: segmentation, planning, imagination, depth, grasps and verification."""
+
+    async def run() -> Observation:
+        obs = await ctx.call("robot", "GET", "/v1/observation", None, Observation)
+        rgb, depth = codec.blob_bytes(obs.rgb), codec.blob_bytes(obs.depth)
+        await ctx.put_artifact(f"{key}.png", rgb)
+        return obs.model_copy(update={
+            "rgb": await ctx.blob(f"{key}.png", rgb, obs.rgb.media_type, stored=True),
+            "depth": await ctx.blob(f"{key}-depth.npz", depth, obs.depth.media_type)})
+
+    obs = await ctx.stage(key, "observe", Observation, run, timings)
     name = f"{key}.png"
     if name not in ctx.job.artifacts:
         await ctx.put_artifact(name, codec.blob_bytes(obs.rgb))
@@ -439,7 +452,7 @@ async def imagine(ctx: JobContext, aid: AttemptId, obs: Observation, sub: Subtas
         for resubmit in range(ctx.settings.generation_resubmits + 1):
             gen = await ctx.call("videogen", "POST", "/v1/generations", request, Generation, key=f"{p}-gen")
             try:
-                gen = await _await_generation(ctx, gen)
+                gen = await _await_generation(ctx, gen, _mpx_frames(request.num_frames, request.height, request.width))
                 body, media = await ctx.raw("videogen", "GET", f"/v1/generations/{gen.id}/video", {"format": "frames"})
                 break
             except JobFailed as exc:
@@ -457,15 +470,25 @@ async def imagine(ctx: JobContext, aid: AttemptId, obs: Observation, sub: Subtas
     return await ctx.stage(f"{p}-imagine", "imagine", ImaginedVideo, run, timings)
 
 
-async def _await_generation(ctx: JobContext, gen: Generation) -> Generation:
+async def _await_generation(ctx: JobContext, gen: Generation, mpx_frames: float) -> Generation:
+    """Poll a generation until it ends, within its deadline (``StageDeadlines.imagine``: per Mpx·frame·step, the steps
+    as videogen reports them once it runs); past it, or on a cancel, the generation is stopped."""
+    started = asyncio.get_running_loop().time()
     while gen.status in ("queued", "running"):
-        if await ctx.store.cancel_requested(ctx.id):
+        allowed = ctx.deadlines.imagine.seconds(mpx_frames * max(1, gen.progress.total))
+        late = asyncio.get_running_loop().time() - started > allowed
+        if late or await ctx.store.cancel_requested(ctx.id):
             # Ask the generator to stop at its next denoising step; the job stops at this boundary either way.
             try:
                 await ctx.clients.clients["videogen"].request("POST", f"/v1/generations/{gen.id}:cancel", retries=0,
                                                               timeout_s=5.0)
-            except Exception:  # best effort: the job is cancelled regardless
+            except Exception:  # best effort: the job stops regardless
                 pass
+            if late:
+                raise JobFailed(JobError(
+                    code=CoordinatorCode.DEADLINE_EXCEEDED, stage="imagine", service="videogen", retryable=False,
+                    message=f"videogen did not finish generation {gen.id} in {allowed:.0f} s "
+                            f"(step {gen.progress.step}/{gen.progress.total})", details={"timeout_s": round(allowed, 3)}))
             raise JobCancelled()
         total = gen.progress.total or 0
         await ctx.progress(None, 100.0 * gen.progress.step / total if total else 0.0,
@@ -479,16 +502,20 @@ async def _await_generation(ctx: JobContext, gen: Generation) -> Generation:
     return gen
 
 
-def _imagined(ctx: JobContext, video: ImaginedVideo) -> Video:
-    return Video(blob=Blob.from_bytes(ctx.artifacts.get(ctx.id, video.artifact), codec.PNG_FRAMES), fps=video.fps)
+async def _imagined(ctx: JobContext, video: ImaginedVideo) -> Video:
+    """The imagined frames (stored by the imagine stage) for a track or depth call, by reference when large."""
+    payload = await asyncio.to_thread(ctx.artifacts.get, ctx.id, video.artifact)
+    return Video(blob=await ctx.blob(video.artifact, payload, codec.PNG_FRAMES, stored=True), fps=video.fps)
 
 
 async def track_object(ctx: JobContext, p: str, video: ImaginedVideo, obj: SceneObject,
                        timings: dict[str, float]) -> Track2D:
     async def run() -> Track2D:
         # The label lets a foundation tracker re-acquire the object by detection after an occlusion.
-        request = TrackRequest(video=_imagined(ctx, video), mask=obj.mask, box=obj.box, query=obj.label)
-        track = await ctx.call("perception", "POST", "/v1/track", request, Track2D, key=f"{p}-track")
+        request = TrackRequest(video=await _imagined(ctx, video), mask=obj.mask, box=obj.box, query=obj.label)
+        height, width = obj.mask.size
+        track = await ctx.call("perception", "POST", "/v1/track", request, Track2D, key=f"{p}-track",
+                               timeout_s=ctx.deadlines.track.seconds(_mpx_frames(ctx.options.num_frames, height, width)))
         await ctx.put_artifact(f"{p}-track.json", track.model_dump_json().encode())
         return track
 
@@ -497,11 +524,13 @@ async def track_object(ctx: JobContext, p: str, video: ImaginedVideo, obj: Scene
 
 async def estimate_depth(ctx: JobContext, p: str, video: ImaginedVideo, obs: Observation, track: Track2D,
                          timings: dict[str, float]) -> DepthVideo:
-    request_video = _imagined(ctx, video)
-    return await ctx.stage(f"{p}-depth", "depth", DepthVideo, lambda: ctx.call(
-        "perception", "POST", "/v1/depth",
-        DepthRequest(video=request_video, K=obs.K, reference_depth=obs.depth, track=track), DepthVideo,
-        key=f"{p}-depth"), timings)
+    async def run() -> DepthVideo:
+        request = DepthRequest(video=await _imagined(ctx, video), K=obs.K, reference_depth=obs.depth, track=track)
+        work = _mpx_frames(ctx.options.num_frames, obs.K.height, obs.K.width)  # every frame is given depth
+        return await ctx.call("perception", "POST", "/v1/depth", request, DepthVideo, key=f"{p}-depth",
+                              timeout_s=ctx.deadlines.depth.seconds(work))
+
+    return await ctx.stage(f"{p}-depth", "depth", DepthVideo, run, timings)
 
 
 async def choose_grasp(ctx: JobContext, p: str, obs: Observation, obj: SceneObject, sub: Subtask,
@@ -605,6 +634,11 @@ def _first_frame(ctx: JobContext, video: ImaginedVideo) -> np.ndarray:
         return codec.decode_png(zf.read(sorted(zf.namelist())[0]))
 
 
+def _mpx_frames(frames: int, height: int, width: int) -> float:
+    """The size of a video as work: frames times megapixels (``StageDeadlines``)."""
+    return frames * height * width / 1e6
+
+
 def _find(objects: list[SceneObject], obj_id: str) -> SceneObject | None:
     return next((o for o in objects if o.id == obj_id), None)
 
@@ -635,9 +669,12 @@ def _unmatched_step(exc: JobFailed) -> int | None:
         return None
 
 
-def _demo_frames(frames: np.ndarray, hands: WristTrack, indices: list[int]) -> list[DemoFrame]:
+async def _demo_frames(ctx: JobContext, frames: np.ndarray, hands: WristTrack, indices: list[int]) -> list[DemoFrame]:
+    """The demo frames the abstraction reads, as PNGs (stored as ``demo-frame-<index>.png`` when sent by reference)."""
     by_index = {h.index: h for h in hands.frames}
-    return [DemoFrame(index=i, image=codec.image_blob(frames[i]), hand=by_index.get(i)) for i in indices]
+    pngs = await asyncio.to_thread(lambda: [codec.encode_png(frames[i]) for i in indices])
+    return [DemoFrame(index=i, image=await ctx.blob(f"demo-frame-{i:05d}.png", png, codec.PNG), hand=by_index.get(i))
+            for i, png in zip(indices, pngs, strict=True)]
 
 
 def _montage(frames: np.ndarray, indices: list[int]) -> bytes:

@@ -24,6 +24,31 @@ class ApiKey:
     admin: bool = False
 
 
+@dataclass(frozen=True)
+class WorkDeadline:
+    """How long one service call may take: ``floor_s`` (start-up, transfer, a small input) plus ``s_per_unit`` for
+    each unit of its input. A fixed deadline failed a 10.7 s 1080p demo whose abstraction needed 64 s."""
+
+    floor_s: float
+    s_per_unit: float
+    unit: str  # what one unit is, for messages
+
+    def seconds(self, units: float) -> float:
+        return self.floor_s + self.s_per_unit * max(0.0, float(units))
+
+
+@dataclass(frozen=True)
+class StageDeadlines:
+    """The per-call deadline of each stage whose work grows with its input; the other calls take ``service_timeout_s``.
+    A megapixel-frame (Mpx·frame) is one frame of one million pixels: 320 frames of 1920x1080 are 663 of them."""
+
+    hands: WorkDeadline  # MediaPipe over every demo frame
+    abstract: WorkDeadline  # the reference parse reads the whole demo, not only its keyframes
+    imagine: WorkDeadline  # per Mpx·frame·denoising step of the imagined video; POST then poll, bounded by this
+    track: WorkDeadline  # per Mpx·frame of the imagined video
+    depth: WorkDeadline  # per Mpx·frame given depth
+
+
 class Settings(ServiceSettings):
     model_config = service_config("COORDINATOR_")
 
@@ -38,6 +63,12 @@ class Settings(ServiceSettings):
     key_prefix: str = Field(default="sm", description="namespace of every Redis key")
     artifact_root: str = Field(default="artifacts", description="folder or s3://bucket/prefix")
     s3_endpoint: str | None = None
+    blobs_by_reference: bool = Field(default=True, description="send large media (the demo, its frames, observations, "
+                                     "imagined videos, depth) to the services as artifact URIs, not inline base64. "
+                                     "Needs a folder artifact store that every service mounts at the same path and "
+                                     "lists in SM_BLOB_ROOTS (compose and deploy/ do); an s3:// store sends inline")
+    blob_inline_max_bytes: int = Field(default=64 * 1024, ge=0, description="a blob up to this size, bytes, still "
+                                       "travels inline: storing it would cost more than sending it")
 
     perception_url: str = "http://127.0.0.1:8003"
     planner_url: str = "http://127.0.0.1:8001"
@@ -62,6 +93,21 @@ class Settings(ServiceSettings):
     )
     service_timeout_s: float = Field(default=120.0, gt=0, description="per HTTP call to another service")
     service_retry_budget_s: float = Field(default=60.0, gt=0, description="how long a down service is retried")
+    # Per-stage deadlines that follow the work (StageDeadlines): floor, s, plus seconds per unit of input. The rates
+    # are about 5x what this project's reference backends measured on a shared 2-core CPU (the reference parse of a
+    # 1080p demo: 64 s for 663 Mpx·frames, 0.1 s each), so a busy host is not mistaken for a stuck service.
+    hands_deadline_floor_s: float = Field(default=30.0, gt=0, description="hands: seconds before any frame")
+    hands_deadline_s_per_mpx_frame: float = Field(default=0.5, ge=0, description="hands: s per Mpx·frame of the demo")
+    abstract_deadline_floor_s: float = Field(default=60.0, gt=0, description="abstract: seconds before any frame")
+    abstract_deadline_s_per_mpx_frame: float = Field(default=0.5, ge=0, description="abstract: s per Mpx·frame of "
+                                                     "the demo")
+    imagine_deadline_floor_s: float = Field(default=120.0, gt=0, description="imagine: seconds before any step")
+    imagine_deadline_s_per_mpx_frame_step: float = Field(default=5.0, ge=0, description="imagine: s per Mpx·frame·"
+                                                         "denoising step (Wan2.2 A14B on one H100: about 1.4)")
+    track_deadline_floor_s: float = Field(default=30.0, gt=0, description="track: seconds before any frame")
+    track_deadline_s_per_mpx_frame: float = Field(default=0.5, ge=0, description="track: s per Mpx·frame imagined")
+    depth_deadline_floor_s: float = Field(default=30.0, gt=0, description="depth: seconds before any frame")
+    depth_deadline_s_per_mpx_frame: float = Field(default=1.0, ge=0, description="depth: s per Mpx·frame given depth")
     generation_poll_s: float = Field(default=0.5, gt=0)
     generation_resubmits: int = Field(default=2, ge=0, description="times a generation videogen lost (404: it "
                                       "restarted) is submitted again before the job fails")
@@ -116,6 +162,18 @@ class Settings(ServiceSettings):
                                  f"(id: {KEY_ID.pattern}); one is not")
             out.append(ApiKey(owner=owner, secret=secret, admin=role == "admin"))
         return out
+
+    def stage_deadlines(self) -> StageDeadlines:
+        """The deadlines that follow the work, built here once."""
+        mpx = "Mpx·frame"
+        return StageDeadlines(
+            hands=WorkDeadline(self.hands_deadline_floor_s, self.hands_deadline_s_per_mpx_frame, mpx),
+            abstract=WorkDeadline(self.abstract_deadline_floor_s, self.abstract_deadline_s_per_mpx_frame, mpx),
+            imagine=WorkDeadline(self.imagine_deadline_floor_s, self.imagine_deadline_s_per_mpx_frame_step,
+                                 "Mpx·frame·step"),
+            track=WorkDeadline(self.track_deadline_floor_s, self.track_deadline_s_per_mpx_frame, mpx),
+            depth=WorkDeadline(self.depth_deadline_floor_s, self.depth_deadline_s_per_mpx_frame, mpx),
+        )
 
     def ingest_params(self):
         """How a demo is brought to the working resolution and rate at submission, built here once."""

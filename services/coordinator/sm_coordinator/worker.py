@@ -250,7 +250,8 @@ def preload(settings: Settings) -> None:
 
 
 def make_artifact_store(settings: Settings) -> ArtifactStore:
-    return ArtifactStore(settings.artifact_root, s3_endpoint=settings.s3_endpoint)
+    # read_back: the coordinator decodes the observations and videos it passes to the services by reference
+    return ArtifactStore(settings.artifact_root, s3_endpoint=settings.s3_endpoint, read_back=True)
 
 
 async def serve_workers(settings: Settings, count: int | None = None) -> None:

@@ -5,8 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, Depends
-from starlette.concurrency import run_in_threadpool
+from fastapi import APIRouter, Depends, Request
 from supermimic.codec import blob_depth, blob_image, encode_npz, rle_to_mask, video_frames
 from supermimic.contracts import (
     Blob,
@@ -24,7 +23,7 @@ from supermimic.contracts import (
     WristTrack,
 )
 from supermimic.contracts.errors import PerceptionCode
-from supermimic.service import ServiceError, get_backend
+from supermimic.service import ServiceError, get_backend, run_abandonable
 
 from .backends import Perception
 
@@ -51,27 +50,27 @@ def decode_mask(rle: MaskRLE, shape: tuple[int, int], field: str) -> np.ndarray:
 
 
 @router.post("/hands", response_model=WristTrack, response_model_exclude_none=True)
-async def hands(req: HandsRequest, p: PerceptionDep) -> WristTrack:
-    frames = video_frames(req.video)
-    return await run_in_threadpool(p.hands.hands, frames, req.video.fps)
+async def hands(req: HandsRequest, p: PerceptionDep, request: Request) -> WristTrack:
+    # decoding and landmarks run in a thread that stops between frames when the caller goes away
+    return await run_abandonable(request, lambda: p.hands.hands(video_frames(req.video), req.video.fps))
 
 
 @router.post("/objects", response_model=ObjectsResponse)
-async def objects(req: ObjectsRequest, p: PerceptionDep) -> ObjectsResponse:
+async def objects(req: ObjectsRequest, p: PerceptionDep, request: Request) -> ObjectsResponse:
     rgb, depth, K, T = decode_observation(req.observation)
-    return await run_in_threadpool(p.objects.objects, rgb, depth, K, T, req.queries)
+    return await run_abandonable(request, p.objects.objects, rgb, depth, K, T, req.queries)
 
 
 @router.post("/track", response_model=Track2D)
-async def track(req: TrackRequest, p: PerceptionDep) -> Track2D:
-    frames = video_frames(req.video)
+async def track(req: TrackRequest, p: PerceptionDep, request: Request) -> Track2D:
+    frames = await run_abandonable(request, video_frames, req.video)
     mask = decode_mask(req.mask, frames.shape[1:3], "mask") if req.mask is not None else None
-    return await run_in_threadpool(p.track.track, frames, req.video.fps, mask, req.box, req.query)
+    return await run_abandonable(request, p.track.track, frames, req.video.fps, mask, req.box, req.query)
 
 
 @router.post("/depth", response_model=DepthVideo)
-async def depth(req: DepthRequest, p: PerceptionDep) -> DepthVideo:
-    frames = video_frames(req.video)
+async def depth(req: DepthRequest, p: PerceptionDep, request: Request) -> DepthVideo:
+    frames = await run_abandonable(request, video_frames, req.video)
     t, h, w, _ = frames.shape
     if (req.K.height, req.K.width) != (h, w):
         raise ServiceError(422, PerceptionCode.SIZE_MISMATCH, f"K is for {req.K.height}x{req.K.width}, frames are {h}x{w}")
@@ -84,16 +83,16 @@ async def depth(req: DepthRequest, p: PerceptionDep) -> DepthVideo:
     bad = [i for i in indices if not 0 <= i < t]
     if bad or not indices:
         raise ServiceError(422, PerceptionCode.BAD_FRAMES, f"frame indices must be in [0, {t}) and not empty", {"bad": bad[:10]})
-    res = await run_in_threadpool(p.depth.depth, frames, req.K.matrix(), reference, req.track, indices)
+    res = await run_abandonable(request, p.depth.depth, frames, req.K.matrix(), reference, req.track, indices)
     payload = encode_npz(depth=res.depth.astype(np.float32), indices=np.asarray(res.indices, np.int32))
     return DepthVideo(depth=Blob.from_bytes(payload, NPZ), indices=res.indices, scale=res.scale, shift=res.shift)
 
 
 @router.post("/grasps", response_model=GraspsResponse)
-async def grasps(req: GraspsRequest, p: PerceptionDep) -> GraspsResponse:
+async def grasps(req: GraspsRequest, p: PerceptionDep, request: Request) -> GraspsResponse:
     rgb, depth, K, T = decode_observation(req.observation)
     mask = decode_mask(req.mask, depth.shape, "mask")
     ee_quat = req.observation.robot_state.ee_quat
-    return await run_in_threadpool(p.grasps.grasps, rgb, depth, K, T, mask, req.max_candidates, ee_quat)
+    return await run_abandonable(request, p.grasps.grasps, rgb, depth, K, T, mask, req.max_candidates, ee_quat)
 
 

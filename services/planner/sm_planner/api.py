@@ -19,7 +19,7 @@ from supermimic.contracts import (
     VerifyResult,
 )
 from supermimic.contracts.errors import PlannerCode
-from supermimic.service import ServiceError, errors, get_backend
+from supermimic.service import ServiceError, errors, get_backend, run_abandonable
 
 from sm_planner.keyframes import select_keyframes, wrist_array
 
@@ -48,8 +48,9 @@ def keyframes(req: KeyframesRequest, request: Request) -> Keyframes:
 
 
 @router.post("/abstract", response_model=BaselinePlan, responses=errors(502))
-def abstract(req: AbstractRequest, backend: BackendDep) -> BaselinePlan:
-    return backend.abstract(req)
+async def abstract(req: AbstractRequest, backend: BackendDep, request: Request) -> BaselinePlan:
+    # the reference parse reads every demo frame: it stops when its caller goes away (supermimic.service)
+    return await run_abandonable(request, backend.abstract, req)
 
 
 @router.post("/plan", response_model=PlanResponse, responses=errors(502))

@@ -40,6 +40,7 @@ class CommonCode(StrEnum):
     BACKEND_MISSING = "backend_missing"
     IDEMPOTENCY_CONFLICT = "idempotency_conflict"
     INSTRUCTION_REQUIRED = "instruction_required"
+    REQUEST_ABANDONED = "request_abandoned"  # its caller went away (disconnected, or past X-Timeout-S): work stopped
 
 
 class CoordinatorCode(StrEnum):
@@ -150,6 +151,7 @@ MEANING: dict[str, Meaning] = {
     **{c.value: Meaning(_C) for e in ENUMS for c in e},  # by default a code says the request was wrong
     CommonCode.NOT_READY: Meaning(_T),
     CommonCode.BACKEND_MISSING: Meaning(_I),
+    CommonCode.REQUEST_ABANDONED: Meaning(_T),
     CoordinatorCode.SUBTASKS_FAILED: Meaning(_O),
     CoordinatorCode.PLAN_INCOMPLETE: Meaning(_O, "planning"),
     CoordinatorCode.EMPTY_PLAN: Meaning(_O, "planning"),

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from supermimic.abandon import check_abandoned
 
 
 @dataclass
@@ -72,7 +73,11 @@ class MediaPipeHands:
 
         params = {**self.params, "max_num_hands": max_hands, "static_image_mode": static}
         with mp.solutions.hands.Hands(**params) as hands:
-            return [_detections(hands.process(np.ascontiguousarray(frames[t])), frames[t].shape) for t in indices]
+            out = []
+            for t in indices:
+                check_abandoned()  # the request's caller left: stop between frames
+                out.append(_detections(hands.process(np.ascontiguousarray(frames[t])), frames[t].shape))
+            return out
 
 
 def _dedupe(dets: list[Detection], same_px: float = 25.0) -> list[Detection]:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from supermimic.abandon import check_abandoned
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ def track_object(frames: np.ndarray, mask0: np.ndarray, p: TrackParams = TrackPa
     c_prev, s_prev, a_prev = c0.copy(), 1.0, 0.0
     v_c = np.zeros(2)
     for t in range(1, t_count):
+        check_abandoned()  # the request's caller left: stop between frames
         # constant velocity for the centroid only: extrapolating the scale lets a narrow scale search run away
         c_pred, s_pred = c_prev + v_c, s_prev
         margin = max(h, w) if lost else p.search * size * s_pred + 8

@@ -15,7 +15,7 @@ from supermimic.contracts import (
     VerifyResult,
 )
 from supermimic.contracts.errors import CommonCode, PlannerCode
-from supermimic.service import ServiceError
+from supermimic.service import ServiceError, check_abandoned
 
 from sm_planner.abstraction import DemoImage, baseline_plan, find_events, plan_coverage
 from sm_planner.backends import setting_requires_vlm
@@ -70,11 +70,13 @@ class ReferencePlanner:
         if req.setting != "video":
             raise setting_requires_vlm(req.setting)
         frames = demo_images(req)
+        check_abandoned()  # between the parse's phases: its caller may have gone while the demo decoded
         if len({f.image.shape for f in frames}) != 1:
             raise ServiceError(422, CommonCode.INVALID_REQUEST, "demo frames differ in size")
         frames.sort(key=lambda f: f.index)
         keyframes = raw_keyframes(frames, self.settings) if req.mode == "raw" else list(req.keyframe_indices)
         events = find_events(frames, keyframes)
+        check_abandoned()
         if not events:
             raise ServiceError(
                 422,
