@@ -13,8 +13,8 @@ Real light (``LightParams``):
   Kries gains, a grey-world over the table), and the mean colours are compared relative to their own scene's
   reference, so one object under two casts compares as itself.
 - **Shadows**, the hand's own included, scale a pixel's brightness, not its chromaticity: hue and saturation are
-  nearly unchanged (the histogram); the mean colour is that of the region's lit pixels (``lit_fraction``), so a white
-  block half in shadow stays white, not grey; and the colour term compares chromaticity, with brightness a minor part.
+  nearly unchanged (the histogram), and the colour term compares chromaticity, with brightness a minor part. A shadow
+  over much of a white object still makes its mean look like a grey one's: brightness is all that tells them apart.
 """
 
 from __future__ import annotations
@@ -36,12 +36,12 @@ class LightParams:
     reference_stride: int = 4  # px: the scene around a region is sampled on this grid for its reference colour
     max_gain: float = 2.5  # a white-balance gain is clipped to [1/max_gain, max_gain]: a reference that is itself
     # strongly coloured (a red tablecloth) is not pulled all the way to grey
-    lit_fraction: float = 0.6  # a pixel darker than this share of the region's 90th-percentile brightness lies in
-    # shadow (the hand's, or the object's own) and is left out of the mean colour: it is a darker copy of the lit part
     chroma_scale: float = 0.15  # distance of chromaticities (r, g, b)/(r+g+b) at which the colour term reaches 0
     brightness_scale: float = 1.6  # |ln| of the brightness ratio (relative to the reference) at which the brightness
     # term reaches 0: ln 5; a shadow that halves the light costs 0.43 of it
-    chroma_weight: float = 0.75  # chromaticity's share of the colour term; brightness (white vs grey) the rest
+    chroma_weight: float = 0.75  # chromaticity's share of the colour term for coloured objects; brightness the rest
+    chromatic_at: float = 0.1  # chromaticity distance from grey at which a colour counts as fully coloured. Below
+    # it chromaticity says less, and brightness more: white, grey and black differ in nothing else
     hist_weight: float = 0.6  # the histogram's share of the similarity; the colour term the rest
 
 
@@ -86,10 +86,7 @@ def describe_region(image: np.ndarray, mask: np.ndarray, bins: tuple[int, int] =
     hist = cv2.calcHist([hsv], [0, 1], None, list(bins), [0, 180, 0, 256]).ravel()
     hist = hist / max(float(hist.sum()), 1.0)
     w, h = us.max() - us.min() + 1, vs.max() - vs.min() + 1
-    flat = pixels.reshape(-1, 3)
-    brightness = flat.sum(axis=1)
-    lit = brightness >= params.lit_fraction * np.percentile(brightness, 90)
-    mean_rgb = flat[lit].mean(axis=0) if lit.any() else flat.mean(axis=0)
+    mean_rgb = pixels.reshape(-1, 3).mean(axis=0)
     return AppearanceDescriptor(
         hist=[float(x) for x in hist],
         hist_bins=list(bins),
@@ -109,11 +106,14 @@ def colour_similarity(a: AppearanceDescriptor, b: AppearanceDescriptor, params: 
     # von Kries: each colour relative to its reference, back in the reference's own grey level
     ca = np.asarray(a.mean_rgb, float) * white_balance_gains(ra, params) + 1.0
     cb = np.asarray(b.mean_rgb, float) * white_balance_gains(rb, params) + 1.0
-    chroma = float(np.linalg.norm(ca / ca.sum() - cb / cb.sum()))
+    xa, xb = ca / ca.sum(), cb / cb.sum()
+    chroma = float(np.linalg.norm(xa - xb))
+    colourful = max(float(np.linalg.norm(xa - 1 / 3)), float(np.linalg.norm(xb - 1 / 3)))
+    weight = params.chroma_weight * min(1.0, colourful / params.chromatic_at)
     brightness = abs(float(np.log((ca.sum() / max(ra.mean(), 1.0)) / (cb.sum() / max(rb.mean(), 1.0)))))
     term_c = 1.0 - min(1.0, chroma / params.chroma_scale)
     term_v = 1.0 - min(1.0, brightness / params.brightness_scale)
-    return params.chroma_weight * term_c + (1.0 - params.chroma_weight) * term_v
+    return weight * term_c + (1.0 - weight) * term_v
 
 
 def similarity(a: AppearanceDescriptor, b: AppearanceDescriptor, params: LightParams = LIGHT) -> float:

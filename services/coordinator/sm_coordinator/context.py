@@ -212,11 +212,12 @@ class JobContext:
         """
         remaining = max(0.0, self.remaining_s())
         per_call = max(0.001, min(timeout_s or self.settings.service_timeout_s, remaining))
-        budget_end = time.monotonic() + min(per_call + self.settings.service_retry_budget_s, remaining)
+        job_end = time.monotonic() + remaining
+        down_end = time.monotonic() + min(self.settings.service_retry_budget_s, remaining)  # how long it may be down
         delay = 0.1
         while True:
             try:
-                return await send(budget_end, per_call)
+                return await send(min(time.monotonic() + per_call, job_end), per_call)
             except ServiceTimedOut as exc:
                 raise JobFailed(JobError(
                     code=CoordinatorCode.DEADLINE_EXCEEDED, message=f"{service} did not answer in time: "
@@ -224,7 +225,7 @@ class JobContext:
                     details={"timeout_s": round(per_call, 3)},
                 )) from exc
             except ServiceUnavailable as exc:
-                if time.monotonic() + delay >= budget_end:
+                if time.monotonic() + delay >= down_end:
                     raise JobFailed(JobError(
                         code=CoordinatorCode.SERVICE_UNAVAILABLE, message=f"{service} is unavailable: {exc.call}: {exc.message}",
                         stage=self.stage_name, retryable=True, service=service,
