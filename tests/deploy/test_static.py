@@ -73,8 +73,9 @@ TRIGGER_METADATA = {
 
 # Non-prefixed variables a service container may carry (libraries read them, not our settings).
 FOREIGN_ENV = {"MUJOCO_GL", "PYOPENGL_PLATFORM", "HF_HUB_OFFLINE", "HF_HOME"}
-# Deployment-wide settings every service reads (supermimic.settings): the profile and the internal token.
-DEPLOYMENT_ENV = {"SM_PROFILE", "SM_SERVICE_TOKEN"}
+# Deployment-wide settings every service reads (supermimic.settings, supermimic.artifacts): the profile, the internal
+# token and the folders blobs sent by reference are read from.
+DEPLOYMENT_ENV = {"SM_PROFILE", "SM_SERVICE_TOKEN", "SM_BLOB_ROOTS"}
 INTERNAL = ("planner", "videogen", "perception", "robot")  # reached by the coordinator only
 CLUSTER_SCOPED = {"Namespace", "PersistentVolume", "ClusterRole", "ClusterRoleBinding", "StorageClass"}
 

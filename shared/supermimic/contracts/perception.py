@@ -57,8 +57,7 @@ class AppearanceDescriptor(Contract):
     """What an object looks like, comparable across scenes.
 
     ``hist`` is an L1-normalised hue-saturation histogram (``hist_bins`` = [hue, sat]) over the object's pixels;
-    ``mean_rgb`` its mean colour (0-255); ``extent_m`` its size in metres when depth is known; ``scene_rgb`` the
-    median colour (0-255) of the scene around it (mostly the table), the white reference of its light.
+    ``mean_rgb`` its mean colour (0-255); ``extent_m`` its size in metres when depth is known.
     """
 
     hist: list[float]
@@ -67,8 +66,6 @@ class AppearanceDescriptor(Contract):
     area_px: float
     aspect: float = Field(description="box width / height in pixels")
     extent_m: Vec3 | None = None
-    scene_rgb: Vec3 | None = Field(default=None, description="median colour of the scene around the region (0-255): "
-                                   "its light's white reference, divided out by the similarity")
 
 
 class SceneObject(Contract):
