@@ -19,18 +19,87 @@ import numpy as np
 from supermimic.appearance import colour_name, describe_region, similarity
 from supermimic.contracts import AppearanceDescriptor, BaselinePlan, HandFrame, ObjectDescriptor, PlanCoverage, PlanStep
 
-# With the wrist only (no landmarks) the hand's extent is assumed: the demonstrator's arm enters from below the image
-# (a person across the table, or an egocentric view), from a shoulder at SHOULDER_GUESS (fractions of width, height),
-# and the upright hand extends WRIST_ONLY_HAND_LEN (fraction of the image diagonal) upwards from the wrist.
-WRIST_ONLY_HAND_LEN = 0.2
-SHOULDER_GUESS = (0.6, 1.5)
-STANDS_OUT = 0.75  # a region whose look is less similar than this to its surroundings shows a thing
-MIN_SAME_OBJECT = 0.5
-MIN_CARRY = 0.05  # of the image diagonal: a source and a landing closer than this are one thing at rest
-MIN_HAND_TRAVEL = 0.03  # of the image diagonal: a hand that moved less between two keyframes paused, it did not carry
-MIN_SOURCE_SEEN = 0.6  # seen fraction around the grasp point above which the source must be found for an event
-LANDING_SPREAD = 0.07  # landings this close (fraction of the image diagonal) are in the same receptacle
-MAX_RECEPTACLE_FRACTION = 0.12  # of the image area  # appearance similarity above which a vanished and an appeared region are one object
+
+@dataclass(frozen=True)
+class CoverageParams:
+    """How the plan is checked against the whole demo (``plan_coverage``)."""
+
+    diff_threshold: float = 40.0  # summed |ΔRGB| above which a pixel changed between the demo's start and end
+    min_area_of_step: float = 0.25  # a change smaller than this share of the steps' median landing is noise, not a thing
+    explained_overlap: float = 0.3  # share of a change that steps' sources and landings must cover to explain it
+    grow_frac: float = 0.02  # sources and landings are grown by this fraction of the image diagonal (rims, shading)
+
+
+@dataclass(frozen=True)
+class AbstractionParams:
+    """Every threshold of the classical demo parser, with its unit and why it has its value. Lengths in pixels are
+    given as fractions of the image diagonal ("diag") or of a thing's own size, so they hold at any resolution.
+    ``sm_planner.settings.Settings.abstraction_params`` builds it (defaults here, overrides from a params file)."""
+
+    # -- the hand (MediaPipe has no forearm landmarks; with the wrist only, the hand's extent is assumed)
+    wrist_only_hand_len: float = 0.2  # diag: the upright hand's length above the wrist when only the wrist is known
+    shoulder_guess: tuple[float, float] = (0.6, 1.5)  # (width, height) fractions: where the arm enters (from below)
+    wrist_only_act_along: float = 0.75  # of the hand length: where a wrist-only hand acts, above the wrist
+    wrist_only_centre_along: float = 0.5  # of the hand length: the centre of a wrist-only hand's disc
+    wrist_only_radius: float = 0.6  # of the hand length: the radius of a wrist-only hand's disc
+    wrist_only_forearm_width: float = 0.08  # diag: the assumed forearm's width
+    hand_margin: float = 0.35  # of the hand's size: the hull of the landmarks is dilated by this (fingers' thickness)
+    min_hand_size_px: float = 8.0  # px: a landmark hull smaller than this is taken as this big (a degenerate hull)
+
+    # -- hand-free scene states (median composites over the frames between keyframes)
+    composite_samples: int = 7  # free samples per pixel in a composite (the median needs over half of them clean)
+    composite_stride: int = 3  # frames: every stride-th frame enters a composite (neighbours are near-duplicates)
+    composite_min_near: int = 3  # free samples a pixel needs between the neighbouring keyframes to take them from there
+
+    # -- change between scene states
+    diff_threshold: float = 40.0  # summed |ΔRGB| (0..765) above which a pixel changed (video noise is well below)
+    open_kernel_div: float = 250.0  # the opening kernel is diag / this (at least 3 px): edge flicker is no change
+    min_component_frac: float = 2e-4  # of the image area: smaller changed components are noise
+    min_component_px: int = 20  # px: ... and never smaller than this
+    ring_frac: float = 0.6  # of a component's radius: the width of the ring it is compared against
+    min_ring_px: int = 10  # px: a ring with fewer known pixels cannot say whether a region stands out
+    stands_out: float = 0.75  # appearance similarity to its ring below which a region shows a thing
+    left_gain: float = 0.1  # similarity to its ring gained after the change that says a pale thing left
+    min_same_object: float = 0.5  # appearance similarity above which two regions show one object
+
+    # -- one pick-and-place between a grasp and a release keyframe
+    min_hand_travel: float = 0.03  # diag: a hand that moved less between two keyframes paused, it did not carry
+    hand_scale_min: float = 0.08  # diag: the hand's size used for search radii is at least this (wrist-only hands)
+    search_radius: float = 1.5  # hand sizes: the source is found this near the grasp, the landing near the release
+    source_seen_radius: float = 0.5  # hand sizes: around the grasp point, the area whose visibility is measured
+    min_source_seen: float = 0.6  # seen fraction of that area above which the source must be found for an event
+    min_carry: float = 0.05  # diag: a source and a landing closer than this are one thing at rest
+    overlap_at_rest: float = 0.5  # of the smaller: a source and a landing sharing this much are one thing at rest
+    relanded_iou: float = 0.5  # IoU with an earlier landing above which an "appeared" thing is that earlier object
+    part_spread_min: float = 30.0  # summed |ΔRGB|: the least colour spread of the source when cutting its part out
+    part_spread_pct: float = 80.0  # percentile of the source's colour distances taken as its spread
+    part_area_range: tuple[float, float] = (0.3, 3.0)  # of the source's area: the part cut out must be in this range
+    lookahead: int = 2  # keyframes: a grasp pairs with one of the next this many keyframes (skipping mid-carry pauses)
+    placed_grow: float = 0.02  # diag: earlier landings are grown by this to cover their rims and shading
+
+    # -- the destination under the landing
+    table_rows_from: float = 2 / 3  # of the height: the table's colour is the median of the rows below this
+    off_table_rgb: float = 45.0  # summed |ΔRGB| from the table's colour above which a pixel is not table
+    dest_search_radii: float = 3.0  # object radii: the destination is sought within this of the landing
+    table_row_frac: float = 0.3  # a row with this share of known table pixels is on the table (not the room behind)
+    dest_min_area: float = 0.5  # of the landing's area: a smaller off-table patch is no destination
+
+    # -- demo identities (baseline_plan)
+    identity_radius_px: float = 10.0  # px: the least radius of a landing, for receptacle proximity
+    identity_radius_mult: float = 1.5  # landing radii: the landing's radius for receptacle proximity
+    moved_again_grow: float = 0.015  # diag: a released object's pixels are grown by this to meet a later source
+    moved_again_overlap: float = 0.3  # of the smaller: a source overlapping a released object this much is it again
+    same_dest_overlap: float = 0.25  # of the landing: one inside an earlier destination's region this much lands in it
+    same_dest_gap: float = 0.01  # diag: a landing this close to an earlier destination's region, looking like it ...
+    same_dest_similarity: float = 0.7  # ... this much, lands in it
+    landing_spread: float = 0.07  # diag: landings this close are in the same receptacle
+    near_landing_radii: float = 3.0  # landing radii: a landing this close to an earlier one, looking like it ...
+    near_landing_similarity: float = 0.6  # ... this much, is in the same receptacle
+
+    coverage: CoverageParams = field(default_factory=CoverageParams)
+
+
+DEFAULT = AbstractionParams()
 
 
 @dataclass
@@ -60,14 +129,14 @@ def hand_size_px(hand: HandFrame) -> float:
     return float(np.linalg.norm(lm.max(axis=0) - lm.min(axis=0)))
 
 
-def _away_from_shoulder(wrist: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def _away_from_shoulder(wrist: np.ndarray, shape: tuple[int, int], p: AbstractionParams = DEFAULT) -> np.ndarray:
     """Unit vector from the assumed shoulder to the wrist: the hand extends this way from the wrist."""
     h, w = shape
-    d = wrist - np.array([SHOULDER_GUESS[0] * w, SHOULDER_GUESS[1] * h])
+    d = wrist - np.array([p.shoulder_guess[0] * w, p.shoulder_guess[1] * h])
     return d / max(float(np.linalg.norm(d)), 1e-6)
 
 
-def hand_point(hand: HandFrame | None, shape: tuple[int, int]) -> np.ndarray | None:
+def hand_point(hand: HandFrame | None, shape: tuple[int, int], p: AbstractionParams = DEFAULT) -> np.ndarray | None:
     """Where the hand acts: the centre of the fingertips and palm; with the wrist only, most of a hand length above
     the wrist (see ``hand_mask``). ``shape`` is the image (height, width)."""
     if hand is None or not hand.detected:
@@ -79,23 +148,24 @@ def hand_point(hand: HandFrame | None, shape: tuple[int, int]) -> np.ndarray | N
         return None
     wrist = np.asarray(hand.wrist_px, dtype=float)
     h, w = shape
-    return wrist - [0.0, 0.75 * WRIST_ONLY_HAND_LEN * float(np.hypot(h, w))]
+    return wrist - [0.0, p.wrist_only_act_along * p.wrist_only_hand_len * float(np.hypot(h, w))]
 
 
-def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float = 0.35) -> np.ndarray:
+def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float | None = None,
+              p: AbstractionParams = DEFAULT) -> np.ndarray:
     """Pixels of the hand and forearm: the dilated convex hull of the 21 landmarks, plus palm-wide bands from the
     wrist away from the fingers and towards the assumed shoulder, out to the image border (MediaPipe has no forearm
-    landmarks). ``margin`` is a fraction
-    of the hand's size."""
+    landmarks). ``margin`` is a fraction of the hand's size (default ``p.hand_margin``)."""
     import cv2
 
+    margin = p.hand_margin if margin is None else margin
     h, w = shape
     mask = np.zeros((h, w), np.uint8)
     if hand is None or not hand.detected:
         return mask.astype(bool)
     if hand.landmarks_px:
         lm = np.asarray(hand.landmarks_px, dtype=np.float64)
-        size = max(hand_size_px(hand), 8.0)
+        size = max(hand_size_px(hand), p.min_hand_size_px)
         hull = cv2.convexHull(lm.astype(np.float32)).astype(np.int32)
         cv2.fillConvexPoly(mask, hull, 1)
         pad = int(round(margin * size))
@@ -105,7 +175,7 @@ def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float = 0.
         wrist, mcp = lm[0], lm[9]
         width = max(3, int(round(np.linalg.norm(lm[5] - lm[17]) + 2 * pad)))
         # the forearm: along the hand's axis away from the fingers, and towards the assumed shoulder (a bent wrist)
-        for direction in (wrist - mcp, -_away_from_shoulder(wrist, (h, w))):
+        for direction in (wrist - mcp, -_away_from_shoulder(wrist, (h, w), p)):
             norm = float(np.linalg.norm(direction))
             if norm > 1e-6:
                 far = wrist + direction / norm * float(np.hypot(h, w))
@@ -113,16 +183,18 @@ def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float = 0.
     elif hand.wrist_px:
         wrist = np.asarray(hand.wrist_px, dtype=float)
         diag = float(np.hypot(h, w))
-        centre = wrist - [0.0, 0.5 * WRIST_ONLY_HAND_LEN * diag]
-        cv2.circle(mask, tuple(int(x) for x in centre), int(0.6 * WRIST_ONLY_HAND_LEN * diag), 1, thickness=-1)
-        shoulder = wrist - _away_from_shoulder(wrist, (h, w)) * 2 * diag
-        cv2.line(mask, tuple(int(x) for x in wrist), tuple(int(x) for x in shoulder), 1, thickness=int(0.08 * diag))
+        centre = wrist - [0.0, p.wrist_only_centre_along * p.wrist_only_hand_len * diag]
+        cv2.circle(mask, tuple(int(x) for x in centre), int(p.wrist_only_radius * p.wrist_only_hand_len * diag), 1,
+                   thickness=-1)
+        shoulder = wrist - _away_from_shoulder(wrist, (h, w), p) * 2 * diag
+        cv2.line(mask, tuple(int(x) for x in wrist), tuple(int(x) for x in shoulder), 1,
+                 thickness=int(p.wrist_only_forearm_width * diag))
     return mask.astype(bool)
 
 
-def _mask_of(f: DemoImage) -> np.ndarray:
+def _mask_of(f: DemoImage, p: AbstractionParams = DEFAULT) -> np.ndarray:
     if f.hand_mask is None:  # computed on first use: only frames that enter a composite need one
-        f.hand_mask = hand_mask(f.image.shape[:2], f.hand)
+        f.hand_mask = hand_mask(f.image.shape[:2], f.hand, p=p)
     return f.hand_mask
 
 
@@ -130,14 +202,14 @@ def prepare_frames(frames: list[DemoImage]) -> list[DemoImage]:
     return sorted(frames, key=lambda f: f.index)
 
 
-def _composite(ordered: list[DemoImage], samples: int) -> tuple[np.ndarray, np.ndarray]:
+def _composite(ordered: list[DemoImage], samples: int, p: AbstractionParams = DEFAULT) -> tuple[np.ndarray, np.ndarray]:
     """Per pixel, the lower median of the first ``samples`` frames of ``ordered`` whose hand mask leaves it free;
     (image, number of samples)."""
     h, w = ordered[0].image.shape[:2]
     acc = np.full((samples, h, w, 3), np.inf, np.float32)
     count = np.zeros((h, w), np.int32)
     for f in ordered:
-        free = ~_mask_of(f) & (count < samples)
+        free = ~_mask_of(f, p) & (count < samples)
         if not free.any():
             continue
         vs, us = np.nonzero(free)
@@ -152,38 +224,42 @@ def _composite(ordered: list[DemoImage], samples: int) -> tuple[np.ndarray, np.n
 
 
 def scene_state(
-    frames: list[DemoImage], anchor: int, backwards: bool, bound: int | None = None, samples: int = 7, stride: int = 3
+    frames: list[DemoImage], anchor: int, backwards: bool, bound: int | None = None, samples: int | None = None,
+    stride: int | None = None, p: AbstractionParams = DEFAULT,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Hand-free composite of the scene just before (``backwards``) or just after ``anchor``; (image, known mask).
 
     Per pixel, the median of the ``samples`` frames nearest in time to ``anchor`` in which the hand mask leaves it
     free, taking every ``stride``-th frame. Frames up to ``bound`` (the neighbouring keyframe, while nothing else
-    has moved) come first; a pixel with fewer than 3 free samples there takes them from further on, since after a
+    has moved) come first; a pixel with fewer than ``p.composite_min_near`` free samples there takes them from further on, since after a
     release the hand often lingers over the destination until it leaves for the next object. The median removes hand
     pixels no mask covers (e.g. when only the wrist is known) as long as they stay under half the samples."""
+    samples = p.composite_samples if samples is None else samples
+    stride = p.composite_stride if stride is None else stride
     ordered = [f for f in frames if (f.index <= anchor if backwards else f.index >= anchor)]
     ordered.sort(key=lambda f: -f.index if backwards else f.index)
     ordered = ordered[::stride]
     if not ordered:
         raise ValueError(f"no frames {'before' if backwards else 'after'} {anchor}")
-    img, count = _composite(ordered, samples)
+    img, count = _composite(ordered, samples, p)
     if bound is not None:
         near = [f for f in ordered if (f.index >= bound if backwards else f.index <= bound)]
         if near:
-            img_near, count_near = _composite(near, samples)
-            use = count_near >= min(3, samples)
+            img_near, count_near = _composite(near, samples, p)
+            use = count_near >= min(p.composite_min_near, samples)
             img = np.where(use[..., None], img_near, img)
     return img, count > 0
 
 
-def changed_pixels(before: np.ndarray, after: np.ndarray, known: np.ndarray, diff_threshold: float) -> np.ndarray:
+def changed_pixels(before: np.ndarray, after: np.ndarray, known: np.ndarray, diff_threshold: float,
+                   p: AbstractionParams = DEFAULT) -> np.ndarray:
     """Where two hand-free scene states differ: summed |ΔRGB| above ``diff_threshold`` on pixels ``known`` in both,
-    opened by a kernel of 1/250 of the image diagonal (at least 3 px) so edge flicker is no change."""
+    opened by a kernel of diag / ``p.open_kernel_div`` (at least 3 px) so edge flicker is no change."""
     import cv2
 
     delta = np.abs(before.astype(np.int16) - after.astype(np.int16)).sum(axis=2)
     change = (delta > diff_threshold) & known
-    k = max(3, int(round(float(np.hypot(*before.shape[:2])) / 250)))
+    k = max(3, int(round(float(np.hypot(*before.shape[:2])) / p.open_kernel_div)))
     return cv2.morphologyEx(change.astype(np.uint8), cv2.MORPH_OPEN, np.ones((k, k), np.uint8)).astype(bool)
 
 
@@ -194,34 +270,35 @@ def _components(change: np.ndarray, min_area: int) -> list[np.ndarray]:
     return [labels == i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_area]
 
 
-def _ring(comp: np.ndarray, known: np.ndarray) -> np.ndarray:
+def _ring(comp: np.ndarray, known: np.ndarray, p: AbstractionParams = DEFAULT) -> np.ndarray:
     import cv2
 
-    r = max(3, int(np.sqrt(comp.sum() / np.pi) * 0.6)) | 1
+    r = max(3, int(np.sqrt(comp.sum() / np.pi) * p.ring_frac)) | 1
     return (cv2.dilate(comp.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
             > 0) & ~comp & known
 
 
-def _stands_out(image: np.ndarray, comp: np.ndarray, known: np.ndarray) -> bool:
+def _stands_out(image: np.ndarray, comp: np.ndarray, known: np.ndarray, p: AbstractionParams = DEFAULT) -> bool:
     """Whether ``image`` shows a thing in ``comp``: it looks unlike the ring around it. Where something vanished, the
     uncovered surface looks like its surroundings; where something appeared, it does not."""
-    ring = _ring(comp, known)
-    if ring.sum() < 10:
+    ring = _ring(comp, known, p)
+    if ring.sum() < p.min_ring_px:
         return True
-    return similarity(describe_region(image, comp), describe_region(image, ring)) < STANDS_OUT
+    return similarity(describe_region(image, comp), describe_region(image, ring)) < p.stands_out
 
 
-def _left(before: np.ndarray, after: np.ndarray, comp: np.ndarray, known: np.ndarray) -> bool:
+def _left(before: np.ndarray, after: np.ndarray, comp: np.ndarray, known: np.ndarray,
+          p: AbstractionParams = DEFAULT) -> bool:
     """Whether a thing left ``comp``: it stands out before, or (a pale thing on a pale table, which hardly stands out)
     the region looks clearly more like its surroundings after than before."""
-    if _stands_out(before, comp, known):
+    if _stands_out(before, comp, known, p):
         return True
-    ring = _ring(comp, known)
-    if ring.sum() < 10:
+    ring = _ring(comp, known, p)
+    if ring.sum() < p.min_ring_px:
         return False
     sim_b = similarity(describe_region(before, comp), describe_region(before, ring))
     sim_a = similarity(describe_region(after, comp), describe_region(after, ring))
-    return sim_a - sim_b > 0.1
+    return sim_a - sim_b > p.left_gain
 
 
 def _seen_near(known: np.ndarray, point: np.ndarray, radius: float) -> float:
@@ -243,22 +320,23 @@ def _by_distance(components: list[np.ndarray], point: np.ndarray, radius: float)
     return [i for _, i in sorted(ds)]
 
 
-def _part_like(after: np.ndarray, landing: np.ndarray, before: np.ndarray, source: np.ndarray) -> np.ndarray | None:
+def _part_like(after: np.ndarray, landing: np.ndarray, before: np.ndarray, source: np.ndarray,
+               p: AbstractionParams = DEFAULT) -> np.ndarray | None:
     """The largest connected part of ``landing`` whose colours (in ``after``) are the source's (in ``before``), when
     it is about the source's size and looks like it; else None."""
     import cv2
 
     ref = before[source].astype(np.float32)
     centre = np.median(ref, axis=0)
-    spread = max(30.0, float(np.percentile(np.abs(ref - centre).sum(axis=1), 80)))
+    spread = max(p.part_spread_min, float(np.percentile(np.abs(ref - centre).sum(axis=1), p.part_spread_pct)))
     close = landing & (np.abs(after.astype(np.float32) - centre).sum(axis=2) <= spread)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(close.astype(np.uint8), connectivity=8)
     if n <= 1:
         return None
     part = labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    if not 0.3 * source.sum() <= part.sum() <= 3.0 * source.sum():
+    if not p.part_area_range[0] * source.sum() <= part.sum() <= p.part_area_range[1] * source.sum():
         return None
-    if similarity(describe_region(after, part), describe_region(before, source)) < MIN_SAME_OBJECT:
+    if similarity(describe_region(after, part), describe_region(before, source)) < p.min_same_object:
         return None
     return part
 
@@ -273,16 +351,17 @@ def _nearest(components: list[np.ndarray], point: np.ndarray, radius: float) -> 
     return best
 
 
-def table_colour(image: np.ndarray, known: np.ndarray) -> np.ndarray:
-    """The table's colour: the median of the known pixels of the image's bottom third (the camera looks down at it)."""
+def table_colour(image: np.ndarray, known: np.ndarray, p: AbstractionParams = DEFAULT) -> np.ndarray:
+    """The table's colour: the median of the known pixels of the image's bottom rows (the camera looks down at it)."""
     h = image.shape[0]
-    sel = known[2 * h // 3 :]
-    pixels = image[2 * h // 3 :][sel]
+    top = int(p.table_rows_from * h + 1e-9)  # floor, exact for 2/3 of any height
+    sel = known[top:]
+    pixels = image[top:][sel]
     return np.median(pixels, axis=0) if len(pixels) else np.array([np.nan] * 3)
 
 
 def _region_under(image: np.ndarray, known: np.ndarray, object_mask: np.ndarray,
-                  placed: np.ndarray | None = None) -> np.ndarray:
+                  placed: np.ndarray | None = None, p: AbstractionParams = DEFAULT) -> np.ndarray:
     """The destination as seen before the object arrived: within three object radii of where the object landed, the
     largest connected patch that is neither the table's colour nor an object put down earlier (``placed``); the
     pixels under the object when there is none."""
@@ -295,14 +374,14 @@ def _region_under(image: np.ndarray, known: np.ndarray, object_mask: np.ndarray,
     under = (cv2.dilate(object_mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0) & known
     vs, us = np.nonzero(object_mask)
     disc = np.zeros((h, w), np.uint8)
-    cv2.circle(disc, (int(us.mean()), int(vs.mean())), int(3 * r_obj), 1, thickness=-1)
-    table = table_colour(image, known)
+    cv2.circle(disc, (int(us.mean()), int(vs.mean())), int(p.dest_search_radii * r_obj), 1, thickness=-1)
+    table = table_colour(image, known, p)
     if not np.isfinite(table).all():
         return under
-    off_table = np.abs(image.astype(np.float32) - table).sum(axis=2) > 45
+    off_table = np.abs(image.astype(np.float32) - table).sum(axis=2) > p.off_table_rgb
     cand = (disc > 0) & known & off_table
     # nothing beyond the table's far edge (the room behind it): rows above the first one that is mostly table
-    on_table_rows = (~off_table & known).mean(axis=1) > 0.3
+    on_table_rows = (~off_table & known).mean(axis=1) > p.table_row_frac
     if on_table_rows.any():
         cand[: int(np.argmax(on_table_rows))] = False
     if placed is not None:
@@ -312,7 +391,7 @@ def _region_under(image: np.ndarray, known: np.ndarray, object_mask: np.ndarray,
         return under
     best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     region = labels == best
-    return region if region.sum() >= 0.5 * area else under
+    return region if region.sum() >= p.dest_min_area * area else under
 
 
 def detect_event(
@@ -321,41 +400,48 @@ def detect_event(
     release: int,
     lo: int,
     hi: int,
-    diff_threshold: float = 40.0,
+    diff_threshold: float | None = None,
     placed: np.ndarray | None = None,
     landed: list[tuple[np.ndarray, AppearanceDescriptor]] | None = None,
+    p: AbstractionParams = DEFAULT,
 ) -> PickPlaceEvent | None:
     """A pick-and-place between keyframes ``grasp`` and ``release``, or None when the images show none.
 
     ``lo``/``hi`` are the neighbouring keyframes: the scene states prefer frames between them (see ``scene_state``).
     ``placed`` covers what earlier events put down (grown), ``landed`` their exact landings and looks."""
 
+    diff_threshold = p.diff_threshold if diff_threshold is None else diff_threshold
     diag = float(np.hypot(*frames[0].image.shape[:2]))
-    g_frame = min(frames, key=lambda f: abs(f.index - grasp) + (0 if hand_point(f.hand, f.image.shape[:2]) is not None else 1e6))
-    r_frame = min(frames, key=lambda f: abs(f.index - release) + (0 if hand_point(f.hand, f.image.shape[:2]) is not None else 1e6))
-    g_pt, r_pt = hand_point(g_frame.hand, g_frame.image.shape[:2]), hand_point(r_frame.hand, r_frame.image.shape[:2])
+
+    def _point(f: DemoImage) -> np.ndarray | None:
+        return hand_point(f.hand, f.image.shape[:2], p)
+
+    g_frame = min(frames, key=lambda f: abs(f.index - grasp) + (0 if _point(f) is not None else 1e6))
+    r_frame = min(frames, key=lambda f: abs(f.index - release) + (0 if _point(f) is not None else 1e6))
+    g_pt, r_pt = _point(g_frame), _point(r_frame)
     if g_pt is None or r_pt is None:
         return None
-    before, known_b = scene_state(frames, grasp, backwards=True, bound=lo)
-    after, known_a = scene_state(frames, release, backwards=False, bound=hi)
+    before, known_b = scene_state(frames, grasp, backwards=True, bound=lo, p=p)
+    after, known_a = scene_state(frames, release, backwards=False, bound=hi, p=p)
     h, w = before.shape[:2]
-    if np.linalg.norm(g_pt - r_pt) < MIN_HAND_TRAVEL * diag:
+    if np.linalg.norm(g_pt - r_pt) < p.min_hand_travel * diag:
         return None  # the hand did not travel: a pause, not a pick-and-place
-    change = changed_pixels(before, after, known_b & known_a, diff_threshold)
-    comps = _components(change, min_area=max(20, int(h * w * 2e-4)))
+    change = changed_pixels(before, after, known_b & known_a, diff_threshold, p)
+    comps = _components(change, min_area=max(p.min_component_px, int(h * w * p.min_component_frac)))
     if not comps:
         return None
-    hand_scale = max(hand_size_px(g_frame.hand) if g_frame.hand.landmarks_px else 0.0, 0.08 * diag)
+    assert g_frame.hand is not None  # hand_point found it
+    hand_scale = max(hand_size_px(g_frame.hand) if g_frame.hand.landmarks_px else 0.0, p.hand_scale_min * diag)
     # The destination is required: the object, now at rest where the hand released it. The source is optional: the
     # hand may hide the object during the whole approach (a hand resting over it at the start).
-    appeared = [c for c in comps if _stands_out(after, c, known_a)]
-    dst = _nearest(appeared, r_pt, radius=1.5 * hand_scale)
+    appeared = [c for c in comps if _stands_out(after, c, known_a, p)]
+    dst = _nearest(appeared, r_pt, radius=p.search_radius * hand_scale)
     if dst is None:
         return None
     dest_mask = appeared[dst]
     for m, look in landed or []:
-        if (m & dest_mask).sum() > 0.5 * (m | dest_mask).sum() and similarity(describe_region(after, dest_mask),
-                                                                             look) >= MIN_SAME_OBJECT:
+        if (m & dest_mask).sum() > p.relanded_iou * (m | dest_mask).sum() and \
+                similarity(describe_region(after, dest_mask), look) >= p.min_same_object:
             # where an earlier step put its object down, looking like it: that object, hidden by the hand in the
             # before state and seen again (an object moved away and back to the same spot would be no step)
             return None
@@ -363,21 +449,21 @@ def detect_event(
     obj_desc = describe_region(after, dest_mask)
     # the source: near the grasp, a thing in the before state that looks like the object (unmasked bits of the arm
     # also "vanish", but do not look like it)
-    rest = [c for c in comps if c is not dest_mask and _stands_out(before, c, known_b)
-            and similarity(describe_region(before, c), obj_desc) >= MIN_SAME_OBJECT]
-    src = _nearest(rest, g_pt, radius=1.5 * hand_scale)
+    rest = [c for c in comps if c is not dest_mask and _stands_out(before, c, known_b, p)
+            and similarity(describe_region(before, c), obj_desc) >= p.min_same_object]
+    src = _nearest(rest, g_pt, radius=p.search_radius * hand_scale)
     if src is None:
         # The landing may be merged with unmasked bits of the arm lingering over it, whose look then hides the
         # object's: try the things that vanished near the grasp, nearest first, and keep the part of the landing
         # that looks like one of them.
-        vanished = [c for c in comps if c is not dest_mask and _left(before, after, c, known_b & known_a)]
-        for i in _by_distance(vanished, g_pt, radius=1.5 * hand_scale):
-            part = _part_like(after, dest_mask, before, vanished[i])
+        vanished = [c for c in comps if c is not dest_mask and _left(before, after, c, known_b & known_a, p)]
+        for i in _by_distance(vanished, g_pt, radius=p.search_radius * hand_scale):
+            part = _part_like(after, dest_mask, before, vanished[i], p)
             if part is not None:
                 dest_mask, rest, src = part, [vanished[i]], 0
                 obj_desc = describe_region(after, dest_mask)
                 break
-    if src is None and _seen_near(known_b & known_a, g_pt, 0.5 * hand_scale) >= MIN_SOURCE_SEEN:
+    if src is None and _seen_near(known_b & known_a, g_pt, p.source_seen_radius * hand_scale) >= p.min_source_seen:
         # The scene around the grasp is seen both before and after, yet nothing like the object left it: no object
         # was picked there. What "appeared" near the release is then something the hand had hidden in the before
         # state (e.g. the previous step's object, still covered by the lingering hand), not this step's object.
@@ -388,15 +474,15 @@ def detect_event(
     if source_mask.any():
         vs2, us2 = np.nonzero(source_mask)
         source_px = np.array([us2.mean() + 0.5, vs2.mean() + 0.5])
-        if np.linalg.norm(source_px - dest_px) < MIN_CARRY * diag or (source_mask & dest_mask).sum() > 0.5 * min(
-                source_mask.sum(), dest_mask.sum()):
+        if np.linalg.norm(source_px - dest_px) < p.min_carry * diag or \
+                (source_mask & dest_mask).sum() > p.overlap_at_rest * min(source_mask.sum(), dest_mask.sum()):
             # "vanished" and "appeared" at one place: the hand lingered over an object at rest (a pause after a
             # release, half hiding it in one state), not a pick-and-place
             return None
     else:
         source_px = g_pt
     # the region under the hand at release, as it looked before the object arrived
-    region = _region_under(before, known_b, dest_mask, placed)
+    region = _region_under(before, known_b, dest_mask, placed, p)
     dest_desc = describe_region(before, region if region.any() else dest_mask)
     return PickPlaceEvent(
         grasp=grasp,
@@ -412,9 +498,11 @@ def detect_event(
     )
 
 
-def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int = 2) -> list[PickPlaceEvent]:
+def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | None = None,
+                p: AbstractionParams = DEFAULT) -> list[PickPlaceEvent]:
     """Pair keyframes into pick-and-place events: from each unpaired keyframe, the first of the next ``lookahead``
     keyframes that closes an event visible in the images (extra keyframes, e.g. a pause mid-carry, are skipped)."""
+    lookahead = p.lookahead if lookahead is None else lookahead
     frames = prepare_frames(frames)
     ks = sorted(set(int(k) for k in keyframes))
     first, last = frames[0].index, frames[-1].index
@@ -427,7 +515,7 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int = 
         for j in range(i + 1, min(i + 1 + lookahead, len(ks))):
             lo = ks[i - 1] if i > 0 else first
             hi = ks[j + 1] if j + 1 < len(ks) else last
-            ev = detect_event(frames, ks[i], ks[j], lo=lo, hi=hi, placed=placed, landed=landed)
+            ev = detect_event(frames, ks[i], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p)
             if ev is not None:
                 found = (j, ev)
                 break
@@ -440,15 +528,29 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int = 
             # previous release): the latest grasp that still closes an event with the same release wins
             lo = ks[j - 2] if j > 1 else first
             hi = ks[j + 1] if j + 1 < len(ks) else last
-            tighter = detect_event(frames, ks[j - 1], ks[j], lo=lo, hi=hi, placed=placed, landed=landed)
-            if tighter is not None and similarity(tighter.object_desc, ev.object_desc) >= MIN_SAME_OBJECT:
+            tighter = detect_event(frames, ks[j - 1], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p)
+            if tighter is not None and similarity(tighter.object_desc, ev.object_desc) >= p.min_same_object:
                 ev = tighter
         events.append(ev)
         landed.append((ev.dest_mask, ev.object_desc))
-        put = _grown(ev.dest_mask, px=max(3, int(0.02 * np.hypot(*ev.dest_mask.shape))))  # its rim and shading too
+        put = _grown(ev.dest_mask, px=max(3, int(p.placed_grow * np.hypot(*ev.dest_mask.shape))))  # rim, shading too
         placed = put if placed is None else placed | put
         i = j + 1
     return events
+
+
+def _source_at(ev: PickPlaceEvent, m: np.ndarray, diag: float, p: AbstractionParams = DEFAULT) -> float | None:
+    """How surely ``ev`` picked its object up from ``m`` (the pixels where an earlier event released one), by
+    location alone: the overlap of its source with ``m`` (grown by ``p.moved_again_grow``) as a share of the smaller,
+    when at least ``p.moved_again_overlap``; with the source unseen, 0 when the grasp point falls on ``m``; else None."""
+    grown = _grown(m, px=max(2, int(p.moved_again_grow * diag)))
+    if grown is None:
+        return None
+    if ev.evidence.get("source_seen"):
+        overlap = float((grown & ev.source_mask).sum()) / max(1.0, min(float(m.sum()), float(ev.source_mask.sum())))
+        return overlap if overlap >= p.moved_again_overlap else None
+    u, v = (int(np.clip(x, 0, n - 1)) for x, n in zip(ev.source_px, (m.shape[1], m.shape[0]), strict=True))
+    return 0.0 if grown[v, u] else None
 
 
 def _describe(desc: AppearanceDescriptor, receptacle: bool) -> str:
@@ -465,7 +567,7 @@ def _grown(region: np.ndarray | None, px: int = 5) -> np.ndarray | None:
 
 
 def baseline_plan(events: list[PickPlaceEvent], source: str = "reference",
-                  coverage: PlanCoverage | None = None) -> BaselinePlan:
+                  coverage: PlanCoverage | None = None, p: AbstractionParams = DEFAULT) -> BaselinePlan:
     """Events -> ordered plan steps, with demo identities: an object picked where an earlier step put something down
     is that same object; a destination whose landing falls in an earlier destination's region (or next to an earlier
     landing) is that same receptacle."""
@@ -476,24 +578,18 @@ def baseline_plan(events: list[PickPlaceEvent], source: str = "reference",
 
     diag = float(np.hypot(*events[0].dest_mask.shape)) if events else 1.0
     for ev in events:
-        radius = max(10.0, float(np.sqrt(ev.dest_mask.sum() / np.pi)) * 1.5)
+        radius = max(p.identity_radius_px, float(np.sqrt(ev.dest_mask.sum() / np.pi)) * p.identity_radius_mult)
         # An object moved again is the exception: it takes an earlier ref only when this step's source lies where
         # that object was released (location continuity: the source's pixels overlap the released object's, or the
         # grasp point falls on them when the source was not seen) AND it looks like it (appearance similarity).
         near = []
         for r, m, d in obj_refs:
             sim = similarity(d, ev.object_desc)
-            if sim < MIN_SAME_OBJECT:
+            if sim < p.min_same_object:
                 continue
-            grown = _grown(m, px=max(2, int(0.015 * diag)))
-            if ev.evidence.get("source_seen"):
-                overlap = float((grown & ev.source_mask).sum()) / max(1.0, min(float(m.sum()), float(ev.source_mask.sum())))
-                if overlap >= 0.3:
-                    near.append((overlap + sim, r))
-            else:
-                u, v = (int(np.clip(x, 0, n - 1)) for x, n in zip(ev.source_px, (m.shape[1], m.shape[0]), strict=True))
-                if grown[v, u]:
-                    near.append((sim, r))
+            at = _source_at(ev, m, diag, p)
+            if at is not None:
+                near.append((at + sim, r))
         oref = max(near)[1] if near else None
         if oref is None:
             oref = f"o{len(obj_refs) + 1}"
@@ -512,13 +608,14 @@ def baseline_plan(events: list[PickPlaceEvent], source: str = "reference",
                 continue
             gap = float(cv2.distanceTransform((~reg).astype(np.uint8), cv2.DIST_L2, 3)[ev.dest_mask].min())
             overlap = float((reg & ev.dest_mask).sum())
-            if (overlap > 0.25 * ev.dest_mask.sum() and overlap >= own) or \
-                    (gap <= 0.01 * diag and similarity(d, ev.dest_desc) > 0.7):
+            if (overlap > p.same_dest_overlap * ev.dest_mask.sum() and overlap >= own) or \
+                    (gap <= p.same_dest_gap * diag and similarity(d, ev.dest_desc) > p.same_dest_similarity):
                 touching.append((-overlap, gap, r))
         # else: landing close to an earlier landing (receptacles are larger than the spread of landings in them)
-        close = sorted((float(np.linalg.norm(p - ev.dest_px)), r) for r, p, d, _ in dst_refs
-                       if np.linalg.norm(p - ev.dest_px) < LANDING_SPREAD * diag
-                       or (np.linalg.norm(p - ev.dest_px) < 3 * radius and similarity(d, ev.dest_desc) > 0.6))
+        close = sorted((float(np.linalg.norm(q - ev.dest_px)), r) for r, q, d, _ in dst_refs
+                       if np.linalg.norm(q - ev.dest_px) < p.landing_spread * diag
+                       or (np.linalg.norm(q - ev.dest_px) < p.near_landing_radii * radius
+                           and similarity(d, ev.dest_desc) > p.near_landing_similarity))
         dref = min(touching)[2] if touching else (close[0][1] if close else None)
         if dref is None:
             dref = f"d{len(dst_refs) + 1}"
@@ -535,45 +632,36 @@ def baseline_plan(events: list[PickPlaceEvent], source: str = "reference",
     return BaselinePlan(steps=steps, source=source, coverage=coverage)
 
 
-@dataclass(frozen=True)
-class CoverageParams:
-    """How the plan is checked against the whole demo (``plan_coverage``)."""
-
-    diff_threshold: float = 40.0  # summed |ΔRGB| above which a pixel changed between the demo's start and end
-    min_area_of_step: float = 0.25  # a change smaller than this share of the steps' median landing is noise, not a thing
-    explained_overlap: float = 0.3  # share of a change that steps' sources and landings must cover to explain it
-    grow_frac: float = 0.02  # sources and landings are grown by this fraction of the image diagonal (rims, shading)
-
-
 def plan_coverage(frames: list[DemoImage], keyframes: list[int], events: list[PickPlaceEvent],
-                  params: CoverageParams = CoverageParams()) -> PlanCoverage:
+                  params: CoverageParams | None = None, p: AbstractionParams = DEFAULT) -> PlanCoverage:
     """Check the parsed events against independent evidence: the hand-free scene at the demo's start against the one
     at its end. Every thing that vanished or appeared between them must lie under some event's source or landing;
     one that does not is an event the parse missed. Keyframes no event uses are reported beside it."""
 
+    params = p.coverage if params is None else params
     frames = prepare_frames(frames)
     ks = sorted(set(int(k) for k in keyframes))
     used = {k for ev in events for k in (ev.grasp, ev.release)}
     unpaired = [k for k in ks if k not in used]
-    missed = _unpaired_carries(frames, ks, used)
+    missed = _unpaired_carries(frames, ks, used, p)
     base = PlanCoverage(complete=not missed, keyframes=len(ks), keyframes_unpaired=unpaired,
                         implied_steps=len(events) + len(missed), unpaired_carries=missed)
     if not events or len(frames) < 2:
         return base
     first, last = frames[0].index, frames[-1].index
-    start, known_s = scene_state(frames, first, backwards=False, bound=ks[0] if ks else None)
-    end, known_e = scene_state(frames, last, backwards=True, bound=ks[-1] if ks else None)
+    start, known_s = scene_state(frames, first, backwards=False, bound=ks[0] if ks else None, p=p)
+    end, known_e = scene_state(frames, last, backwards=True, bound=ks[-1] if ks else None, p=p)
     diag = float(np.hypot(*start.shape[:2]))
-    change = changed_pixels(start, end, known_s & known_e, params.diff_threshold)
+    change = changed_pixels(start, end, known_s & known_e, params.diff_threshold, p)
     landing = float(np.median([ev.dest_mask.sum() for ev in events]))
-    comps = _components(change, min_area=max(20, int(params.min_area_of_step * landing)))
+    comps = _components(change, min_area=max(p.min_component_px, int(params.min_area_of_step * landing)))
     explained = np.zeros_like(change)
     for ev in events:
         explained |= ev.source_mask | ev.dest_mask
     explained = _grown(explained, px=max(2, int(params.grow_frac * diag)))
     unexplained = []
     for c in comps:
-        if not (_stands_out(start, c, known_s) or _stands_out(end, c, known_e)):
+        if not (_stands_out(start, c, known_s, p) or _stands_out(end, c, known_e, p)):
             continue  # a change of light, not a thing
         if float((c & explained).sum()) >= params.explained_overlap * float(c.sum()):
             continue
@@ -582,7 +670,8 @@ def plan_coverage(frames: list[DemoImage], keyframes: list[int], events: list[Pi
     return base.model_copy(update={"complete": base.complete and not unexplained, "unexplained": unexplained})
 
 
-def _unpaired_carries(frames: list[DemoImage], ks: list[int], used: set[int]) -> list[list[int]]:
+def _unpaired_carries(frames: list[DemoImage], ks: list[int], used: set[int],
+                      p: AbstractionParams = DEFAULT) -> list[list[int]]:
     """Keyframe pairs no event uses between which the hand travelled: each pick-and-place shows as a grasp keyframe
     and a release keyframe with a carry between them, so such a pair is an event the parse did not find. Two keyframes
     with the hand still between them are a pause (mid-carry, or resting), not a carry."""
@@ -593,10 +682,10 @@ def _unpaired_carries(frames: list[DemoImage], ks: list[int], used: set[int]) ->
     while i < len(ks) - 1:
         a, b = ks[i], ks[i + 1]
         fa, fb = by_index.get(a), by_index.get(b)
-        pa = hand_point(fa.hand, fa.image.shape[:2]) if fa is not None else None
-        pb = hand_point(fb.hand, fb.image.shape[:2]) if fb is not None else None
+        pa = hand_point(fa.hand, fa.image.shape[:2], p) if fa is not None else None
+        pb = hand_point(fb.hand, fb.image.shape[:2], p) if fb is not None else None
         if a not in used and b not in used and pa is not None and pb is not None and \
-                float(np.linalg.norm(pa - pb)) >= MIN_HAND_TRAVEL * diag:
+                float(np.linalg.norm(pa - pb)) >= p.min_hand_travel * diag:
             out.append([a, b])
             i += 2
         else:

@@ -30,24 +30,25 @@ from supermimic.contracts import (
 from supermimic.contracts.errors import PlannerCode, UnmatchedDetails
 
 GUIDE_TEMPLATE = "a robot arm picks up the {obj} and places it in the {loc}"
-MIN_MATCH_SIMILARITY = 0.35
-# Memory prior: a scene thing this far (m) or farther from where the demo identity was last seen pays the full
-# MEMORY_WEIGHT on top of 1 - similarity; a receptacle, which does not move, pays it in full, a movable object half.
-MEMORY_RADIUS_M = 0.10
-MEMORY_WEIGHT = 0.5
-# A demo object left over by the one-to-one matching (fewer things in view than demo objects) shares a scene object
-# only if it looks within this much as like it as the demo object that owns it; otherwise it is out of view for now.
-SHARE_MARGIN = 0.15
-# A scene object this close (m) to where a finished demo object was last seen, and looking about as much like it
-# (within CLAIM_MARGIN) as like the one sought, is that finished object.
-CLAIM_M = 0.04
-CLAIM_MARGIN = 0.1
-# Verification: an after-object within this distance (m) of where a look-alike non-target lay before is that object;
-# one whose footprint grew by MERGE_FRACTION of the target's, inside the destination, holds the target too.
-STILL_M = 0.03
-MERGE_FRACTION = 0.5
 
 
+@dataclass(frozen=True)
+class MatchParams:
+    """How demo identities are matched onto the robot scene's objects (``match_scene``, ``plan_subtasks``)."""
+
+    min_match_similarity: float = 0.35  # appearance similarity below which a demo thing matches nothing in view
+    memory_radius_m: float = 0.10  # m: a scene thing this far or farther from where the identity was last seen pays
+    #                                the full memory weight (the prior saturates)
+    memory_weight: float = 0.5  # cost (on 1 - similarity) of being far from the remembered place, for a receptacle
+    memory_weight_object: float = 0.5  # share of memory_weight a movable object pays (objects move, receptacles not)
+    share_margin: float = 0.15  # a left-over demo object shares a scene object only if its similarity to it is within
+    #                             this of the owner's; otherwise it is out of view for now
+    claim_m: float = 0.04  # m: a scene object this close to where a finished demo object was last seen ...
+    claim_margin: float = 0.1  # ... and looking within this as much like it as like the one sought, is that object
+    forbid_cost: float = 10.0  # cost added to a forbidden pairing, above any real cost (1 - similarity + priors <= 2)
+
+
+MATCH = MatchParams()
 
 
 @dataclass(frozen=True)
@@ -58,11 +59,15 @@ class VerifyParams:
     margin_m: float = 0.02  # tolerance around a destination's opening volume, m (segmentation noise at 1 m range)
     release_margin_m: float = 0.03  # the grip point at release may lie this far outside the opening in x/y, m
     min_hold_width_m: float = 0.004  # finger opening above which something is between the fingers, m (closed ~0)
-    still_m: float = STILL_M  # an after-object this close (m) to where an object lay before lies still
+    still_m: float = 0.03  # an after-object this close (m) to where an object lay before lies still
     absent_similarity: float = 0.5  # a thing at the target's old place looking this much like it is the target
     receptacle_moved_m: float = 0.05  # a receptacle is re-found within this of where it was (x/y, m): they stay put
-    merge_fraction: float = MERGE_FRACTION  # footprint growth (of the target's) that says the target merged in
-    min_match_similarity: float = MIN_MATCH_SIMILARITY  # below this the target is not re-found
+    merge_fraction: float = 0.5  # footprint growth (of the target's) that says the target merged in
+    min_match_similarity: float = MATCH.min_match_similarity  # below this the target is not re-found
+    refind_dist_weight_still: float = 0.5  # similarity per m of distance when re-finding a thing that stays put
+    refind_dist_weight: float = 0.05  # similarity per m of distance when re-finding a moved thing (a tie-breaker)
+    flat_band_m: float = 0.10  # m: above a destination without an opening volume (a plate), a thing this high still
+    #                            rests on it
 
 
 class PlanningError(Exception):
@@ -93,7 +98,7 @@ def object_name(o: SceneObject, desc: AppearanceDescriptor) -> str:
 
 def _assign(refs: dict[str, AppearanceDescriptor], pool: list[str], looks: dict[str, AppearanceDescriptor],
             share: bool = False, penalty: np.ndarray | None = None, share_margin: float | None = None,
-            forbid: np.ndarray | None = None) -> dict:
+            forbid: np.ndarray | None = None, forbid_cost: float = MATCH.forbid_cost) -> dict:
     """Optimal one-to-one assignment of demo refs to scene ids (Hungarian, cost 1 - similarity + ``penalty``). With
     ``share``, refs left over when the pool runs out take their cheapest scene id (two demo refs that are one thing: a
     receptacle whose look changed as it filled, an object moved twice whose second pick was hidden). With
@@ -106,7 +111,7 @@ def _assign(refs: dict[str, AppearanceDescriptor], pool: list[str], looks: dict[
     sim = np.array([[similarity(refs[r], looks[p]) for p in pool] for r in names])
     cost = 1.0 - sim + (penalty if penalty is not None else 0.0)
     banned = forbid if forbid is not None else np.zeros(cost.shape, bool)
-    cost = np.where(banned, cost + 10.0, cost)
+    cost = np.where(banned, cost + forbid_cost, cost)
     rows, cols = linear_sum_assignment(cost)
     out = {names[r]: (pool[c], float(sim[r, c])) for r, c in zip(rows, cols, strict=True) if not banned[r, c]}
     owner = {int(c): int(r) for r, c in zip(rows, cols, strict=True) if not banned[r, c]}
@@ -123,8 +128,8 @@ def _assign(refs: dict[str, AppearanceDescriptor], pool: list[str], looks: dict[
 
 
 def _memory_penalty(refs: list[str], pool: list[str], by_id: dict[str, SceneObject],
-                    memory: dict[str, list[float]], weight: float) -> np.ndarray:
-    """refs x pool: ``weight`` times the distance from where each ref was last seen, saturating at MEMORY_RADIUS_M;
+                    memory: dict[str, list[float]], weight: float, radius_m: float) -> np.ndarray:
+    """refs x pool: ``weight`` times the distance from where each ref was last seen, saturating at ``radius_m``;
     zero for a ref with no memory."""
     out = np.zeros((len(refs), len(pool)))
     for i, r in enumerate(refs):
@@ -133,7 +138,7 @@ def _memory_penalty(refs: list[str], pool: list[str], by_id: dict[str, SceneObje
         seen = np.asarray(memory[r], float)
         for j, p in enumerate(pool):
             d = float(np.linalg.norm(np.asarray(by_id[p].centroid, float)[:2] - seen[:2]))
-            out[i, j] = weight * min(d / MEMORY_RADIUS_M, 1.0)
+            out[i, j] = weight * min(d / radius_m, 1.0)
     return out
 
 
@@ -145,9 +150,9 @@ class Assignment:
 
 def _claims(baseline: BaselinePlan, refs: dict[str, AppearanceDescriptor], pool: list[str],
             by_id: dict[str, SceneObject], looks: dict[str, AppearanceDescriptor], memory: dict[str, list[float]],
-            done_steps: list[int]) -> np.ndarray:
-    """refs x pool: True where the scene object lies (within CLAIM_M) where another demo object, all of whose steps
-    are done, was last seen, and looks about as much like that one as like this ref (within CLAIM_MARGIN) or more:
+            done_steps: list[int], params: MatchParams = MATCH) -> np.ndarray:
+    """refs x pool: True where the scene object lies (within ``claim_m``) where another demo object, all of whose
+    steps are done, was last seen, and looks about as much like that one as like this ref (within ``claim_margin``):
     it is that object, put there by a verified step (or never moved), not this ref's. (A green cylinder beside the
     blue cube just verified on the same plate is not claimed by the cube: it looks like itself.)"""
     done = set(done_steps)
@@ -157,17 +162,19 @@ def _claims(baseline: BaselinePlan, refs: dict[str, AppearanceDescriptor], pool:
     out = np.zeros((len(names), len(pool)), bool)
     for j, p in enumerate(pool):
         xy = np.asarray(by_id[p].centroid, float)[:2]
-        owners = [q for q in finished if np.linalg.norm(xy - np.asarray(memory[q], float)[:2]) <= CLAIM_M]
+        owners = [q for q in finished if np.linalg.norm(xy - np.asarray(memory[q], float)[:2]) <= params.claim_m]
         if not owners:
             continue
         owner_sim = max(similarity(refs[q], looks[p]) for q in owners)
         for i, r in enumerate(names):
-            out[i, j] = any(q != r for q in owners) and owner_sim >= similarity(refs[r], looks[p]) - CLAIM_MARGIN
+            out[i, j] = any(q != r for q in owners) and \
+                owner_sim >= similarity(refs[r], looks[p]) - params.claim_margin
     return out
 
 
 def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[SceneObject],
-                memory: dict[str, list[float]] | None = None, done_steps: list[int] | None = None) -> Assignment:
+                memory: dict[str, list[float]] | None = None, done_steps: list[int] | None = None,
+                params: MatchParams = MATCH) -> Assignment:
     looks = scene_descriptors(rgb, objects)
     obj_refs: dict[str, AppearanceDescriptor] = {}
     dst_refs: dict[str, AppearanceDescriptor] = {}
@@ -184,17 +191,18 @@ def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[Sc
     if not movables:
         movables = [o.id for o in objects]
     by_id, memory = {o.id: o for o in objects}, memory or {}
-    pen_o = _memory_penalty(list(obj_refs), movables, by_id, memory, MEMORY_WEIGHT / 2)
-    pen_d = _memory_penalty(list(dst_refs), receptacles, by_id, memory, MEMORY_WEIGHT)
-    claimed = _claims(baseline, obj_refs, movables, by_id, looks, memory, done_steps or [])
-    return Assignment(_assign(obj_refs, movables, looks, share=True, penalty=pen_o, share_margin=SHARE_MARGIN,
-                              forbid=claimed),
-                      _assign(dst_refs, receptacles, looks, share=True, penalty=pen_d))
+    pen_o = _memory_penalty(list(obj_refs), movables, by_id, memory,
+                            params.memory_weight * params.memory_weight_object, params.memory_radius_m)
+    pen_d = _memory_penalty(list(dst_refs), receptacles, by_id, memory, params.memory_weight, params.memory_radius_m)
+    claimed = _claims(baseline, obj_refs, movables, by_id, looks, memory, done_steps or [], params)
+    return Assignment(_assign(obj_refs, movables, looks, share=True, penalty=pen_o, share_margin=params.share_margin,
+                              forbid=claimed, forbid_cost=params.forbid_cost),
+                      _assign(dst_refs, receptacles, looks, share=True, penalty=pen_d, forbid_cost=params.forbid_cost))
 
 
 def plan_subtasks(
     baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[SceneObject], done_steps: list[int],
-    memory: dict[str, list[float]] | None = None,
+    memory: dict[str, list[float]] | None = None, params: MatchParams = MATCH,
 ) -> list[Subtask]:
     """The remaining baseline steps, in order, as subtasks over this scene's object ids. ``memory``: where each demo
     identity was last seen (base frame), a prior for the matching.
@@ -204,7 +212,7 @@ def plan_subtasks(
     ``unmatched_objects`` for the first of them, so the caller can give that step up."""
     if not objects:
         raise PlanningError(PlannerCode.NO_SCENE_OBJECTS, "perception found no objects in the robot's scene")
-    match = match_scene(baseline, rgb, objects, memory, done_steps)
+    match = match_scene(baseline, rgb, objects, memory, done_steps, params)
     by_id = {o.id: o for o in objects}
     looks = scene_descriptors(rgb, objects)
     done = set(done_steps)
@@ -216,7 +224,7 @@ def plan_subtasks(
         oref, dref = baseline.refs(i)
         missing = [r for r, m in ((oref, match.objects), (dref, match.destinations)) if r not in m]
         weak = [r for r, m in ((oref, match.objects), (dref, match.destinations))
-                if r in m and m[r][1] < MIN_MATCH_SIMILARITY]
+                if r in m and m[r][1] < params.min_match_similarity]
         if missing or weak:
             # not in view now (hidden behind another object, say): planned again after the others have moved
             unseen.append(PlanningError(
@@ -248,34 +256,36 @@ def plan_subtasks(
 
 
 def _refind(target: SceneObject, look: AppearanceDescriptor, candidates: list[SceneObject],
-            looks: dict[str, AppearanceDescriptor], exclude: set[str], prefer_still: bool) -> tuple[SceneObject, float] | None:
+            looks: dict[str, AppearanceDescriptor], exclude: set[str], prefer_still: bool,
+            params: VerifyParams | None = None) -> tuple[SceneObject, float] | None:
     """The object of ``candidates`` that is ``target`` again: appearance first, distance as a tie-breaker (receptacles
     do not move, so for them distance counts more)."""
+    params = params or VerifyParams()
     best, best_score = None, -np.inf
     for c in candidates:
         if c.id in exclude:
             continue
         sim = similarity(look, looks[c.id])
         dist = float(np.linalg.norm(np.subtract(c.centroid, target.centroid)))
-        score = sim - (0.5 if prefer_still else 0.05) * dist
+        score = sim - (params.refind_dist_weight_still if prefer_still else params.refind_dist_weight) * dist
         if score > best_score:
             best, best_score = (c, sim), score
     return best
 
 
 NOT_FOUND = "the target object was not found after the motion"
-FLAT_BAND_M = 0.10  # above a destination without an opening volume (a plate), a thing this high still rests on it
 
 
-def destination_volume(dest: SceneObject) -> tuple[np.ndarray, np.ndarray]:
+def destination_volume(dest: SceneObject, flat_band_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(min, max) corners of where a thing put in ``dest`` rests, base frame, m: its opening volume, or without one
-    its footprint and a band 10 cm above its top."""
+    its footprint and a band ``flat_band_m`` (default ``VerifyParams.flat_band_m``) above its top."""
+    flat_band_m = VerifyParams().flat_band_m if flat_band_m is None else flat_band_m
     if dest.opening is not None:
         return np.asarray(dest.opening.min, float), np.asarray(dest.opening.max, float)
     top = dest.top_z if dest.top_z is not None else dest.centroid[2] + dest.extent[2] / 2
     lo = np.subtract(dest.centroid, np.divide(dest.extent, 2))
     hi = np.add(dest.centroid, np.divide(dest.extent, 2))
-    hi[2] = top + FLAT_BAND_M
+    hi[2] = top + flat_band_m
     return lo, hi
 
 
@@ -299,7 +309,7 @@ def motion_checks(execution: ExecuteResult | None, dest: SceneObject, holding_af
             f"fingers closed to {closed * 1000:.1f} mm and stayed at or above {narrowest * 1000:.1f} mm while carrying"
             f" (nothing between them below {params.min_hold_width_m * 1000:.1f} mm)")))
     if execution.release_position is not None:
-        lo, hi = destination_volume(dest)
+        lo, hi = destination_volume(dest, params.flat_band_m)
         xy = np.asarray(execution.release_position[:2], float)
         off = np.maximum(lo[:2] - params.release_margin_m - xy, 0) + np.maximum(xy - hi[:2] - params.release_margin_m, 0)
         checks.append(VerifyCheck(name="release", passed=not off.any(), detail=(
@@ -332,7 +342,7 @@ def _risen_above_rim(dest: SceneObject, target_id: str, objects_before: list[Sce
                      objects_after: list[SceneObject], params: VerifyParams) -> list[str]:
     """Things in ``dest``'s footprint after the motion that rise above its rim higher than anything there did before
     (by more than ``params.margin_m``)."""
-    lo, hi = destination_volume(dest)
+    lo, hi = destination_volume(dest, params.flat_band_m)
     rim = dest.top_z if dest.top_z is not None else float(hi[2])
 
     def inside(o: SceneObject) -> bool:
@@ -437,10 +447,10 @@ def verify_placement(
                 still[c.id] = (c, b)
                 break
     target_hit = _refind(before[subtask.obj], target_look, _like(before[subtask.obj]), looks_a,
-                         {dest.id} | set(still), prefer_still=False)
+                         {dest.id} | set(still), prefer_still=False, params=params)
     if holding_after:
         return False, "the gripper is still holding something: the object is not at rest", None
-    lo, hi = destination_volume(dest)
+    lo, hi = destination_volume(dest, params.flat_band_m)
     if target_hit is None or target_hit[1] < params.min_match_similarity:
         # Set down touching a look-alike already in the destination, the two segment as one: that one's footprint
         # grew by at least half the target's, inside the destination, and the target is seen nowhere else.

@@ -156,6 +156,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--coordinator-url", default=None)
     p.add_argument("--robot-url", default=None)
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--planner-params", type=Path, default=None, metavar="FILE",
+                   help="YAML/JSON overrides of the planner's named parameters (sections abstraction, matching, "
+                        "verify), given to every lane's planner as PLANNER_PARAMS_FILE; a bad key stops its start-up")
     p.add_argument("--from-trials", type=Path, default=None, metavar="DIR",
                    help="rebuild DIR's tables and plots from its per-trial logs (DIR/trials/*.json); runs nothing")
     args = p.parse_args(argv)
@@ -163,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     args.ablations = [a for a in args.ablations.split(",") if a]
     if args.quick:
         args.n, args.tasks = min(args.n, 2), "meal_prep"
+    if args.planner_params is not None and not args.planner_params.is_file():
+        p.error(f"--planner-params {args.planner_params}: no such file")
     tasks = [(t, t) for t in args.tasks.split(",") if t] + [(Path(f).stem, str(Path(f).resolve())) for f in args.task_file]
 
     if args.from_trials is not None:
@@ -206,7 +211,10 @@ def main(argv: list[str] | None = None) -> int:
                 for stale in ("redis", "artifacts", "videogen", "robot-fence.json"):
                     path = run_dir / stale
                     shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
-                stack = Stack(run_dir, 6400 + i, tasks[0][1], {"ROBOT_SCORING": "true"}, port_offset=100 * (i + 1))
+                env = {"ROBOT_SCORING": "true"}
+                if args.planner_params is not None:
+                    env["PLANNER_PARAMS_FILE"] = str(args.planner_params.resolve())
+                stack = Stack(run_dir, 6400 + i, tasks[0][1], env, port_offset=100 * (i + 1))
                 stack.start(api_key)
                 stacks.append(stack)
             for stack in stacks:

@@ -59,6 +59,10 @@ class ReferencePlanner:
 
     def __init__(self, settings: Settings):
         self.settings = settings
+        # built once: the named parameters of this process (defaults, settings, the params file)
+        self.abstraction_params = settings.abstraction_params()
+        self.match_params = settings.match_params()
+        self.verify_params = settings.verify_params()
 
     def load(self) -> None:
         pass
@@ -74,7 +78,8 @@ class ReferencePlanner:
             raise ServiceError(422, CommonCode.INVALID_REQUEST, "demo frames differ in size")
         frames.sort(key=lambda f: f.index)
         keyframes = raw_keyframes(frames, self.settings) if req.mode == "raw" else list(req.keyframe_indices)
-        events = find_events(frames, keyframes)
+        p = self.abstraction_params
+        events = find_events(frames, keyframes, p=p)
         if not events:
             raise ServiceError(
                 422,
@@ -82,7 +87,7 @@ class ReferencePlanner:
                 "the keyframes yield no pick-and-place event (no grasp-release pair with a visible change)",
                 {"keyframes": keyframes, "frames": [f.index for f in frames], "mode": req.mode},
             )
-        return baseline_plan(events, source=self.name, coverage=plan_coverage(frames, keyframes, events))
+        return baseline_plan(events, source=self.name, coverage=plan_coverage(frames, keyframes, events, p=p), p=p)
 
     def plan(self, req: PlanRequest) -> PlanResponse:
         if req.setting != "video" or req.ablation == "no_hit":
@@ -91,7 +96,8 @@ class ReferencePlanner:
             raise ServiceError(422, PlannerCode.BASELINE_REQUIRED, "the reference planner plans from a baseline plan")
         rgb = blob_image(req.observation.rgb)
         try:
-            subtasks = plan_subtasks(req.baseline, rgb, req.objects, req.done_steps, req.memory)
+            subtasks = plan_subtasks(req.baseline, rgb, req.objects, req.done_steps, req.memory,
+                                     params=self.match_params)
         except PlanningError as exc:
             raise planning_error(exc) from exc
         return PlanResponse(subtasks=subtasks)
@@ -100,7 +106,7 @@ class ReferencePlanner:
         try:
             return verify_step(req.subtask, blob_image(req.before.rgb), blob_image(req.after.rgb), req.objects_before,
                                req.objects_after, holding_after=req.after.robot_state.holding,
-                               execution=req.execution, params=self.settings.verify_params())
+                               execution=req.execution, params=self.verify_params)
         except PlanningError as exc:
             raise planning_error(exc) from exc
 
