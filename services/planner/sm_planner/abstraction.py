@@ -95,6 +95,10 @@ class AbstractionParams:
     landing_spread: float = 0.07  # diag: landings this close are in the same receptacle
     near_landing_radii: float = 3.0  # landing radii: a landing this close to an earlier one, looking like it ...
     near_landing_similarity: float = 0.6  # ... this much, is in the same receptacle
+    contact_band: float = 0.25  # of a landing's height: its lowest rows, where it touches what it was set on
+    stack_contact: float = 0.5  # share of that band on an object an earlier step set down: the landing is on it
+    stack_inset: float = 0.01  # diag: the band counts only this far inside that object's outline, where a thing set
+    #                            behind it meets it in the image (an occlusion edge, not a contact)
 
     coverage: CoverageParams = field(default_factory=CoverageParams)
 
@@ -394,6 +398,36 @@ def _region_under(image: np.ndarray, known: np.ndarray, object_mask: np.ndarray,
     return region if region.sum() >= p.dest_min_area * area else under
 
 
+def _shows(image: np.ndarray, region: np.ndarray, look: AppearanceDescriptor, p: AbstractionParams = DEFAULT) -> bool:
+    """Whether ``image`` shows a thing that looks like ``look`` in ``region`` (at least ``p.min_ring_px`` pixels)."""
+    if region.sum() < p.min_ring_px:
+        return False
+    return similarity(describe_region(image, region), look) >= p.min_same_object
+
+
+def _carried_pair(before: np.ndarray, after: np.ndarray, comps: list[np.ndarray], g_pt: np.ndarray, r_pt: np.ndarray,
+                  radius: float, p: AbstractionParams = DEFAULT) -> tuple[np.ndarray, np.ndarray] | None:
+    """(source, landing): the changes within ``radius`` of the release, nearest first, and of the grasp, such that the
+    landing looks, after, like the source looked before (one object, moved), and they lie at least ``p.min_carry``
+    apart. Both are changed pixels already (``changed_pixels``): the colour histogram cannot tell a grey carton from
+    a grey wall, the pixel difference can."""
+    diag = float(np.hypot(*before.shape[:2]))
+    for i in _by_distance(comps, r_pt, radius):
+        land = comps[i]
+        look_after = describe_region(after, land)
+        for j in _by_distance(comps, g_pt, radius):
+            if j == i:
+                continue
+            src = comps[j]
+            if similarity(describe_region(before, src), look_after) < p.min_same_object:
+                continue
+            vs, us = np.nonzero(src)
+            vl, ul = np.nonzero(land)
+            if float(np.hypot(us.mean() - ul.mean(), vs.mean() - vl.mean())) >= p.min_carry * diag:
+                return src, land
+    return None
+
+
 def detect_event(
     frames: list[DemoImage],
     grasp: int,
@@ -434,16 +468,28 @@ def detect_event(
     hand_scale = max(hand_size_px(g_frame.hand) if g_frame.hand.landmarks_px else 0.0, p.hand_scale_min * diag)
     # The destination is required: the object, now at rest where the hand released it. The source is optional: the
     # hand may hide the object during the whole approach (a hand resting over it at the start).
+    radius = p.search_radius * hand_scale
     appeared = [c for c in comps if _stands_out(after, c, known_a, p)]
-    dst = _nearest(appeared, r_pt, radius=p.search_radius * hand_scale)
+    dst = _nearest(appeared, r_pt, radius=radius)
+    carried = None
     if dst is None:
-        return None
-    dest_mask = appeared[dst]
+        # A pale thing on a pale ground (a white carton against the wall behind it) stands out neither where it
+        # vanished nor where it appeared. The hand's path says which is which: the hand carried from the grasp to
+        # the release, so a change at the release that looks, after, like a change at the grasp looked before is
+        # the object, moved.
+        carried = _carried_pair(before, after, comps, g_pt, r_pt, radius, p)
+        if carried is None:
+            return None
+        dest_mask = carried[1]
+    else:
+        dest_mask = appeared[dst]
     for m, look in landed or []:
         if (m & dest_mask).sum() > p.relanded_iou * (m | dest_mask).sum() and \
-                similarity(describe_region(after, dest_mask), look) >= p.min_same_object:
-            # where an earlier step put its object down, looking like it: that object, hidden by the hand in the
-            # before state and seen again (an object moved away and back to the same spot would be no step)
+                similarity(describe_region(after, dest_mask), look) >= p.min_same_object and \
+                not _shows(before, m & known_b, look, p):
+            # where an earlier step put its object down, looking like it, and not seen there before: that object,
+            # hidden by the hand in the before state and seen again (an object moved away and back to the same spot
+            # would be no step). Seen there before, the change is a look-alike set down over it.
             return None
     # the object as it now rests at its destination (the after state), since the hand may hide it before the grasp
     obj_desc = describe_region(after, dest_mask)
@@ -451,7 +497,9 @@ def detect_event(
     # also "vanish", but do not look like it)
     rest = [c for c in comps if c is not dest_mask and _stands_out(before, c, known_b, p)
             and similarity(describe_region(before, c), obj_desc) >= p.min_same_object]
-    src = _nearest(rest, g_pt, radius=p.search_radius * hand_scale)
+    src = _nearest(rest, g_pt, radius=radius)
+    if carried is not None:
+        rest, src = [carried[0]], 0
     if src is None:
         # The landing may be merged with unmasked bits of the arm lingering over it, whose look then hides the
         # object's: try the things that vanished near the grasp, nearest first, and keep the part of the landing
@@ -508,9 +556,22 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
     first, last = frames[0].index, frames[-1].index
     events: list[PickPlaceEvent] = []
     i = 0
-    placed: np.ndarray | None = None  # where earlier events put objects down
+    # What rests where now: each landing of an earlier event (its pixels and look) until a later event picks that
+    # object up again. An object that left a place no longer rests there: a look-alike set down on the same spot
+    # later is a new arrival, not the first one seen again.
     landed: list[tuple[np.ndarray, AppearanceDescriptor]] = []
+    diag = float(np.hypot(*frames[0].image.shape[:2])) if frames else 1.0
+    grow = max(3, int(p.placed_grow * diag))
+
+    def placed_now() -> np.ndarray | None:  # where objects rest now, grown to their rims and shading
+        out = None
+        for m, _ in landed:
+            g = _grown(m, px=grow)
+            out = g if out is None else out | g
+        return out
+
     while i < len(ks) - 1:
+        placed = placed_now()
         found = None
         for j in range(i + 1, min(i + 1 + lookahead, len(ks))):
             lo = ks[i - 1] if i > 0 else first
@@ -532,9 +593,8 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
             if tighter is not None and similarity(tighter.object_desc, ev.object_desc) >= p.min_same_object:
                 ev = tighter
         events.append(ev)
+        landed = [(m, d) for m, d in landed if _source_at(ev, m, diag, p) is None]
         landed.append((ev.dest_mask, ev.object_desc))
-        put = _grown(ev.dest_mask, px=max(3, int(p.placed_grow * np.hypot(*ev.dest_mask.shape))))  # rim, shading too
-        placed = put if placed is None else placed | put
         i = j + 1
     return events
 
@@ -591,11 +651,24 @@ def baseline_plan(events: list[PickPlaceEvent], source: str = "reference",
             if at is not None:
                 near.append((at + sim, r))
         oref = max(near)[1] if near else None
+        # Stacking: the landing's lowest rows, where it touches what it was set on, lie on an object an earlier step
+        # set down (and that still rests there): the destination is that object. An object the demo never moved is
+        # not known to be one, and is taken as a receptacle.
+        support = _support(ev.dest_mask, [(r, m) for r, m, _ in obj_refs if r != oref], p)
         if oref is None:
             oref = f"o{len(obj_refs) + 1}"
             obj_refs.append((oref, ev.dest_mask, ev.object_desc))
         else:
             obj_refs = [(r, ev.dest_mask if r == oref else m, d) for r, m, d in obj_refs]
+        if support is not None:
+            base_desc = next(d for r, _, d in obj_refs if r == support)
+            steps.append(PlanStep(
+                object=ObjectDescriptor(text=_describe(ev.object_desc, False), appearance=ev.object_desc,
+                                        is_receptacle=False, ref=oref),
+                destination=ObjectDescriptor(text=_describe(base_desc, False), appearance=base_desc,
+                                             is_receptacle=False, ref=support),
+                keyframe_refs=[ev.grasp, ev.release]))
+            continue
         # receptacles stay put in the demo: landing inside an earlier destination's region is landing in it again
         # (its look may have changed, as things were put in it); a tall object's pixels rise above the receptacle's
         # in the image, so overlap counts, not the centre
@@ -630,6 +703,31 @@ def baseline_plan(events: list[PickPlaceEvent], source: str = "reference",
             )
         )
     return BaselinePlan(steps=steps, source=source, coverage=coverage)
+
+
+def _support(landing: np.ndarray, resting: list[tuple[str, np.ndarray]], p: AbstractionParams = DEFAULT) -> str | None:
+    """The ref of the object in ``resting`` (ref, its pixels) that ``landing`` was set on, or None: the one holding at
+    least ``p.stack_contact`` of the landing's contact band (its lowest ``p.contact_band`` of rows). An object set
+    beside another, in front of it or behind it touches the floor or receptacle there, not the other object; behind
+    it, its lowest visible rows meet the other's outline, so only the band ``p.stack_inset`` inside it counts."""
+    import cv2
+
+    vs, us = np.nonzero(landing)
+    if not len(vs):
+        return None
+    top, bottom = int(vs.min()), int(vs.max())
+    cut = bottom - max(1, int(round(p.contact_band * (bottom - top + 1))))
+    band = landing.copy()
+    band[: cut + 1] = False
+    n = float(band.sum())
+    if n == 0:
+        return None
+    k = 2 * max(1, int(p.stack_inset * float(np.hypot(*landing.shape)))) + 1
+    best: tuple[float, str | None] = (0.0, None)
+    for r, m in resting:
+        inner = cv2.erode(m.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+        best = max(best, (float((band & inner).sum()) / n, r), key=lambda x: x[0])
+    return best[1] if best[0] >= p.stack_contact else None
 
 
 def plan_coverage(frames: list[DemoImage], keyframes: list[int], events: list[PickPlaceEvent],

@@ -179,11 +179,18 @@ def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[Sc
     obj_refs: dict[str, AppearanceDescriptor] = {}
     dst_refs: dict[str, AppearanceDescriptor] = {}
     for i, s in enumerate(baseline.steps):
-        oref, dref = baseline.refs(i)
         if s.object.appearance is None or s.destination.appearance is None:
             raise PlanningError(PlannerCode.BASELINE_UNUSABLE, f"baseline step {i} has no appearance to match", {"step": i})
-        obj_refs.setdefault(oref, s.object.appearance)
-        dst_refs.setdefault(dref, s.destination.appearance)
+        obj_refs.setdefault(baseline.refs(i)[0], s.object.appearance)
+    # A destination that is one of the demo's objects (stacking: ``is_receptacle`` false and the ref of an object)
+    # is matched with the objects, so it is the same scene thing its own steps move.
+    stacked = set()
+    for i, s in enumerate(baseline.steps):
+        dref = baseline.refs(i)[1]
+        if s.destination.is_receptacle is False and dref in obj_refs:
+            stacked.add(dref)
+        else:
+            dst_refs.setdefault(dref, s.destination.appearance)
     receptacles = [o.id for o in objects if o.is_receptacle or o.opening is not None]
     movables = [o.id for o in objects if o.id not in receptacles]
     if not receptacles:  # perception found no opening volumes: destinations compete with everything left over
@@ -195,9 +202,11 @@ def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[Sc
                             params.memory_weight * params.memory_weight_object, params.memory_radius_m)
     pen_d = _memory_penalty(list(dst_refs), receptacles, by_id, memory, params.memory_weight, params.memory_radius_m)
     claimed = _claims(baseline, obj_refs, movables, by_id, looks, memory, done_steps or [], params)
-    return Assignment(_assign(obj_refs, movables, looks, share=True, penalty=pen_o, share_margin=params.share_margin,
-                              forbid=claimed, forbid_cost=params.forbid_cost),
-                      _assign(dst_refs, receptacles, looks, share=True, penalty=pen_d, forbid_cost=params.forbid_cost))
+    objs = _assign(obj_refs, movables, looks, share=True, penalty=pen_o, share_margin=params.share_margin,
+                   forbid=claimed, forbid_cost=params.forbid_cost)
+    dsts = _assign(dst_refs, receptacles, looks, share=True, penalty=pen_d, forbid_cost=params.forbid_cost)
+    dsts.update({r: objs[r] for r in stacked if r in objs})
+    return Assignment(objs, dsts)
 
 
 def plan_subtasks(
