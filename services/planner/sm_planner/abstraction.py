@@ -96,7 +96,8 @@ class AbstractionParams:
     near_landing_radii: float = 3.0  # landing radii: a landing this close to an earlier one, looking like it ...
     near_landing_similarity: float = 0.6  # ... this much, is in the same receptacle
     contact_band: float = 0.25  # of a landing's height: its lowest rows, where it touches what it was set on
-    stack_contact: float = 0.5  # share of that band on an object an earlier step set down: the landing is on it
+    stack_contact: float = 0.8  # share of that band on an object an earlier step set down: the landing is on it
+    #                             (a cube on a block: 0.95; a loaf set in a bin in front of a cereal box: 0.53)
     stack_inset: float = 0.01  # diag: the band counts only this far inside that object's outline, where a thing set
     #                            behind it meets it in the image (an occlusion edge, not a contact)
 
