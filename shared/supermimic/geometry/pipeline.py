@@ -27,6 +27,7 @@ from supermimic.contracts import (
 from supermimic.contracts.errors import TrajectoryCode
 
 from .ablations import static_waypoints, straight_carry
+from .collision import CollisionChecker, CollisionModel, Contact, collides, segment_points
 from .errors import TrajectoryError
 from .lift import depth_to_points, lift_to_3d, scale_intrinsics
 from .pick_place import occupants_of, plan_pick_and_place, release_point
@@ -66,6 +67,13 @@ class TrajectoryParams:
     carry_height: float = 0.15  # no_fdp / no_path_guidance: carry height above the surface
     simplify_m: float = 0.004  # 3D RDP of the gripper waypoints sent to the robot
     refine_max_iter: int = 100  # L-BFGS-B iterations
+    # the hand and the arm along the carry (``collision.py``): the gripper, closed on the object, and the wrist and
+    # forearm are checked from the lift's top to the release; carry waypoints near a contact are raised
+    collision: CollisionModel = field(default_factory=CollisionModel)
+    hand_check_step: float = 0.01  # m between the grip poses checked along the carry
+    hand_lift_step: float = 0.01  # m a carry point near a contact is raised per round
+    hand_lift_radius: float = 0.06  # m; carry points this close (horizontally) to a contact's pose are raised
+    hand_lift_rounds: int = 25  # raising rounds before the carry is declared infeasible
 
 
 @dataclass
@@ -319,12 +327,22 @@ def trajectory_from_imagination(
         raise TrajectoryError(TrajectoryCode.PATH_INFEASIBLE, f"refined path passes {result.min_clearance:.3f} m from an obstacle "
                               f"(< {p.collision_margin} m)", art["refine"])
 
-    # 7: the gripper's command
-    command = plan_pick_and_place(
-        grasp, result.path, release + offset, p.approach_height, p.lift_height, command_id=command_id,
-        object_point=centroid, retreat_height=p.retreat_height, release_width=p.release_width,
-        max_gripper_width=None if limits is None else limits.max_gripper_width, simplify_m=p.simplify_m,
-    )
+    # 7: the gripper's command, its carry raised until the hand and the arm's links clear the obstacles
+    def command_for(path: np.ndarray) -> ExecuteCommand:
+        return plan_pick_and_place(
+            grasp, path, release + offset, p.approach_height, p.lift_height, command_id=command_id,
+            object_point=centroid, retreat_height=p.retreat_height, release_width=p.release_width,
+            max_gripper_width=None if limits is None else limits.max_gripper_width, simplify_m=p.simplify_m,
+        )
+
+    command, carried, hand = clear_the_hand(command_for, result.path, cloud, grasp, hi[2], p)
+    art["hand_collision"] = hand
+    if carried is not result.path:
+        art["refined_path"] = {"frame": "base", "points": _json_points(carried)}
+    if hand["contact"] is not None and hand["contact"]["clearance"] < 0:
+        raise TrajectoryError(TrajectoryCode.PATH_INFEASIBLE, f"the {hand['contact']['part']} passes "
+                              f"{hand['contact']['clearance']:.3f} m inside an obstacle's margin on the carry, "
+                              f"after raising it {hand['rounds']} times", hand)
     if limits is not None:
         wl, wh = np.asarray(limits.workspace.min), np.asarray(limits.workspace.max)
         wps = np.asarray(command.waypoints)
@@ -333,6 +351,56 @@ def trajectory_from_imagination(
                                   {"workspace": limits.workspace.model_dump()})
     art["command"] = command.model_dump()
     return TrajectoryPlan(command=command, artifacts=art)
+
+
+def carry_poses(command: ExecuteCommand, step: float) -> np.ndarray:
+    """The grip positions the robot passes on the carry: from the lift's top through the waypoints to the release."""
+    g = np.asarray(command.grasp.position, float)
+    return segment_points(np.vstack([g + [0.0, 0.0, command.lift_height], np.asarray(command.waypoints, float)]), step)
+
+
+def clear_the_hand(command_for: Any, path: np.ndarray, cloud: np.ndarray, grasp: GraspCandidate, top: float,
+                   p: TrajectoryParams) -> tuple[ExecuteCommand, np.ndarray, dict[str, Any]]:
+    """Check the gripper (closed on the object at the grasp's width) and the wrist and forearm at every pose of the
+    carry against ``cloud`` (the observation's obstacles: neither the target, carried with the hand, nor the
+    destination's interior under the release), and raise the object path's interior points within
+    ``hand_lift_radius`` of a contact by ``hand_lift_step`` (up to ``top``) until the carry is clear, at most
+    ``hand_lift_rounds`` times. The obstacles are voxel centres, so half a voxel is added to the model's margin.
+    Returns the command, the object path it was made from and a record (the worst contact, the rounds)."""
+    from scipy.spatial.transform import Rotation
+
+    model = p.collision
+    model = CollisionModel(model.gripper, model.arm, model.margin + p.voxel / 2, model.include_arm)
+    checker = CollisionChecker(cloud, model)
+    R = Rotation.from_quat(np.asarray(grasp.quat, float)).as_matrix()
+    width = float(grasp.width)
+    path = np.asarray(path, float)
+    offset = np.asarray(grasp.position, float) - path[0]
+    rounds = 0
+    while True:
+        command = command_for(path)
+        poses = carry_poses(command, p.hand_check_step)
+        contacts = [checker.clearance(q, R, width) for q in poses]
+        bad = [i for i, c in enumerate(contacts) if collides(c)]
+        worst: Contact | None = min((c for c in contacts if c is not None), key=lambda c: c.clearance, default=None)
+        if worst is not None:
+            worst.pose = contacts.index(worst)
+        if not bad or rounds >= p.hand_lift_rounds:
+            break
+        grip = path + offset
+        near = np.zeros(len(path), dtype=bool)
+        for i in bad:
+            near |= np.linalg.norm(grip[:, :2] - poses[i, :2], axis=1) < p.hand_lift_radius
+        near[0] = near[-1] = False  # the object's rest and its release stay where they are
+        near &= path[:, 2] < top - 1e-9
+        if not near.any():
+            break
+        path = path.copy()
+        path[near, 2] = np.minimum(path[near, 2] + p.hand_lift_step, top)
+        rounds += 1
+    record = {"rounds": rounds, "poses": int(len(poses)), "colliding_poses": len(bad), "margin": model.margin,
+              "contact": None if worst is None else asdict(worst)}
+    return command, path, record
 
 
 def overlay_png(first_frame_rgb: np.ndarray, plan: TrajectoryPlan) -> bytes:

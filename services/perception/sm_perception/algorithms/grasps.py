@@ -21,31 +21,42 @@ Each sample (approach, closing direction, grip point) is scored by
 - centring: grip points shifted off the top cap's centre score less (they let the object twist out);
 - wrist turn: with the gripper's current closing direction known, grasps needing a larger turn about the vertical
   score less (a large turn during the approach disturbs small round objects), at most ``turn_weight`` less;
-- collision: scene and object points inside the fingers' or palm's boxes, or fingertips below the table, make the
-  grasp collide; colliding grasps are kept last with ``collision_free=False``.
+- collision (``supermimic.geometry.collision``): the gripper descends along the approach from its pre-grasp with the
+  fingers fully open, then closes on the object. A scene point (anything but the target) inside the volume the
+  fingers, knuckles, palm or wrist sweep on that descent, or inside what the fingers sweep closing from the full
+  opening onto the object, or inside the forearm at the grasp; an object point inside the open fingers; or fingertips
+  below the table: the grasp collides. Another yaw about the approach often clears a neighbour; colliding grasps are
+  kept last with ``collision_free=False`` (the planner never picks them).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from supermimic.geometry.collision import CollisionModel, clearances
 
 
 @dataclass(frozen=True)
 class GripperGeometry:
-    """Simple boxes for the xArm gripper, metres, in the gripper frame."""
+    """The xArm gripper for the sampler. Lengths in metres.
+
+    ``collision`` is the shared model of the fingers, knuckles, palm and the arm's distal links
+    (``supermimic.geometry.collision``): the trajectory checks the same model along the carry."""
 
     max_opening: float = 0.085
-    pad_width: float = 0.02  # along x
-    pad_height: float = 0.02  # along z (approach)
-    finger_thickness: float = 0.012  # along y
-    finger_length: float = 0.05  # from the pad centre back to the palm, along -z
-    palm: tuple[float, float, float] = (0.06, 0.13, 0.04)  # x, y, z size
     margin: float = 0.008  # free space each side of the object at opening
     table_clearance: float = 0.003
     min_grip_height: float = 0.03  # grip point above the table; lower, the fingertips push objects away
+    approach_height: float = 0.10  # the robot descends this far along the approach to the grasp (its pre-grasp)
+    collision: CollisionModel = field(default_factory=CollisionModel)
+
+    @property
+    def approach_opening(self) -> float:
+        """The fingers' opening during the descent: the gripper's full opening, which a binary gripper always opens
+        to and no commanded opening exceeds."""
+        return max(self.max_opening, self.collision.gripper.open_width)
 
 
 @dataclass(frozen=True)
@@ -212,29 +223,28 @@ def _evaluate(obj, normals, hull_xy, scene, table_z, gp, R, g: GripperGeometry, 
     if fc < cos_cone:
         return None
     fit = 1.0 - (opening / g.max_opening) ** 4
-    q_obj = (obj - gp) @ R
-    q_scene = (scene - gp) @ R if len(scene) else scene
-    collision_free = _collision_free(q_obj, q_scene, opening, gp, R, table_z, g)
+    collision_free = _collision_free(obj, scene, opening, gp, R, table_z, g)
     quality = float(fc * fit) * (1.0 if collision_free else 0.1)
     return Grasp(gp, R, float(opening), quality, R[:, 2].copy(), collision_free)
 
 
-def _collision_free(q_obj, q_scene, opening, gp, R, table_z, g: GripperGeometry) -> bool:
-    """No point inside the two finger boxes or the palm box, and fingertips above the table."""
-    y_in = opening / 2
-    boxes = [
-        (np.array([-g.pad_width / 2, y_in, -g.finger_length]), np.array([g.pad_width / 2, y_in + g.finger_thickness, g.pad_height / 2])),
-        (np.array([-g.pad_width / 2, -y_in - g.finger_thickness, -g.finger_length]), np.array([g.pad_width / 2, -y_in, g.pad_height / 2])),
-        (np.array([-g.palm[0] / 2, -g.palm[1] / 2, -g.finger_length - g.palm[2]]), np.array([g.palm[0] / 2, g.palm[1] / 2, -g.finger_length])),
-    ]
-    for pts in (q_obj, q_scene):
-        if len(pts) == 0:
-            continue
-        for lo, hi in boxes:
-            if np.any(np.all((pts > lo) & (pts < hi), axis=1)):
-                return False
-    for lo, hi in boxes[:2]:
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+def _collision_free(obj, scene, width, gp, R, table_z, g: GripperGeometry) -> bool:
+    """See the module docstring: the descent and the closing are clear of the scene, the open fingers of the object,
+    and the fingertips stay above the table. ``width`` is the opening the fingers close to (the object's, plus
+    margins)."""
+    model = g.collision
+    if len(scene):
+        found = clearances(scene, gp, R, width, model, closing_from=g.approach_opening, sweep_back=g.approach_height)
+        if any(d < 0 for _, d, _ in found):
+            return False
+    # the target itself only meets the fingers (the rest lies above it); the fingers arrive fully open
+    fingers_only = CollisionModel(model.gripper, model.arm, model.margin, include_arm=False)
+    found = clearances(obj, gp, R, g.approach_opening, fingers_only, sweep_back=g.approach_height)
+    if any(d < 0 for name, d, _ in found if name.startswith("finger")):
+        return False
+    tip = model.gripper.fingertip_below
+    for lo, hi in model.gripper.finger_boxes(g.approach_opening):
+        corners = np.array([[x, y, tip] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
         if np.min((corners @ R.T + gp)[:, 2]) < table_z + g.table_clearance:
             return False
     return True

@@ -1,0 +1,106 @@
+"""The hand and the arm's links along the carry (``supermimic.geometry.collision``): a carry beside a tall post is
+raised until the gripper and the wrist clear it, which the object's own clearance (φ) never asks for."""
+
+import numpy as np
+import pytest
+from supermimic.geometry import TrajectoryParams, trajectory_from_imagination
+from supermimic.geometry.collision import (
+    CollisionChecker,
+    CollisionModel,
+    GripperModel,
+    clearances,
+    segment_points,
+)
+from supermimic.geometry.pipeline import carry_poses
+
+from .scene import Box, Scene, grasp_for, limits, subtask
+
+# beside the carry (x = 0.40, y from -0.20 to 0.22), 3 cm from the cube's centre line: the carried cube's centroid
+# is pushed φ = 4 cm clear of it, the wrist (5.5 cm radius) then is not
+POST = Box("post", np.array([0.43, -0.03, 0.0]), np.array([0.47, 0.03, 0.32]), (60, 200, 60))
+# a model with no extent: only the grip point itself (what the carry was checked with before the hand's model)
+NO_MODEL = CollisionModel(GripperModel(open_width=0.0, finger_half_x=0.0, finger_thickness=0.0, fingertip_below=0.0,
+                                       finger_top=0.0, knuckle_half=(0.0, 0.0), knuckle_z=(0.0, 0.0),
+                                       palm_half=(0.0, 0.0), palm_z=(0.0, 0.0)), margin=0.0, include_arm=False)
+
+
+def box_surface(b: Box, step: float = 0.004) -> np.ndarray:
+    """Points on the six faces of a box (the ground truth the test measures against, not a camera's view)."""
+    axes = [np.arange(lo, hi + 1e-9, step) for lo, hi in zip(b.lo, b.hi, strict=True)]
+    pts = []
+    for k in range(3):
+        i, j = [a for a in range(3) if a != k]
+        u, v = np.meshgrid(axes[i], axes[j])
+        for side in (b.lo[k], b.hi[k]):
+            p = np.zeros((u.size, 3))
+            p[:, i], p[:, j], p[:, k] = u.ravel(), v.ravel(), side
+            pts.append(p)
+    return np.concatenate(pts)
+
+
+@pytest.fixture(scope="module")
+def post_scene() -> dict:
+    sc = Scene(obstacles=[POST])
+    obs, objects = sc.observation()
+    track, depth, _ = sc.imagine(sc.carry_path(height=0.10))
+    return {"sc": sc, "obs": obs, "objects": objects, "track": track, "depth": depth}
+
+
+def plan_with(s: dict, model: CollisionModel):  # type: ignore[no-untyped-def]
+    return trajectory_from_imagination(s["track"], s["depth"], None, s["obs"], s["objects"], subtask(),
+                                       grasp_for(s["sc"].target), command_id="c", limits=limits(),
+                                       params=TrajectoryParams(collision=model))
+
+
+def worst_true_clearance(plan, grasp) -> float:  # type: ignore[no-untyped-def]
+    """The full model's clearance to the post's true surface over every pose of the commanded carry."""
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_quat(grasp.quat).as_matrix()
+    surface = box_surface(POST)
+    poses = carry_poses(plan.command, 0.005)
+    return min(min(d for _, d, _ in clearances(surface, q, R, grasp.width, CollisionModel())) for q in poses)
+
+
+def test_carry_beside_a_post_is_raised_until_the_hand_and_wrist_clear_it(post_scene: dict) -> None:
+    plan = plan_with(post_scene, CollisionModel())
+    hand = plan.artifacts["hand_collision"]
+    assert hand["rounds"] > 0 and hand["colliding_poses"] == 0
+    assert hand["contact"]["clearance"] >= 0
+    grasp = grasp_for(post_scene["sc"].target)
+    assert worst_true_clearance(plan, grasp) > 0.0
+    # raised, not detoured: beside the post the hand rides higher than the same carry planned without the model
+    low = plan_with(post_scene, NO_MODEL)
+
+    def beside(c):  # type: ignore[no-untyped-def]
+        w = segment_points(np.asarray(c.command.waypoints), 0.005)
+        return w[np.abs(w[:, 1] - POST.centre[1]) < 0.03, 2]
+
+    assert beside(plan).min() > beside(low).max()
+
+
+def test_without_the_hand_model_the_same_carry_brings_the_hand_inside_the_posts_margin(post_scene: dict) -> None:
+    plan = plan_with(post_scene, NO_MODEL)
+    assert plan.artifacts["hand_collision"]["rounds"] == 0
+    assert worst_true_clearance(plan, grasp_for(post_scene["sc"].target)) < 0.0
+
+
+def test_parts_and_signed_distances() -> None:
+    model = CollisionModel(margin=0.0)
+    R = np.diag([1.0, -1.0, -1.0])  # top-down: z = base -z, y = base -y
+    p = np.array([0.4, 0.0, 0.05])
+    # a point 2 cm beside the grip point along the closing line lies between open fingers, not in them
+    (name, d, _), = [c for c in clearances(np.array([[0.4, 0.02, 0.05]]), p, R, 0.085, model)
+                     if c[0] == "finger_left"]
+    assert name == "finger_left" and d > 0
+    # closing from fully open onto a 3 cm object sweeps through it
+    swept = clearances(np.array([[0.4, 0.03, 0.05]]), p, R, 0.03, model, closing_from=0.085)
+    assert min(d for n, d, _ in swept if n.startswith("finger")) < 0
+    # 20 cm above the grip point is the wrist
+    above = dict((n, d) for n, d, _ in clearances(np.array([[0.4, 0.0, 0.27]]), p, R, 0.04, model))
+    assert above["wrist"] < 0 and above["palm"] > 0
+    # the checker finds the same through its KD-tree, and ignores excluded points
+    chk = CollisionChecker(np.array([[0.4, 0.0, 0.27], [2.0, 2.0, 2.0]]), model)
+    c = chk.clearance(p, R, 0.04)
+    assert c is not None and c.part == "wrist" and c.clearance < 0
+    assert chk.clearance(p, R, 0.04, exclude=np.array([True, False])) is None
