@@ -63,3 +63,18 @@ def test_without_the_gripper_model_grasps_into_the_neighbour_pass_as_collision_f
     towards = [c for c in grasps if abs(c.rotation[0, 1]) > 0.9]
     assert towards and all(c.collision_free for c in towards)
     assert all(sweeps_into(c, NEIGHBOUR, GripperGeometry()) for c in towards)
+
+
+def test_stray_mask_points_across_a_depth_jump_do_not_stretch_the_object() -> None:
+    from sm_perception.algorithms.grasps import GraspParams
+
+    # single pixels of taller objects around the target, inside the target's mask (as a bottle's two pixels were in
+    # an eraser's, tidy_up robot seed 2014)
+    stray = np.array([[x, y, 0.15] for x in (0.28, 0.52) for y in (-0.12, 0.12)])
+    obj = np.concatenate([TARGET, stray])
+    grasps = sample_antipodal_grasps(obj, np.zeros((0, 3)), TABLE_Z, VIEW, GripperGeometry())
+    assert grasps and grasps[0].collision_free
+    assert np.linalg.norm(grasps[0].position[:2] - [0.40, 0.0]) < 0.015
+    unfiltered = sample_antipodal_grasps(obj, np.zeros((0, 3)), TABLE_Z, VIEW, GripperGeometry(),
+                                         GraspParams(cluster_radius=0.0))
+    assert unfiltered == []  # the stretched hull is wider than the opening every way

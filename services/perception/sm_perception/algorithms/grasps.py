@@ -8,7 +8,8 @@ frame, (x, y, z, w). ``width`` is the object's width across the pads plus a marg
 One camera sees only the near side of an object, so the far contact is rarely observed. The sampler therefore models a
 tabletop object as its top-view footprint extruded vertically (the convex hull of its points in the table plane) and
 as mirror-symmetric about the centre of its top cap (its upward-facing points, normals within 15 degrees of vertical,
-in the top 30 % of its height, which an elevated camera sees whole: a box's lid, a can's top, a ball's apex). The closing line through the grip point meets the hull; the
+in the top 30 % of its height, which an elevated camera sees whole: a box's lid, a can's top, a ball's apex), after
+keeping only the largest part of its points linked by short steps (``cluster_radius``). The closing line through the grip point meets the hull; the
 farther of the two hits, mirrored, gives both contacts (the far side is cut short by the camera's view). A contact's
 normal is the mean open3d normal of the observed side-facing points within 5 mm of it when there are any, else the
 hull edge's outward normal, else the mirror of the other contact's.
@@ -70,6 +71,9 @@ class GraspParams:
     normal_radius: float = 0.012
     turn_weight: float = 0.3
     offset_scale: float = 0.015  # m; quality falls as exp(-(offset / scale)^2) away from the top cap's centre
+    # m; object points are linked when closer than this, and only the largest linked part is the object: a mask's
+    # edge pixel that sees another object across a depth jump (a bottle behind a block) would stretch the hull
+    cluster_radius: float = 0.01
 
 
 @dataclass
@@ -113,6 +117,9 @@ def sample_antipodal_grasps(
     """
     from scipy.spatial import ConvexHull, QhullError
 
+    obj = largest_part(obj, p.cluster_radius)
+    if len(obj) < 5:
+        return []
     normals = estimate_normals(obj, viewpoint, p.normal_radius)  # oriented to the camera: out of the seen surface
     try:
         hull = ConvexHull(obj[:, :2])
@@ -153,6 +160,20 @@ def sample_antipodal_grasps(
                     out.append(grasp)
     out.sort(key=lambda q: (not q.collision_free, -q.quality))
     return out[:max_candidates]
+
+
+def largest_part(points: np.ndarray, radius: float) -> np.ndarray:
+    """The largest set of ``points`` linked by steps shorter than ``radius`` (m)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    if len(points) < 2 or radius <= 0:
+        return points
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points), len(points)))
+    _, label = connected_components(graph, directed=False)
+    return points[label == np.argmax(np.bincount(label))]
 
 
 def _frame(approach: np.ndarray, yaw: float) -> np.ndarray:
