@@ -2,7 +2,12 @@
 
 Steps (paper, FDP and Action Executor): dense 2D track -> RDP waypoints -> metric depth per waypoint -> back-projection
 with K -> base frame (T_base_cam) -> refinement (w_s·C_smooth + w_c·C_coll against the observation's obstacle cloud)
--> gripper command keeping the grasp's offset from the object.
+-> gripper command keeping the grasp's offset from the object -> the gripper (closed on the object) and the arm's wrist
+and forearm checked at every pose of the carry (``collision.py``), the carry raised where they would touch.
+
+The refinement keeps the carried object's centroid φ clear; the hand that holds it is wider (its knuckles reach 9 cm
+from the grip point) and the wrist rises above it, so they are checked on their own. The approach and the closing are
+checked by the grasp sampler with the same model, on the raw cloud, before a grasp is chosen.
 """
 
 from __future__ import annotations
