@@ -81,11 +81,32 @@ class ArmModel:
 
 
 @dataclass(frozen=True)
+class RobotBody:
+    """Where the robot's own body is in its observation, so its points are not taken for obstacles (a self filter).
+    Base frame, m. The mount and the first links stand inside a column around the base's axis; the rest of the arm
+    lies along the line from the shoulder to the end-effector (the observation's ``ee_position``)."""
+
+    base_radius: float = 0.26  # horizontal radius of the mount and the first links (the workspace starts beyond)
+    link_radius: float = 0.10  # around the shoulder-to-end-effector line
+    shoulder: tuple[float, float, float] = (0.0, 0.0, 0.267)
+
+    def mask(self, points: np.ndarray, ee_position: Sequence[float] | None) -> np.ndarray:
+        """True for the points that are the robot's own."""
+        pts = np.asarray(points, float).reshape(-1, 3)
+        own = np.linalg.norm(pts[:, :2], axis=1) < self.base_radius
+        if ee_position is not None:
+            own |= _segment_distance(pts, np.asarray(self.shoulder, float), np.asarray(ee_position, float)) \
+                < self.link_radius
+        return own
+
+
+@dataclass(frozen=True)
 class CollisionModel:
     gripper: GripperModel = field(default_factory=GripperModel)
     arm: ArmModel = field(default_factory=ArmModel)
     margin: float = 0.005  # m; obstacle points closer than this to a part collide
     include_arm: bool = True
+    body: RobotBody = field(default_factory=RobotBody)  # the robot's own points, left out of the obstacles
 
 
 @dataclass

@@ -140,7 +140,7 @@ def obstacle_cloud(
 ) -> tuple[np.ndarray, float]:
     """Obstacles for C_coll: the observation's depth back-projected to the base frame, minus the table plane (z <= table
     + margin), the target's own pixels (it is carried), the destination's interior under the release point and the
-    robot itself (points near the end-effector and the column above it); what is left is made solid with
+    robot itself (points near the end-effector and the column above it, and its body: ``CollisionModel.body``); what is left is made solid with
     :func:`fill_below`. Returns (points (M, 3), table z)."""
     d = blob_depth(observation.depth) if depth is None else depth
     K = observation.K.matrix()
@@ -168,6 +168,8 @@ def obstacle_cloud(
     ee = np.asarray(observation.robot_state.ee_position)
     horiz = np.linalg.norm(pts[:, :2] - ee[:2], axis=1)
     drop |= (horiz < p.ee_exclusion_radius) & (pts[:, 2] > ee[2] - p.ee_exclusion_radius)
+    # the rest of the robot (its mount and links as the camera saw them), which the arm's model would otherwise meet
+    drop |= p.collision.body.mask(pts, ee)
     return fill_below(pts[~drop], tz + p.table_margin, p.voxel), tz
 
 
@@ -375,7 +377,7 @@ def clear_the_hand(command_for: Any, path: np.ndarray, cloud: np.ndarray, grasp:
     from scipy.spatial.transform import Rotation
 
     model = p.collision
-    model = CollisionModel(model.gripper, model.arm, model.margin + p.voxel / 2, model.include_arm)
+    model = CollisionModel(model.gripper, model.arm, model.margin + p.voxel / 2, model.include_arm, model.body)
     checker = CollisionChecker(cloud, model)
     R = Rotation.from_quat(np.asarray(grasp.quat, float)).as_matrix()
     width = float(grasp.width)

@@ -137,6 +137,9 @@ def sample_antipodal_grasps(
     grip_z = max(top - 0.03, table_z + 0.5 * (top - table_z), table_z + g.min_grip_height)
     grip_z = min(grip_z, top - 0.005)
     near = scene[np.linalg.norm(scene[:, :2] - centre[:2], axis=1) < 0.2] if len(scene) else scene
+    # the robot's mount is not an obstacle (the arm's model would meet it near the base); the sampler is not told
+    # where the end-effector is, so only the mount's column is left out
+    near = near[~g.collision.body.mask(near, None)] if len(near) else near
     cos_cone = np.cos(np.arctan(p.friction))
     out: list[Grasp] = []
     for tilt in p.tilts_deg:
@@ -259,7 +262,7 @@ def _collision_free(obj, scene, width, gp, R, table_z, g: GripperGeometry) -> bo
         if any(d < 0 for _, d, _ in found):
             return False
     # the target itself only meets the fingers (the rest lies above it); the fingers arrive fully open
-    fingers_only = CollisionModel(model.gripper, model.arm, model.margin, include_arm=False)
+    fingers_only = CollisionModel(model.gripper, model.arm, model.margin, False, model.body)
     found = clearances(obj, gp, R, g.approach_opening, fingers_only, sweep_back=g.approach_height)
     if any(d < 0 for name, d, _ in found if name.startswith("finger")):
         return False
