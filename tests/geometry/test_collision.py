@@ -110,9 +110,9 @@ def test_the_robots_own_body_is_not_an_obstacle() -> None:
     from supermimic.geometry.collision import RobotBody
 
     body = RobotBody()
-    ee = (0.27, 0.0, 0.38)
+    ee = (0.45, 0.0, 0.38)
     pts = np.array([[0.05, 0.1, 0.1],     # the mount, beside the base's axis
-                    [0.15, 0.0, 0.33],    # a link between the shoulder and the end-effector
+                    [0.33, 0.0, 0.36],    # a link between the shoulder and the end-effector
                     [0.40, 0.0, -0.08],   # an object on the table in the workspace
                     [0.40, 0.25, 0.05]])  # a tall thing beside the arm's line, well away from it
     np.testing.assert_array_equal(body.mask(pts, ee), [True, True, False, False])
