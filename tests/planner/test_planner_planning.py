@@ -333,3 +333,27 @@ def test_a_hidden_target_is_not_assumed_when_something_in_the_destination_rose()
     risen.top_z = 0.03 + 0.14  # the target sits on it: the merged segment rises above the rim (8 cm) too
     v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=_report(ids_b, before, "white"))
     assert not v.success and "rises higher" in v.reason, v.reason
+
+
+def test_a_hidden_target_is_not_assumed_when_the_destinations_segment_reaches_over_its_wall():
+    """Not re-found after the motion, with the robot's evidence all good: a target propped on the destination's wall
+    (over the rim, half outside) merges into the receptacle's own segment and stretches its footprint outwards
+    (tidy_up 2002: a milk carton leaning on the bin's wall passed as hidden inside). A segment grown only upwards (a
+    thing standing inside, merged with it) leaves the footprint as it was, and the target may be hidden."""
+    from sm_planner.planning import verify_step
+
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"red": "white"})
+    hidden = [o for o in after if ids_a[o.id] != "red"]
+    white_b = next(o for o in before if ids_b[o.id] == "white")
+    white_a = next(o for o in hidden if ids_a[o.id] == "white")
+    white_a.centroid, white_a.extent = list(white_b.centroid), list(white_b.extent)
+    white_a.top_z = (white_b.top_z or white_b.centroid[2] + white_b.extent[2] / 2) + 0.07  # taller, same footprint
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=_report(ids_b, before, "white"))
+    assert v.success and "hidden" in v.reason, v.reason
+    # the carton leans out over one wall: the merged segment reaches 4 cm beyond it, its centre 2 cm out
+    white_a.extent = [white_b.extent[0], white_b.extent[1] + 0.04, white_b.extent[2]]
+    white_a.centroid = [white_b.centroid[0], white_b.centroid[1] - 0.02, white_b.centroid[2]]
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=_report(ids_b, before, "white"))
+    assert not v.success and "beyond its footprint" in v.reason, v.reason

@@ -345,6 +345,26 @@ def _risen_above_rim(dest: SceneObject, target_id: str, objects_before: list[Sce
             and _top(o) > before_top + params.margin_m]
 
 
+def _overhanging(dest: SceneObject, objects_after: list[SceneObject], params: VerifyParams) -> list[str]:
+    """Receptacle segments over ``dest``'s footprint after the motion whose footprint now reaches beyond the
+    destination's by more than ``params.margin_m``: a target propped on its wall (over the rim, half outside) merges
+    into the receptacle's segment and stretches it outwards (tidy_up 2002: a milk carton leaning on the bin's wall
+    passed as hidden inside). A thing standing inside, merged with it, leaves the footprint as it was."""
+    c, e = np.asarray(dest.centroid[:2], float), np.asarray(dest.extent[:2], float)
+    lo, hi = c - e / 2, c + e / 2
+    out = []
+    for o in objects_after:
+        if not (o.is_receptacle or o.opening is not None):
+            continue
+        oc, oe = np.asarray(o.centroid[:2], float), np.asarray(o.extent[:2], float)
+        if not (np.all(oc >= lo) and np.all(oc <= hi)):
+            continue
+        beyond = np.max(np.concatenate([lo - (oc - oe / 2), (oc + oe / 2) - hi]))
+        if beyond > params.margin_m:
+            out.append(o.id)
+    return out
+
+
 def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.ndarray | None,
                 objects_before: list[SceneObject], objects_after: list[SceneObject], holding_after: bool,
                 execution: ExecuteResult | None = None, params: VerifyParams = VerifyParams()) -> VerifyResult:
@@ -359,9 +379,13 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
     checks = motion_checks(execution, before[subtask.loc], holding_after, params)
     checks.append(absence_check(before[subtask.obj], looks_b[subtask.obj], objects_after, looks_a, params))
     risen = _risen_above_rim(before[subtask.loc], subtask.obj, objects_before, objects_after, params)
+    overhang = _overhanging(before[subtask.loc], objects_after, params)
     if not ok and reason == NOT_FOUND and execution is not None and all(c.passed for c in checks) and \
             {c.name for c in checks} >= {"execution", "grip", "release"}:
-        if risen:
+        if overhang:
+            reason = (f"{NOT_FOUND}; {', '.join(overhang)} over destination {subtask.loc} now reaches beyond its "
+                      f"footprint: the target may lean on its wall, merged with it, not inside")
+        elif risen:
             # something in the destination now stands taller than anything stood there: the target may rest on top of
             # it, merged into its segment (a loaf on the cereal box), not inside
             reason = (f"{NOT_FOUND}; {', '.join(risen)} in destination {subtask.loc} now rises higher above its rim "
