@@ -90,7 +90,7 @@ class RobotBody:
     link_radius: float = 0.10  # around the shoulder-to-end-effector line
     shoulder: tuple[float, float, float] = (0.0, 0.0, 0.267)
 
-    def mask(self, points: np.ndarray, ee_position: Sequence[float] | None) -> np.ndarray:
+    def mask(self, points: np.ndarray, ee_position: np.ndarray | Sequence[float] | None) -> np.ndarray:
         """True for the points that are the robot's own."""
         pts = np.asarray(points, float).reshape(-1, 3)
         own = np.linalg.norm(pts[:, :2], axis=1) < self.base_radius
