@@ -8,7 +8,8 @@ frame, (x, y, z, w). ``width`` is the object's width across the pads plus a marg
 One camera sees only the near side of an object, so the far contact is rarely observed. The sampler therefore models a
 tabletop object as its top-view footprint extruded vertically (the convex hull of its points in the table plane) and
 as mirror-symmetric about the centre of its top cap (its upward-facing points, normals within 15 degrees of vertical,
-in the top 30 % of its height, which an elevated camera sees whole: a box's lid, a can's top, a ball's apex). The closing line through the grip point meets the hull; the
+in the top 30 % of its height, which an elevated camera sees whole: a box's lid, a can's top, a ball's apex), after
+keeping only the largest part of its points linked by short steps (``cluster_radius``). The closing line through the grip point meets the hull; the
 farther of the two hits, mirrored, gives both contacts (the far side is cut short by the camera's view). A contact's
 normal is the mean open3d normal of the observed side-facing points within 5 mm of it when there are any, else the
 hull edge's outward normal, else the mirror of the other contact's.
@@ -21,31 +22,42 @@ Each sample (approach, closing direction, grip point) is scored by
 - centring: grip points shifted off the top cap's centre score less (they let the object twist out);
 - wrist turn: with the gripper's current closing direction known, grasps needing a larger turn about the vertical
   score less (a large turn during the approach disturbs small round objects), at most ``turn_weight`` less;
-- collision: scene and object points inside the fingers' or palm's boxes, or fingertips below the table, make the
-  grasp collide; colliding grasps are kept last with ``collision_free=False``.
+- collision (``supermimic.geometry.collision``): the gripper descends along the approach from its pre-grasp with the
+  fingers fully open, then closes on the object. A scene point (anything but the target) inside the volume the
+  fingers, knuckles, palm or wrist sweep on that descent, or inside what the fingers sweep closing from the full
+  opening onto the object, or inside the forearm at the grasp; an object point inside the open fingers; or fingertips
+  below the table: the grasp collides. Another yaw about the approach often clears a neighbour; colliding grasps are
+  kept last with ``collision_free=False`` (the planner never picks them).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from supermimic.geometry.collision import CollisionModel, clearances
 
 
 @dataclass(frozen=True)
 class GripperGeometry:
-    """Simple boxes for the xArm gripper, metres, in the gripper frame."""
+    """The xArm gripper for the sampler. Lengths in metres.
+
+    ``collision`` is the shared model of the fingers, knuckles, palm and the arm's distal links
+    (``supermimic.geometry.collision``): the trajectory checks the same model along the carry."""
 
     max_opening: float = 0.085
-    pad_width: float = 0.02  # along x
-    pad_height: float = 0.02  # along z (approach)
-    finger_thickness: float = 0.012  # along y
-    finger_length: float = 0.05  # from the pad centre back to the palm, along -z
-    palm: tuple[float, float, float] = (0.06, 0.13, 0.04)  # x, y, z size
     margin: float = 0.008  # free space each side of the object at opening
     table_clearance: float = 0.003
     min_grip_height: float = 0.03  # grip point above the table; lower, the fingertips push objects away
+    approach_height: float = 0.10  # the robot descends this far along the approach to the grasp (its pre-grasp)
+    collision: CollisionModel = field(default_factory=CollisionModel)
+
+    @property
+    def approach_opening(self) -> float:
+        """The fingers' opening during the descent: the gripper's full opening, which a binary gripper always opens
+        to and no commanded opening exceeds."""
+        return max(self.max_opening, self.collision.gripper.open_width)
 
 
 @dataclass(frozen=True)
@@ -59,6 +71,9 @@ class GraspParams:
     normal_radius: float = 0.012
     turn_weight: float = 0.3
     offset_scale: float = 0.015  # m; quality falls as exp(-(offset / scale)^2) away from the top cap's centre
+    # m; object points are linked when closer than this, and only the largest linked part is the object: a mask's
+    # edge pixel that sees another object across a depth jump (a bottle behind a block) would stretch the hull
+    cluster_radius: float = 0.01
 
 
 @dataclass
@@ -102,6 +117,9 @@ def sample_antipodal_grasps(
     """
     from scipy.spatial import ConvexHull, QhullError
 
+    obj = largest_part(obj, p.cluster_radius)
+    if len(obj) < 5:
+        return []
     normals = estimate_normals(obj, viewpoint, p.normal_radius)  # oriented to the camera: out of the seen surface
     try:
         hull = ConvexHull(obj[:, :2])
@@ -119,6 +137,9 @@ def sample_antipodal_grasps(
     grip_z = max(top - 0.03, table_z + 0.5 * (top - table_z), table_z + g.min_grip_height)
     grip_z = min(grip_z, top - 0.005)
     near = scene[np.linalg.norm(scene[:, :2] - centre[:2], axis=1) < 0.2] if len(scene) else scene
+    # the robot's mount is not an obstacle (the arm's model would meet it near the base); the sampler is not told
+    # where the end-effector is, so only the mount's column is left out
+    near = near[~g.collision.body.mask(near, None)] if len(near) else near
     cos_cone = np.cos(np.arctan(p.friction))
     out: list[Grasp] = []
     for tilt in p.tilts_deg:
@@ -142,6 +163,20 @@ def sample_antipodal_grasps(
                     out.append(grasp)
     out.sort(key=lambda q: (not q.collision_free, -q.quality))
     return out[:max_candidates]
+
+
+def largest_part(points: np.ndarray, radius: float) -> np.ndarray:
+    """The largest set of ``points`` linked by steps shorter than ``radius`` (m)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    if len(points) < 2 or radius <= 0:
+        return points
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points), len(points)))
+    _, label = connected_components(graph, directed=False)
+    return points[label == np.argmax(np.bincount(label))]
 
 
 def _frame(approach: np.ndarray, yaw: float) -> np.ndarray:
@@ -212,29 +247,28 @@ def _evaluate(obj, normals, hull_xy, scene, table_z, gp, R, g: GripperGeometry, 
     if fc < cos_cone:
         return None
     fit = 1.0 - (opening / g.max_opening) ** 4
-    q_obj = (obj - gp) @ R
-    q_scene = (scene - gp) @ R if len(scene) else scene
-    collision_free = _collision_free(q_obj, q_scene, opening, gp, R, table_z, g)
+    collision_free = _collision_free(obj, scene, opening, gp, R, table_z, g)
     quality = float(fc * fit) * (1.0 if collision_free else 0.1)
     return Grasp(gp, R, float(opening), quality, R[:, 2].copy(), collision_free)
 
 
-def _collision_free(q_obj, q_scene, opening, gp, R, table_z, g: GripperGeometry) -> bool:
-    """No point inside the two finger boxes or the palm box, and fingertips above the table."""
-    y_in = opening / 2
-    boxes = [
-        (np.array([-g.pad_width / 2, y_in, -g.finger_length]), np.array([g.pad_width / 2, y_in + g.finger_thickness, g.pad_height / 2])),
-        (np.array([-g.pad_width / 2, -y_in - g.finger_thickness, -g.finger_length]), np.array([g.pad_width / 2, -y_in, g.pad_height / 2])),
-        (np.array([-g.palm[0] / 2, -g.palm[1] / 2, -g.finger_length - g.palm[2]]), np.array([g.palm[0] / 2, g.palm[1] / 2, -g.finger_length])),
-    ]
-    for pts in (q_obj, q_scene):
-        if len(pts) == 0:
-            continue
-        for lo, hi in boxes:
-            if np.any(np.all((pts > lo) & (pts < hi), axis=1)):
-                return False
-    for lo, hi in boxes[:2]:
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+def _collision_free(obj, scene, width, gp, R, table_z, g: GripperGeometry) -> bool:
+    """See the module docstring: the descent and the closing are clear of the scene, the open fingers of the object,
+    and the fingertips stay above the table. ``width`` is the opening the fingers close to (the object's, plus
+    margins)."""
+    model = g.collision
+    if len(scene):
+        found = clearances(scene, gp, R, width, model, closing_from=g.approach_opening, sweep_back=g.approach_height)
+        if any(d < 0 for _, d, _ in found):
+            return False
+    # the target itself only meets the fingers (the rest lies above it); the fingers arrive fully open
+    fingers_only = CollisionModel(model.gripper, model.arm, model.margin, False, model.body)
+    found = clearances(obj, gp, R, g.approach_opening, fingers_only, sweep_back=g.approach_height)
+    if any(d < 0 for name, d, _ in found if name.startswith("finger")):
+        return False
+    tip = model.gripper.fingertip_below
+    for lo, hi in model.gripper.finger_boxes(g.approach_opening):
+        corners = np.array([[x, y, tip] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
         if np.min((corners @ R.T + gp)[:, 2]) < table_z + g.table_clearance:
             return False
     return True
