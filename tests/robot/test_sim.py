@@ -143,3 +143,31 @@ def test_the_scorer_records_each_motion_what_it_achieved_and_what_it_knocked_abo
     m2 = world.motion_evaluations()[1]
     assert m2.moved == second.object and victim in m2.displaced and first.object not in m2.displaced
     assert set(world.off_table()) <= {victim}  # a ball swept hard enough rolls off the table: counted too
+
+
+def test_a_step_onto_another_object_is_scored_as_stacking():
+    """A task whose destination is an object (stacking): the scorer judges the space on top of it, not a
+    receptacle; an object set down beside the support is not on it."""
+    from pathlib import Path
+
+    from sm_robot.sim.world import SimWorld
+
+    task = Path(__file__).resolve().parents[1] / "tasks" / "stack_and_sort.yaml"
+    world = SimWorld(task, seed=3, width=320, height=240)
+    base, _ = world.object_pose("blue_base")
+    top = float(world.collision_corners("blue_base")[:, 2].max())
+    assert not world.in_destination("yellow_cube", "blue_base")[0]
+    half = float(world.collision_corners("yellow_cube")[:, 2].max()) - world.object_pose("yellow_cube")[0][2]
+    world.set_object_pose("yellow_cube", [base[0], base[1], top + half + 0.002])
+    world.settle(0.6)
+    ok, detail = world.in_destination("yellow_cube", "blue_base")
+    assert ok, detail
+    assert world.placement("yellow_cube") == "blue_base"
+    step = next(i for i, s in enumerate(world.task.sequence) if s.destination == "blue_base")
+    assert world.evaluate()[step].success
+    beside = [base[0], base[1] + 0.09, world.object_pose("yellow_cube")[0][2] - (top - world.table_z)]
+    world.set_object_pose("yellow_cube", beside)
+    world.settle(0.6)
+    ok, detail = world.in_destination("yellow_cube", "blue_base")
+    assert not ok, detail
+    assert world.placement("yellow_cube") != "blue_base"

@@ -11,6 +11,7 @@ from supermimic.contracts import Box3D, MotionEvaluation, SubtaskEvaluation
 # Scorer's collateral-damage rules (the pipeline never sees them).
 DISPLACEMENT_LIMIT_M = 0.03  # an object a motion did not hold that moved more than this was knocked about
 OFF_TABLE_DROP_M = 0.02  # an object whose centre is this far below the table surface has left the table
+STACK_TOP_TOLERANCE_M = 0.005  # a stacked object's centre may sit this little below its support's top face (m)
 
 
 class Scorer:
@@ -37,18 +38,41 @@ class Scorer:
         return Box3D(frame="base", min=[c[0] - half[0], c[1] - half[1], c[2] - 0.01],
                      max=[c[0] + half[0], c[1] + half[1], c[2] + rec.size[2] + mz])
 
+    def top_volume(self, name: str, margin_xy: float | None = None, margin_z: float | None = None) -> Box3D:
+        """The volume above an object that another is stacked on: its collision geoms' horizontal bounds (grown by the
+        task's ``volume_margin_xy``), from just below its top face up to ``volume_margin_z`` above it. A stacked
+        object's centre lies above the top face, so an object beside it (centre lower than the top) is not on it."""
+        s = self.task.success
+        mxy = s.volume_margin_xy if margin_xy is None else margin_xy
+        mz = s.volume_margin_z if margin_z is None else margin_z
+        pts = self.scene.collision_corners(name)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        return Box3D(frame="base", min=[lo[0] - mxy, lo[1] - mxy, hi[2] - STACK_TOP_TOLERANCE_M],
+                     max=[hi[0] + mxy, hi[1] + mxy, hi[2] + mz])
+
+    def destination_volume(self, name: str) -> Box3D:
+        """Where a step's object must rest: a receptacle's opening, or the space on top of an object (stacking)."""
+        if name in self.scene.receptacle_names:
+            return self.receptacle_volume(name)
+        return self.top_volume(name)
+
     def in_destination(self, obj: str, dest: str) -> tuple[bool, str]:
         pos, _ = self.scene.object_pose(obj)
-        box = self.receptacle_volume(dest)
+        box = self.destination_volume(dest)
         inside = box.contains(pos)
         speed = self.scene.object_speed(obj)
         at_rest = speed <= self.task.success.rest_speed
-        detail = f"{obj} at {np.round(pos, 3).tolist()}, {'inside' if inside else 'outside'} {dest}, speed {speed:.3f} m/s"
+        where = "inside" if dest in self.scene.receptacle_names else "on"
+        detail = (f"{obj} at {np.round(pos, 3).tolist()}, {where if inside else 'not ' + where} {dest}, "
+                  f"speed {speed:.3f} m/s")
         return inside and at_rest, detail
 
     def placement(self, obj: str) -> str | None:
-        """The receptacle ``obj`` rests inside, if any."""
-        return next((r for r in self.scene.receptacle_names if self.in_destination(obj, r)[0]), None)
+        """The receptacle ``obj`` rests inside, else the object it rests on among the sequence's object
+        destinations, if any."""
+        stack_on = [d for d in dict.fromkeys(step.destination for step in self.task.sequence)
+                    if d in self.scene.object_names and d != obj]
+        return next((r for r in [*self.scene.receptacle_names, *stack_on] if self.in_destination(obj, r)[0]), None)
 
     def record_placements(self) -> None:
         """Scorer's record, taken after every motion: where each object came to rest."""

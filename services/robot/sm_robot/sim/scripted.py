@@ -71,10 +71,12 @@ def scripted_command(world: SimWorld, obj: str, dest: str, command_id: str = "sc
     grip_z = max(min(centre[2], top - 0.02), top - PALM_CLEARANCE, world.table_z + MIN_GRIP_ABOVE_TABLE + 0.004)
     grasp = [float(centre[0]), float(centre[1]), float(grip_z)]
     below_grip = grip_z - bottom
-    rec = world.task.receptacle(dest)
-    dpos, _ = world.object_pose(dest)
-    dpos = free_spot(world, obj, dest)
-    rim = dpos[2] + rec.size[2]
+    if dest in world.receptacle_names:
+        dpos = free_spot(world, obj, dest)
+        rim = dpos[2] + world.task.receptacle(dest).size[2]
+    else:  # stacking: onto the middle of the other object's top face
+        dpos, _ = world.object_pose(dest)
+        rim = float(world.collision_corners(dest)[:, 2].max())
     release_z = rim + below_grip + 0.025
     carry_z = max(release_z, grip_z + 0.12)
     waypoints = [
