@@ -172,8 +172,9 @@ def test_verify_accepts_a_target_that_merged_with_what_lies_in_the_destination()
     blue.extent = [0.014 + 0.012, 0.014, 0.024]  # grown by more than half a block's footprint
     ok, reason, target = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert ok and "merged" in reason and target == blue.id, reason
-    white = next(o for o in after if ids_a[o.id] == "white")
-    white.opening = white.opening.model_copy(update={"min": [9.0, 9.0, 0.0], "max": [9.1, 9.1, 0.08]})
+    far = {"min": [9.0, 9.0, 0.0], "max": [9.1, 9.1, 0.08]}  # the plate's opening, in both views, away from the blue
+    for o in (next(o for o in after if ids_a[o.id] == "white"), next(o for o in before if ids_b[o.id] == "white")):
+        o.opening = o.opening.model_copy(update=far)
     assert not verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)[0]
 
 
@@ -357,3 +358,27 @@ def test_a_hidden_target_is_not_assumed_when_the_destinations_segment_reaches_ov
     white_a.centroid = [white_b.centroid[0], white_b.centroid[1] - 0.02, white_b.centroid[2]]
     v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=_report(ids_b, before, "white"))
     assert not v.success and "beyond its footprint" in v.reason, v.reason
+
+
+def test_verify_takes_a_fixed_destinations_extent_from_both_views():
+    """Blocks already on a plate hide part of it, so the plate's segment after the motion is smaller than the plate:
+    a target set down near its edge lies outside the after view's opening but inside the before view's. The
+    destination stays put, so the union of the two views is where things put in it rest. A target outside both
+    views is still outside."""
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"red": "white"})
+    red = next(o for o in after if ids_a[o.id] == "red")
+    white_a = next(o for o in after if ids_a[o.id] == "white")
+    white_b = next(o for o in before if ids_b[o.id] == "white")
+    assert verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)[0]
+    # The after view loses the plate's part beyond the red block (hidden), by 3 cm past the block's centre.
+    lo, hi = list(white_a.opening.min), list(white_a.opening.max)
+    hi[0] = red.centroid[0] - 0.03
+    white_a.opening = white_a.opening.model_copy(update={"min": lo, "max": hi})
+    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    assert ok, reason
+    # Seen that small in both views, the block is outside.
+    white_b.opening = white_b.opening.model_copy(update={"min": list(white_b.opening.min), "max": hi})
+    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    assert not ok and "outside" in reason, reason

@@ -107,7 +107,8 @@ class Settings(ServiceSettings):
                                                      "the demo")
     imagine_deadline_floor_s: float = Field(default=120.0, gt=0, description="imagine: seconds before any step")
     imagine_deadline_s_per_mpx_frame_step: float = Field(default=5.0, ge=0, description="imagine: s per Mpx·frame·"
-                                                         "denoising step (Wan2.2 A14B on one H100: about 1.4)")
+                                                         "denoising step (an estimate for Wan2.2 A14B on one H100 from "
+                                                         "public figures, about 1.4; not measured here)")
     track_deadline_floor_s: float = Field(default=30.0, gt=0, description="track: seconds before any frame")
     track_deadline_s_per_mpx_frame: float = Field(default=0.5, ge=0, description="track: s per Mpx·frame imagined")
     depth_deadline_floor_s: float = Field(default=30.0, gt=0, description="depth: seconds before any frame")

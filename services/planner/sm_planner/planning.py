@@ -424,6 +424,20 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
                         checks=checks)
 
 
+def fixed_destination_volume(dest_before: SceneObject, dest_after: SceneObject,
+                             flat_band_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Where a thing put in a destination that stays put rests, from both views of it: the union of its volume seen
+    before the motion and re-found after it. What rests in or in front of a receptacle hides part of it, so each
+    view's segment is at most the receptacle's true extent and usually less (a plate crowded by the blocks on it);
+    the union of two views of the same fixed receptacle is the better estimate. ``dest_after`` is the re-found
+    destination (``_refind_receptacle``: within ``receptacle_moved_m`` of where it was, or the before view itself)."""
+    lo, hi = destination_volume(dest_after, flat_band_m)
+    if dest_after is dest_before:
+        return lo, hi
+    lo_b, hi_b = destination_volume(dest_before, flat_band_m)
+    return np.minimum(lo, lo_b), np.maximum(hi, hi_b)
+
+
 def _refind_receptacle(dest: SceneObject, look: AppearanceDescriptor, candidates: list[SceneObject],
                        looks: dict[str, AppearanceDescriptor], moved_m: float) -> SceneObject:
     """The destination after the motion. Receptacles stay put, while their look changes as things are put in them
@@ -483,7 +497,7 @@ def verify_placement(
                          {dest.id} | set(still), prefer_still=False, params=params)
     if holding_after:
         return False, "the gripper is still holding something: the object is not at rest", None
-    lo, hi = destination_volume(dest, params.flat_band_m)
+    lo, hi = fixed_destination_volume(before[subtask.loc], dest, params.flat_band_m)
     if target_hit is None or target_hit[1] < params.min_match_similarity:
         # Set down touching a look-alike already in the destination, the two segment as one: that one's footprint
         # grew by at least half the target's, inside the destination, and the target is seen nowhere else.
