@@ -68,4 +68,4 @@ class SimDemoWorld:
         centre = self._planned.get(base)
         if centre is None:
             centre = self.sim.object_pose(base)[0]  # a primitive's body origin is its centre
-        return np.array([centre[0], centre[1], centre[2] + half_h + self.sim._obj_bottom[obj] + PLACE_CLEARANCE])
+        return np.array([centre[0], centre[1], centre[2] + half_h + self.sim.object_bottom(obj) + PLACE_CLEARANCE])
