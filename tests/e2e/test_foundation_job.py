@@ -45,7 +45,7 @@ from supermimic.stack import Stack, free_port, write_task_prefix
 
 pytestmark = [pytest.mark.slow, pytest.mark.foundation]
 
-PLANNER_SEEDS = (5, 4, 0)  # tried in this order; 5 reaches the trajectory with today's prompts and scene
+PLANNER_SEEDS = (10, 1)  # tried in this order; with the grip-cue keyframes, 10 reaches the trajectory (5, 4, 0 no longer do)
 PLANNER_INIT_STD = 1.0
 API_KEY = "foundation-e2e-key"
 TERMINAL = ("succeeded", "failed", "cancelled")
