@@ -272,3 +272,15 @@ def test_keyframes_route_answers_the_grip_changes():
     assert r.status_code == 200, r.text
     kf = Keyframes.model_validate(r.json())
     assert kf.indices == [GRASP, RELEASE] and kf.grip_changes == [GRASP, RELEASE]
+
+
+def test_smoothing_keeps_the_length_of_a_run_shorter_than_its_kernel():
+    """A valid run of 2 samples under a kernel of 7 (σ = 2 frames): each run keeps its own length and its values
+    (found by Schemathesis: np.convolve's "same" mode returned the kernel's length and the route answered 500)."""
+    from sm_planner.keyframes import smooth_track
+
+    p = np.array([[1.0, 2.0], [1.0, 2.0], [np.nan, np.nan], [5.0, 5.0], [np.nan, np.nan], [3.0, 4.0], [3.0, 4.0],
+                  [3.0, 4.0]])
+    out = smooth_track(p, 2.0)
+    assert out.shape == p.shape
+    assert np.allclose(out[[0, 1, 3, 5, 6, 7]], p[[0, 1, 3, 5, 6, 7]]) and np.isnan(out[[2, 4]]).all()

@@ -124,9 +124,11 @@ def smooth_track(p: np.ndarray, sigma_frames: float) -> np.ndarray:
     r = max(1, int(np.ceil(3 * sigma_frames)))
     kernel = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_frames) ** 2)
     for a, b in _runs(np.isfinite(out).all(axis=1)):
-        seg = out[a:b]
-        norm = np.convolve(np.ones(b - a), kernel, mode="same")
-        out[a:b] = np.stack([np.convolve(seg[:, k], kernel, mode="same") / norm for k in range(2)], axis=1)
+        seg, n = out[a:b], b - a
+        # the centred n samples of the full convolution: "same" would return the kernel's length for a run shorter
+        # than the kernel
+        norm = np.convolve(np.ones(n), kernel, mode="full")[r : r + n]
+        out[a:b] = np.stack([np.convolve(seg[:, k], kernel, mode="full")[r : r + n] / norm for k in range(2)], axis=1)
     return out
 
 
