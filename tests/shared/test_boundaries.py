@@ -65,3 +65,21 @@ def test_the_checker_sees_nested_imports(tmp_path: Path) -> None:
     module = tmp_path / "m.py"
     module.write_text("import os\n\ndef f():\n    from sm_robot.sim import world\n    import sm_planner.bench as b\n")
     assert imported_packages(module) == [(1, "os"), (4, "sm_robot"), (5, "sm_planner")]
+
+
+def test_every_project_module_imported_anywhere_exists() -> None:
+    """An import of one of this project's modules names a module that exists, lazy imports inside functions included
+    (a module moved to another package leaves no import of its old name behind: ``sm_perception.bench_gpu`` still
+    imported the perception bench after it moved to ``sm_bench``, and failed only when run)."""
+    import importlib.util
+
+    ours = set(SERVICES) | {p.name for p in packages()} | {"supermimic"}
+    missing = []
+    for m in sorted([*SHARED.rglob("*.py"), *(REPO / "services").glob("*/sm_*/**/*.py")]):
+        for node in ast.walk(ast.parse(m.read_text(), filename=str(m))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module] if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module else [])
+            for name in names:
+                if name.split(".")[0] in ours and importlib.util.find_spec(name) is None:
+                    missing.append(f"{m.relative_to(REPO)}:{node.lineno} imports {name}")
+    assert not missing, "imports of modules that do not exist:\n" + "\n".join(missing)

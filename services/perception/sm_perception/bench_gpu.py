@@ -10,7 +10,7 @@ code on the published model sizes with random weights, on the GPU, in float32 (t
   parameters) on the same 81 frames at ``PERCEPTION_DEPTH_INPUT_SIZE`` (518), each frame aligned to the sensor depth
   on its static pixels, as the service does.
 
-The video is the perception benchmark's lift-carry-place clip (``bench.lift_carry_place_video``). The service's
+The video is the perception benchmark's lift-carry-place clip (``sm_perception.synthetic.lift_carry_place_video``). The service's
 warm-up runs first, then one timed call. ``--tiny``: the same on the CPU with the tests' tiny checkpoints
 (``tiny_models``) on 5 frames of 64x96.
 """
@@ -29,7 +29,7 @@ TINY = {"frames": 5, "height": 64, "width": 96}
 
 
 def _video(size: dict[str, int]):
-    from sm_perception.bench import lift_carry_place_video
+    from sm_perception.synthetic import lift_carry_place_video
 
     radius = max(4, size["height"] // 12)
     return lift_carry_place_video(size["frames"], size["height"], size["width"], radius=radius)
