@@ -117,3 +117,21 @@ def test_the_robots_own_body_is_not_an_obstacle() -> None:
                     [0.40, 0.25, 0.05]])  # a tall thing beside the arm's line, well away from it
     np.testing.assert_array_equal(body.mask(pts, ee), [True, True, False, False])
     np.testing.assert_array_equal(body.mask(pts, None), [True, False, False, False])
+
+
+def test_a_carry_inside_the_margin_runs_and_one_that_reaches_an_obstacle_is_refused() -> None:
+    """The margin is the clearance the carry is raised to keep: a carry left 1 mm inside it (4 mm of a 5 mm margin
+    still clear) runs and says so; a part that would reach the obstacle itself refuses the attempt."""
+    from supermimic.geometry.pipeline import carry_refusal
+
+    def record(clearance: float | None) -> dict:
+        contact = None if clearance is None else {"part": "knuckles", "clearance": clearance}
+        return {"rounds": 25, "margin": 0.005, "contact": contact}
+
+    for clearance in (None, 0.002):
+        r = record(clearance)
+        assert carry_refusal(r) is None and r["within_margin"] is False
+    r = record(-0.001)
+    assert carry_refusal(r) is None and r["within_margin"] is True
+    why = carry_refusal(record(-0.015))
+    assert why is not None and "knuckles would reach an obstacle 10 mm deep" in why
