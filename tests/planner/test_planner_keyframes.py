@@ -232,7 +232,7 @@ def test_a_grasp_in_the_opening_rest_is_kept():
 
 
 def test_track_keyframes_uses_landmarks_when_the_track_has_them():
-    from sm_planner.keyframes import KeyframeParams, landmark_array, track_keyframes
+    from sm_planner.keyframes import landmark_array, track_keyframes
     from sm_planner.settings import Settings
     from supermimic.contracts import HandFrame
 
@@ -240,9 +240,9 @@ def test_track_keyframes_uses_landmarks_when_the_track_has_them():
     with_lm = [HandFrame(index=i, detected=True, wrist_px=w.tolist(), landmarks_px=m.tolist())
                for i, (w, m) in enumerate(zip(wrist, lm, strict=True))]
     wrist_only = [HandFrame(index=i, detected=True, wrist_px=w.tolist()) for i, w in enumerate(wrist)]
-    params = KeyframeParams.from_settings(Settings(), min_gap=None)
+    params = Settings().keyframe_params(min_gap=None)
     assert params.min_gap == Settings().keyframe_min_gap
-    assert KeyframeParams.from_settings(Settings(), window=7).window == 7
+    assert Settings().keyframe_params(window=7).window == 7
     assert landmark_array(wrist_only) is None
     res = track_keyframes(with_lm, 30, 640, 480, params)
     assert res.indices == [GRASP, RELEASE] and res.grip_changes == [GRASP, RELEASE]

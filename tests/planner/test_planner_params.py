@@ -73,3 +73,17 @@ def test_an_unknown_key_or_a_bad_value_is_refused_at_start_up(tmp_path, text, wo
     f.write_text(text)
     with pytest.raises(ValidationError, match=words):
         Settings(params_file=str(f))
+
+
+def test_the_params_file_sets_keyframe_smoothing_and_the_grip_cue(tmp_path) -> None:
+    """Keyframe selection's parameters come from the same one place: the settings, the file's ``keyframes`` section,
+    then a request's own overrides."""
+    from sm_planner.settings import Settings
+
+    f = tmp_path / "p.yaml"
+    f.write_text("keyframes:\n  smooth_sigma_s: 0.05\n  grip: {min_change: 0.4}\n")
+    p = Settings(params_file=str(f)).keyframe_params(window=6, min_gap=None)
+    assert (p.smooth_sigma_s, p.grip.min_change, p.window, p.min_gap) == (0.05, 0.4, 6, Settings().keyframe_min_gap)
+    f.write_text("keyframes:\n  smoothing: 0.05\n")
+    with pytest.raises(ValueError, match="smoothing"):
+        Settings(params_file=str(f))

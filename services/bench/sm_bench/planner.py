@@ -70,7 +70,7 @@ def robot_scene(task: str, seed: int):
 
 def run_demo(task: str, seed: int, cache_dir: str, hands_mode: str, settings) -> dict[str, Any]:
     from sm_planner.abstraction import DemoImage, baseline_plan, find_events, plan_coverage
-    from sm_planner.keyframes import KeyframeParams, track_keyframes
+    from sm_planner.keyframes import track_keyframes
     from sm_planner.planning import PlanningError, plan_subtasks
     from sm_robot.demo.render import cached_demo
 
@@ -78,7 +78,7 @@ def run_demo(task: str, seed: int, cache_dir: str, hands_mode: str, settings) ->
     frames, fps = decode_video(open(info.video_path, "rb").read())
     hands = hands_for(info, frames, hands_mode)
     t0 = time.perf_counter()
-    kf = track_keyframes(hands, fps, info.width, info.height, KeyframeParams.from_settings(settings))  # as the route
+    kf = track_keyframes(hands, fps, info.width, info.height, settings.keyframe_params())  # as the route
     truth = sorted([s.grasp for s in info.subtasks] + [s.release for s in info.subtasks])
     t1 = time.perf_counter()
     demo = [DemoImage(i, f, h) for i, (f, h) in enumerate(zip(frames, hands, strict=True))]

@@ -20,7 +20,7 @@ from supermimic.contracts import (
 from supermimic.contracts.errors import PlannerCode
 from supermimic.service import ServiceError, errors, get_backend, run_abandonable
 
-from sm_planner.keyframes import KeyframeParams, track_keyframes
+from sm_planner.keyframes import track_keyframes
 
 router = APIRouter(prefix="/v1", tags=["planner"])
 BackendDep = Annotated[Any, Depends(get_backend)]
@@ -34,7 +34,7 @@ def _settings(request: Request):
 def keyframes(req: KeyframesRequest, request: Request) -> Keyframes:
     s = _settings(request)
     track = req.track
-    params = KeyframeParams.from_settings(s, window=req.window, epsilon=req.epsilon, min_gap=req.min_gap)
+    params = s.keyframe_params(window=req.window, epsilon=req.epsilon, min_gap=req.min_gap)
     res = track_keyframes(track.frames, track.fps, track.width, track.height, params)
     return Keyframes(indices=res.indices, speed=[round(float(v), 4) for v in res.speed], epsilon_px=res.epsilon_px,
                      grip_changes=res.grip_changes)

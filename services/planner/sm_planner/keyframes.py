@@ -64,7 +64,8 @@ class GripCue:
 
 @dataclass(frozen=True)
 class KeyframeParams:
-    """Everything ``select_keyframes`` needs besides the track; the planner service's defaults."""
+    """Everything ``select_keyframes`` needs besides the track; the planner service's defaults. Built from the
+    planner's settings by ``Settings.keyframe_params``."""
 
     window: int = 4  # half window Δt, frames
     epsilon: float = 0.0035  # ε, fraction of the image diagonal per frame at 30 fps
@@ -78,13 +79,6 @@ class KeyframeParams:
     # lost 3 of 40; 1 frame lost none.
     smooth_sigma_s: float = 1 / 30
     grip: GripCue | None = field(default_factory=GripCue)  # None: the wrist alone decides
-
-    @classmethod
-    def from_settings(cls, settings, **overrides) -> KeyframeParams:
-        """The planner settings' ``keyframe_*`` fields; ``overrides`` (a request's own window, say) win."""
-        base = dict(window=settings.keyframe_window, epsilon=settings.keyframe_epsilon,
-                    min_gap=settings.keyframe_min_gap, max_interp_gap=settings.keyframe_max_interp_gap)
-        return cls(**{**base, **{k: v for k, v in overrides.items() if v is not None}})
 
 
 @dataclass(frozen=True)

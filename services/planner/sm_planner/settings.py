@@ -25,9 +25,12 @@ from supermimic.settings import ServiceSettings, service_config
 
 from sm_planner.abstraction import AbstractionParams
 from sm_planner.answers import AnswerLimits
+from sm_planner.keyframes import KeyframeParams
 from sm_planner.planning import MatchParams, VerifyParams
 
-PARAMS_SECTIONS: dict[str, type] = {"abstraction": AbstractionParams, "matching": MatchParams, "verify": VerifyParams}
+PARAMS_SECTIONS: dict[str, type] = {"abstraction": AbstractionParams, "keyframes": KeyframeParams, "matching": MatchParams,
+                                     "verify": VerifyParams}
+_KEYFRAME_DEFAULTS = KeyframeParams()
 
 
 def _override(base: Any, values: Any, where: str) -> Any:
@@ -91,16 +94,16 @@ class Settings(ServiceSettings):
     port: int = 8001
 
     # Keyframe selection (paper: mean windowed wrist speed below ε, thinned by a minimum gap).
-    keyframe_window: int = Field(default=4, ge=1, description="half window Δt, frames")
+    keyframe_window: int = Field(default=_KEYFRAME_DEFAULTS.window, ge=1, description="half window Δt, frames")
     keyframe_epsilon: float = Field(
-        default=0.0035, gt=0, description="ε as a fraction of the image diagonal per frame at 30 fps"
+        default=_KEYFRAME_DEFAULTS.epsilon, gt=0, description="ε as a fraction of the image diagonal per frame at 30 fps"
     )
     keyframe_min_gap: int = Field(
-        default=20, ge=1,
+        default=_KEYFRAME_DEFAULTS.min_gap, ge=1,
         description="minimum frames between keyframes (0.67 s at 30 fps: no grasp-to-release or release-to-grasp of a "
                     "person's pick-and-place is shorter; a tracker's jitter on a pausing hand is)",
     )
-    keyframe_max_interp_gap: int = Field(default=6, ge=0, description="no-hand runs up to this long are interpolated")
+    keyframe_max_interp_gap: int = Field(default=_KEYFRAME_DEFAULTS.max_interp_gap, ge=0, description="no-hand runs up to this long are interpolated")
 
     max_instruction_chars: int = Field(default=500, ge=1, description="longer instructions get 422")
 
@@ -165,6 +168,14 @@ class Settings(ServiceSettings):
         base = VerifyParams(margin_m=self.verify_margin_m, release_margin_m=self.verify_release_margin_m,
                             min_hold_width_m=self.verify_min_hold_width_m)
         return _override(base, self._params.get("verify", {}), "verify")
+
+    def keyframe_params(self, **overrides: Any) -> KeyframeParams:
+        """Keyframe selection's parameters: the ``keyframe_*`` settings, then the params file's ``keyframes`` section
+        (smoothing, grip cue), then ``overrides`` that are not None (a request's own window, say)."""
+        base = KeyframeParams(window=self.keyframe_window, epsilon=self.keyframe_epsilon, min_gap=self.keyframe_min_gap,
+                              max_interp_gap=self.keyframe_max_interp_gap)
+        base = _override(base, self._params.get("keyframes", {}), "keyframes")
+        return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})
 
     def abstraction_params(self) -> AbstractionParams:
         """The demo parser's named thresholds: the defaults, with the params file's ``abstraction`` section."""
