@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from supermimic.geometry.collision import CollisionModel, clearances
+from supermimic.geometry.collision import CollisionModel, GripperModel, clearances
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ class GripperGeometry:
     ``collision`` is the shared model of the fingers, knuckles, palm and the arm's distal links
     (``supermimic.geometry.collision``): the trajectory checks the same model along the carry."""
 
-    max_opening: float = 0.085
+    max_opening: float = GripperModel().open_width  # the gripper's full opening, m (written once, in its model)
     margin: float = 0.008  # free space each side of the object at opening
     table_clearance: float = 0.003
     min_grip_height: float = 0.03  # grip point above the table; lower, the fingertips push objects away
