@@ -5,7 +5,7 @@ last step. Fast unit tests on hand-made masks and scenes; the rendered new-task 
 from __future__ import annotations
 
 import numpy as np
-from sm_planner.abstraction import AbstractionParams, _support
+from sm_planner.abstraction import AbstractionParams, PickPlaceEvent, _source_at, _support, _without_reseen
 from sm_planner.planning import plan_subtasks
 from supermimic.appearance import describe_region
 from supermimic.codec import mask_to_rle
@@ -33,6 +33,50 @@ def test_a_landing_beside_or_behind_an_object_is_not_stacked():
     in_front = box(480, 640, 230, 300, 300, 360)  # in front: it covers the block's front, stands on the floor
     for landing in (beside, behind, in_front):
         assert _support(landing, [("o2", base)], P) is None
+
+
+def _picked(source: np.ndarray, look) -> PickPlaceEvent:
+    vs, us = np.nonzero(source)
+    centre = np.array([us.mean(), vs.mean()])
+    return PickPlaceEvent(grasp=0, release=1, source_mask=source, dest_mask=np.zeros_like(source), source_px=centre,
+                          dest_px=centre, object_desc=look, dest_desc=look, evidence={"source_seen": True})
+
+
+def test_an_object_moved_again_left_the_place_it_was_released_at():
+    """A thing picked where an earlier step released one is that one again only if its source covers that place (the
+    object left it); a loaf picked from behind a tall box set down earlier overlaps the box's pixels, but leaves them."""
+    img = np.zeros((480, 640, 3), np.uint8)
+    released = box(480, 640, 150, 260, 100, 160)  # a tall box set down earlier
+    again = box(480, 640, 152, 258, 100, 160)  # the same box picked up again
+    behind = box(480, 640, 140, 160, 110, 150)  # a loaf behind it: only its top shows above the box
+    look = describe_region(img, released)
+    diag = float(np.hypot(480, 640))
+    assert _source_at(_picked(again, look), released, diag, P) is not None
+    assert _source_at(_picked(behind, look), released, diag, P) is None
+
+
+def test_an_earlier_landing_seen_again_is_cut_out_of_this_steps_landing():
+    """The hand lingered over the bowl between the lemon's release and the ball's grasp beside it, hiding the lemon:
+    the lemon "appears" again after the ball's release, merged with the ball. The ball is what is left."""
+    h, w = 240, 320
+    before = np.full((h, w, 3), 200, np.uint8)  # a pale receptacle floor
+    after = before.copy()
+    lemon, ball = box(h, w, 100, 130, 100, 130), box(h, w, 100, 130, 130, 160)
+    after[lemon] = (230, 200, 30)
+    after[ball] = (200, 30, 30)
+    known_b = np.ones((h, w), bool)
+    known_b[90:140, 90:140] = False  # the hand, in every frame before the grasp
+    known_a = np.ones((h, w), bool)
+    look = describe_region(after, lemon)
+    diag = float(np.hypot(h, w))
+    out = _without_reseen([lemon | ball], [(lemon, look)], before, known_b, after, known_a, 20, diag, P)
+    assert len(out) == 1 and (out[0] & ball).sum() > 0.8 * ball.sum() and not (out[0] & lemon).any()
+    assert _without_reseen([lemon], [(lemon, look)], before, known_b, after, known_a, 20, diag, P) == []
+    # the lemon seen in the before state (nothing hid it): what changed there is not it, and nothing is cut
+    shown = before.copy()
+    shown[lemon] = (230, 200, 30)
+    assert len(_without_reseen([lemon | ball], [(lemon, look)], shown, np.ones((h, w), bool), after, known_a, 20,
+                               diag, P)[0].nonzero()[0]) == int((lemon | ball).sum())
 
 
 def _scene(i: int, colour: tuple[int, int, int], xy: tuple[float, float], receptacle: bool) -> SceneObject:

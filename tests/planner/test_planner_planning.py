@@ -382,3 +382,70 @@ def test_verify_takes_a_fixed_destinations_extent_from_both_views():
     white_b.opening = white_b.opening.model_copy(update={"min": list(white_b.opening.min), "max": hi})
     ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert not ok and "outside" in reason, reason
+
+
+def _thing(oid, img, rect, xyz, extent, opening=None, top=None):
+    from supermimic.appearance import describe_region
+    from supermimic.codec import mask_to_rle
+    from supermimic.contracts import SceneObject
+
+    mask = np.zeros(img.shape[:2], bool)
+    u0, v0, u1, v1 = rect
+    mask[v0:v1, u0:u1] = True
+    return SceneObject(id=oid, mask=mask_to_rle(mask), box=[float(u0), float(v0), float(u1), float(v1)],
+                       centroid=list(xyz), extent=list(extent), appearance=describe_region(img, mask),
+                       is_receptacle=opening is not None, opening=opening, top_z=top)
+
+
+def _stacking_scene():
+    """A bin (walls 10 cm high) with a tall box standing in it, and a flat spot with a block on it; a loaf and a cube
+    on the table. Each thing has its own colour, so appearance matching is unambiguous."""
+    from supermimic.contracts import Box3D
+
+    img = np.zeros((60, 100, 3), np.uint8)
+    paint = {"bin": (20, 40, 200), "box": (200, 40, 20), "spot": (15, 15, 15), "base": (30, 80, 220),
+             "loaf": (150, 90, 40), "cube": (240, 200, 20)}
+    rects = {"bin": (0, 0, 30, 30), "box": (10, 5, 20, 20), "spot": (40, 0, 70, 30), "base": (50, 10, 60, 20),
+             "loaf": (75, 40, 90, 50), "cube": (10, 40, 20, 50)}
+    for n, (u0, v0, u1, v1) in rects.items():
+        img[v0:v1, u0:u1] = paint[n]
+    objs = [
+        _thing("bin", img, rects["bin"], (0.5, 0.0, 0.05), (0.2, 0.2, 0.1),
+               Box3D(min=[0.42, -0.08, 0.0], max=[0.58, 0.08, 0.2]), top=0.10),
+        _thing("box", img, rects["box"], (0.52, 0.01, 0.09), (0.05, 0.15, 0.18), top=0.18),  # bottom 10 cm below the rim
+        _thing("spot", img, rects["spot"], (0.5, 0.3, 0.002), (0.14, 0.14, 0.004),
+               Box3D(min=[0.44, 0.24, 0.0], max=[0.56, 0.36, 0.104]), top=0.004),
+        _thing("base", img, rects["base"], (0.5, 0.3, 0.025), (0.07, 0.07, 0.05), top=0.05),  # on the flat spot
+        _thing("loaf", img, rects["loaf"], (0.4, -0.2, 0.03), (0.08, 0.05, 0.06), top=0.06),
+        _thing("cube", img, rects["cube"], (0.4, 0.2, 0.02), (0.04, 0.04, 0.04), top=0.04),
+    ]
+    return img, objs
+
+
+def test_container_of_is_a_walled_receptacle_holding_the_object_below_its_rim():
+    from sm_planner.planning import container_of
+
+    _, objs = _stacking_scene()
+    by = {o.id: o for o in objs}
+    assert container_of(by["box"], objs).id == "bin"
+    assert container_of(by["base"], objs) is None  # on a flat spot: its bottom is not below the spot's top
+    assert container_of(by["loaf"], objs) is None  # on the table, outside every opening
+
+
+def test_a_thing_set_on_an_object_in_a_bin_goes_in_the_bin_and_one_set_on_a_block_on_a_spot_stacks():
+    """The demo set the loaf on the box it had put in the bin, and the cube on the block it had put on the spot: the
+    first is a step into the bin (the box is not where the loaf is meant to stay), the second a stacking step."""
+    from supermimic.contracts import BaselinePlan, ObjectDescriptor, PlanStep
+
+    img, objs = _stacking_scene()
+    looks = {o.id: o.appearance for o in objs}
+
+    def step(obj, dest, dest_ref, receptacle):
+        return PlanStep(object=ObjectDescriptor(text=obj, appearance=looks[obj], is_receptacle=False, ref=obj),
+                        destination=ObjectDescriptor(text=dest, appearance=looks[dest], is_receptacle=receptacle,
+                                                     ref=dest_ref), keyframe_refs=[0, 1])
+
+    plan = BaselinePlan(source="test", steps=[step("box", "bin", "bin", True), step("base", "spot", "spot", True),
+                                              step("loaf", "box", "box", False), step("cube", "base", "base", False)])
+    subtasks = plan_subtasks(plan, img, objs, done_steps=[0, 1])
+    assert [(s.obj, s.loc) for s in subtasks] == [("loaf", "bin"), ("cube", "base")]

@@ -34,6 +34,25 @@ def keyframe_scores(keys: list[int], truth: list[int]) -> tuple[int, int, int]:
     return hit, good, len(keys)
 
 
+def parse_exact(plan, subtasks) -> bool:
+    """The parse alone against the demo's truth, with no robot scene: as many steps as the demo has, and the plan's
+    demo identities a consistent one-to-one renaming of the true names (the same object picked again has the same
+    ref, one receptacle keeps one ref), with a step onto an object (stacking) exactly where the truth's destination
+    is one of the objects. (Keyframes are scored on their own, above.)"""
+    if len(plan.steps) != len(subtasks):
+        return False
+    objects = {t.object for t in subtasks}
+    fwd: dict[str, str] = {}
+    back: dict[str, str] = {}
+    for i, (step, t) in enumerate(zip(plan.steps, subtasks, strict=True)):
+        for name, ref in zip((t.object, t.destination), plan.refs(i), strict=True):
+            if fwd.setdefault(name, ref) != ref or back.setdefault(ref, name) != name:
+                return False
+        if (step.destination.is_receptacle is False) != (t.destination in objects):
+            return False
+    return True
+
+
 def name_of(obj: SceneObject, truth_masks: dict[str, np.ndarray]) -> str:
     m = rle_to_mask(obj.mask)
     best, best_iou = "?", 0.0
@@ -98,7 +117,7 @@ def run_demo(task: str, seed: int, cache_dir: str, hands_mode: str, settings) ->
     return {
         "task": task, "seed": seed, "keyframes": kf.indices, "truth": truth,
         "kf": keyframe_scores(kf.indices, truth), "events": len(events), "sequence": got, "want": want,
-        "exact": got == want, "steps_right": sum(a == b for a, b in zip(got, want, strict=False)),
+        "exact": got == want, "parse_exact": parse_exact(plan, info.subtasks), "steps_right": sum(a == b for a, b in zip(got, want, strict=False)),
         "error": error, "objects": len(objects),
         "flagged": not plan.coverage.complete, "unexplained": plan.coverage.unexplained,
         "time": {"keyframes": t1 - t0, "abstract": t2 - t1, "plan": t3 - t2},
@@ -294,7 +313,8 @@ def main() -> None:
             for seed in range(args.first_seed, args.first_seed + args.seeds):
                 r = run_demo(task, seed, args.cache_dir, args.hands, settings)
                 results.append(r)
-                print(f"<!-- {task} seed {seed}: exact={r['exact']} kf={r['kf']} got={r['sequence']} "
+                print(f"<!-- {task} seed {seed}: parse_exact={r['parse_exact']} exact={r['exact']} kf={r['kf']} "
+                      f"flagged={r['flagged']} unexplained={r['unexplained']} got={r['sequence']} "
                       f"error={r['error']} -->", flush=True)
         print(f"\n### Keyframes (±{TOLERANCE} frames, hands: {args.hands})\n")
         print("| task | demos | recall | precision | extra keyframes |")
@@ -307,13 +327,15 @@ def main() -> None:
             n_keys = sum(r["kf"][2] for r in rs)
             print(f"| {task} | {len(rs)} | {hit / max(n_true, 1):.1%} | {good / max(n_keys, 1):.1%} | "
                   f"{(n_keys - good) / max(n_true, 1):.1%} |")
-        print("\n### Sequence recovery (reference planner, robot scene segmented by perception)\n")
-        print("| task | demos | exact sequence | steps right | mean abstract s | mean plan s |")
-        print("| --- | --- | --- | --- | --- | --- |")
+        print("\n### Sequence recovery (reference planner; the parse alone against the demo's truth, and mapped "
+              "onto the robot scene segmented by perception)\n")
+        print("| task | demos | parse exact | mapped exact | mapped steps right | mean abstract s | mean plan s |")
+        print("| --- | --- | --- | --- | --- | --- | --- |")
         for task in args.tasks:
             rs = [r for r in results if r["task"] == task]
             steps = sum(r["steps_right"] for r in rs) / max(sum(len(r["want"]) for r in rs), 1)
-            print(f"| {task} | {len(rs)} | {sum(r['exact'] for r in rs) / max(len(rs), 1):.0%} | {steps:.0%} | "
+            print(f"| {task} | {len(rs)} | {sum(r['parse_exact'] for r in rs) / max(len(rs), 1):.0%} | "
+                  f"{sum(r['exact'] for r in rs) / max(len(rs), 1):.0%} | {steps:.0%} | "
                   f"{statistics.mean(r['time']['abstract'] for r in rs):.2f} | "
                   f"{statistics.mean(r['time']['plan'] for r in rs):.2f} |")
         print("\n### Plan coverage: the parse checked against the demo's start and end scenes\n")

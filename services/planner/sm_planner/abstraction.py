@@ -28,6 +28,9 @@ class CoverageParams:
     min_area_of_step: float = 0.25  # a change smaller than this share of the steps' median landing is noise, not a thing
     explained_overlap: float = 0.3  # share of a change that steps' sources and landings must cover to explain it
     grow_frac: float = 0.02  # sources and landings are grown by this fraction of the image diagonal (rims, shading)
+    min_thickness_of_step: float = 0.35  # a change whose widest inscribed disc is narrower than this share of the
+    #                                      steps' median landing's is an outline (the forearm's edge where its mask
+    #                                      falls short, a shadow's rim), not a thing
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,7 @@ class AbstractionParams:
     min_carry: float = 0.05  # diag: a source and a landing closer than this are one thing at rest
     overlap_at_rest: float = 0.5  # of the smaller: a source and a landing sharing this much are one thing at rest
     relanded_iou: float = 0.5  # IoU with an earlier landing above which an "appeared" thing is that earlier object
+    reseen_grow: float = 0.005  # diag: an earlier landing seen again is grown by this (its rim) when cut out of a change
     part_spread_min: float = 30.0  # summed |ΔRGB|: the least colour spread of the source when cutting its part out
     part_spread_pct: float = 80.0  # percentile of the source's colour distances taken as its spread
     part_area_range: tuple[float, float] = (0.3, 3.0)  # of the source's area: the part cut out must be in this range
@@ -89,6 +93,7 @@ class AbstractionParams:
     identity_radius_mult: float = 1.5  # landing radii: the landing's radius for receptacle proximity
     moved_again_grow: float = 0.015  # diag: a released object's pixels are grown by this to meet a later source
     moved_again_overlap: float = 0.3  # of the smaller: a source overlapping a released object this much is it again
+    moved_again_vacated: float = 0.4  # of the released object's pixels: ... and covering this much of them (it left)
     same_dest_overlap: float = 0.25  # of the landing: one inside an earlier destination's region this much lands in it
     same_dest_gap: float = 0.01  # diag: a landing this close to an earlier destination's region, looking like it ...
     same_dest_similarity: float = 0.7  # ... this much, lands in it
@@ -406,6 +411,36 @@ def _shows(image: np.ndarray, region: np.ndarray, look: AppearanceDescriptor, p:
     return similarity(describe_region(image, region), look) >= p.min_same_object
 
 
+def _without_reseen(appeared: list[np.ndarray], landed: list[tuple[np.ndarray, AppearanceDescriptor]],
+                    before: np.ndarray, known_b: np.ndarray, after: np.ndarray, known_a: np.ndarray, min_area: int,
+                    diag: float, p: AbstractionParams = DEFAULT) -> list[np.ndarray]:
+    """``appeared`` less the earlier landings that the hand hid in the before state and that are seen again after:
+    a hand that lingers over a receptacle between a release and the next grasp nearby hides what it just put there,
+    so that object "appears" again, merged with this step's landing when the two touch. What is left of a component
+    once those landings (grown by ``p.reseen_grow``) are cut out is the new thing, when it is still a thing (large
+    enough and standing out); a component that was all an earlier landing is dropped."""
+    hidden = [m for m, look in landed if not _shows(before, m & known_b, look, p)]
+    if not hidden:
+        return appeared
+    px = max(1, int(p.reseen_grow * diag))
+    cut = np.zeros_like(appeared[0]) if appeared else None
+    for m in hidden:
+        g = _grown(m, px=px)
+        if g is not None and cut is not None:
+            cut |= g
+    out = []
+    for c in appeared:
+        if cut is None or not (c & cut).any():
+            out.append(c)
+            continue
+        rest = _components(c & ~cut, min_area=min_area)
+        if rest:
+            part = max(rest, key=lambda r: int(r.sum()))
+            if _stands_out(after, part, known_a, p):
+                out.append(part)
+    return out
+
+
 def _carried_pair(before: np.ndarray, after: np.ndarray, comps: list[np.ndarray], g_pt: np.ndarray, r_pt: np.ndarray,
                   radius: float, p: AbstractionParams = DEFAULT) -> tuple[np.ndarray, np.ndarray] | None:
     """(source, landing): the changes within ``radius`` of the release, nearest first, and of the grasp, such that the
@@ -471,6 +506,8 @@ def detect_event(
     # hand may hide the object during the whole approach (a hand resting over it at the start).
     radius = p.search_radius * hand_scale
     appeared = [c for c in comps if _stands_out(after, c, known_a, p)]
+    appeared = _without_reseen(appeared, landed or [], before, known_b, after, known_a,
+                               max(p.min_component_px, int(h * w * p.min_component_frac)), diag, p)
     dst = _nearest(appeared, r_pt, radius=radius)
     carried = None
     if dst is None:
@@ -603,13 +640,18 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
 def _source_at(ev: PickPlaceEvent, m: np.ndarray, diag: float, p: AbstractionParams = DEFAULT) -> float | None:
     """How surely ``ev`` picked its object up from ``m`` (the pixels where an earlier event released one), by
     location alone: the overlap of its source with ``m`` (grown by ``p.moved_again_grow``) as a share of the smaller,
-    when at least ``p.moved_again_overlap``; with the source unseen, 0 when the grasp point falls on ``m``; else None."""
-    grown = _grown(m, px=max(2, int(p.moved_again_grow * diag)))
+    when at least ``p.moved_again_overlap`` and the source covers at least ``p.moved_again_vacated`` of ``m``; with the source unseen, 0 when the grasp point falls on ``m``; else None."""
+    px = max(2, int(p.moved_again_grow * diag))
+    grown = _grown(m, px=px)
     if grown is None:
         return None
     if ev.evidence.get("source_seen"):
         overlap = float((grown & ev.source_mask).sum()) / max(1.0, min(float(m.sum()), float(ev.source_mask.sum())))
-        return overlap if overlap >= p.moved_again_overlap else None
+        # The object that rested on ``m`` left it: the source covers most of ``m``. A thing picked from beside or
+        # behind it (a loaf half hidden behind the cereal box set down earlier) overlaps ``m`` too, as a share of
+        # itself, yet leaves ``m`` where it was.
+        vacated = float((_grown(ev.source_mask, px=px) & m).sum()) / max(1.0, float(m.sum()))
+        return overlap if overlap >= p.moved_again_overlap and vacated >= p.moved_again_vacated else None
     u, v = (int(np.clip(x, 0, n - 1)) for x, n in zip(ev.source_px, (m.shape[1], m.shape[0]), strict=True))
     return 0.0 if grown[v, u] else None
 
@@ -753,7 +795,9 @@ def plan_coverage(frames: list[DemoImage], keyframes: list[int], events: list[Pi
     diag = float(np.hypot(*start.shape[:2]))
     change = changed_pixels(start, end, known_s & known_e, params.diff_threshold, p)
     landing = float(np.median([ev.dest_mask.sum() for ev in events]))
+    thickness = float(np.median([_thickness(ev.dest_mask) for ev in events]))
     comps = _components(change, min_area=max(p.min_component_px, int(params.min_area_of_step * landing)))
+    comps = [c for c in comps if _thickness(c) >= params.min_thickness_of_step * thickness]
     explained = np.zeros_like(change)
     for ev in events:
         explained |= ev.source_mask | ev.dest_mask
@@ -767,6 +811,16 @@ def plan_coverage(frames: list[DemoImage], keyframes: list[int], events: list[Pi
         vs, us = np.nonzero(c)
         unexplained.append([round(float(us.mean()) + 0.5, 1), round(float(vs.mean()) + 0.5, 1)])
     return base.model_copy(update={"complete": base.complete and not unexplained, "unexplained": unexplained})
+
+
+def _thickness(region: np.ndarray) -> float:
+    """The radius of the widest disc inside ``region``, px."""
+    import cv2
+
+    if not region.any():
+        return 0.0
+    padded = np.pad(region.astype(np.uint8), 1)
+    return float(cv2.distanceTransform(padded, cv2.DIST_L2, 3).max())
 
 
 def _unpaired_carries(frames: list[DemoImage], ks: list[int], used: set[int],

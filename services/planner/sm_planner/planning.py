@@ -46,6 +46,8 @@ class MatchParams:
     claim_m: float = 0.04  # m: a scene object this close to where a finished demo object was last seen ...
     claim_margin: float = 0.1  # ... and looking within this as much like it as like the one sought, is that object
     forbid_cost: float = 10.0  # cost added to a forbidden pairing, above any real cost (1 - similarity + priors <= 2)
+    inside_rim_m: float = 0.02  # m: a thing whose bottom is below a receptacle's rim by at least this, over its
+    #                             opening, lies in that receptacle (a thing set on it is put in the receptacle)
 
 
 MATCH = MatchParams()
@@ -205,8 +207,30 @@ def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[Sc
     objs = _assign(obj_refs, movables, looks, share=True, penalty=pen_o, share_margin=params.share_margin,
                    forbid=claimed, forbid_cost=params.forbid_cost)
     dsts = _assign(dst_refs, receptacles, looks, share=True, penalty=pen_d, forbid_cost=params.forbid_cost)
-    dsts.update({r: objs[r] for r in stacked if r in objs})
+    for r in stacked:
+        if r in objs:
+            holder = container_of(by_id[objs[r][0]], objects, params)
+            dsts[r] = (holder.id, objs[r][1]) if holder is not None else objs[r]
     return Assignment(objs, dsts)
+
+
+def container_of(obj: SceneObject, objects: list[SceneObject], params: MatchParams = MATCH) -> SceneObject | None:
+    """The receptacle ``obj`` lies in, or None: one with walls (an opening volume) whose opening holds ``obj``'s
+    centroid in x/y and whose rim (its highest point) is above ``obj``'s bottom by at least ``params.inside_rim_m``.
+
+    A demo step that sets something on an object an earlier step put in a receptacle (a loaf laid on the cereal box
+    in the snack bin) puts it in that receptacle: the thing under it is not where it is meant to stay, the container
+    is. An object on a flat destination (a block on a spot or a plate, which have no walls) stays the destination."""
+    bottom = obj.centroid[2] - obj.extent[2] / 2
+    for o in objects:
+        if o.id == obj.id or o.opening is None:
+            continue
+        lo, hi = o.opening.min, o.opening.max
+        rim = o.top_z if o.top_z is not None else o.centroid[2] + o.extent[2] / 2
+        if lo[0] <= obj.centroid[0] <= hi[0] and lo[1] <= obj.centroid[1] <= hi[1] and \
+                bottom <= rim - params.inside_rim_m:
+            return o
+    return None
 
 
 def plan_subtasks(
