@@ -5,6 +5,7 @@ stored recording carried into the new stream."""
 from __future__ import annotations
 
 import json
+import os
 import tempfile
 import time
 import warnings
@@ -225,3 +226,24 @@ def test_a_reclaimed_jobs_recording_holds_what_both_workers_recorded(make_coordi
     assert len(rows["/demo/video"]) == 8
     # the killed worker's spool was removed by the one that reclaimed the job, and that one's at the job's end
     assert not list(Path(tempfile.gettempdir()).glob(f"sm-recording-{job_id}-*"))
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads in /proc")
+def test_a_finished_recording_leaves_no_thread_behind(tmp_path):
+    """Rerun keeps a stream's native threads until orphaned recordings are cleaned up, and a worker records one job
+    after another: each finished recording must give its threads back."""
+    from sm_coordinator import recording
+
+    def threads() -> int:
+        return len(os.listdir("/proc/self/task"))
+
+    (tmp_path / "warm").mkdir()
+    recording.JobRecording("warm", tmp_path / "warm").finish()  # the SDK starts its own threads with its first stream
+    before = threads()
+    for i in range(4):
+        spool = tmp_path / f"job{i}"
+        spool.mkdir()
+        rec = recording.JobRecording(f"job{i}", spool)
+        recording.log_outcome(rec.stream, "succeeded", None)
+        assert rec.finish()
+    assert threads() <= before

@@ -392,7 +392,28 @@ class JobRecording:
         """Close the stream (which writes the footer) and return the whole file."""
         self.stream.flush()
         self.stream.disconnect()
-        return self.path.read_bytes()
+        data = self.path.read_bytes()
+        self.close()
+        return data
+
+    def close(self) -> None:
+        """Drop the stream for good (after ``finish``, or to abandon it), with its native threads: see
+        ``drop_orphaned_streams``."""
+        stream = self.__dict__.pop("stream", None)
+        if stream is None:
+            return
+        stream.disconnect()
+        del stream  # the last reference: the recording is orphaned now
+        drop_orphaned_streams()
+
+
+def drop_orphaned_streams() -> None:
+    """Rerun keeps a dropped ``RecordingStream``'s native side (its batcher and sink threads) until it is told to
+    clean up orphaned recordings (rerun-io/rerun#2116; ``rr.init`` does it for the recordings it replaces). A worker
+    opens one stream per job, so it does it after each one: else every job leaves two threads behind."""
+    import rerun_bindings  # the SDK's native module, installed with rerun-sdk
+
+    rerun_bindings.flush_and_cleanup_orphaned_recordings()
 
 
 class Recorder:
@@ -484,7 +505,7 @@ class Recorder:
         recording, self.recording, self.ctx = self.recording, None, None
         try:
             if recording is not None:
-                recording.stream.disconnect()
+                recording.close()
         except Exception:
             log.exception("the recording's stream did not close")
         if self.spool is not None:
