@@ -233,6 +233,18 @@ def test_a_plan_that_misses_a_demo_event_is_not_a_success(coordinator, demo_mp4,
     assert done["result"]["coverage"]["unexplained"] == [[40.0, 30.0]]
 
 
+def test_plan_incomplete_says_which_evidence_found_the_missed_event():
+    """The job's message names what the coverage check found: keyframes the hand carried between that no step uses,
+    or changes no step accounts for (tuning-block tidy_up 1008 said "0 change(s) ... at px []" for the first)."""
+    from sm_coordinator.pipeline import coverage_gap
+    from supermimic.contracts import PlanCoverage
+
+    carried = coverage_gap(PlanCoverage(complete=False, keyframes=10, unpaired_carries=[[233, 283]], implied_steps=5))
+    assert "233-283" in carried and "5 steps implied, 4 parsed" in carried and "change" not in carried
+    changed = coverage_gap(PlanCoverage(complete=False, unexplained=[[40.0, 30.0]]))
+    assert "1 change(s)" in changed and "[[40.0, 30.0]]" in changed and "keyframes" not in changed
+
+
 def test_the_verifier_is_given_the_robots_report_and_the_record_keeps_its_checks(coordinator, demo_mp4, world):
     world.M = 1
     world.verify_failures = 1

@@ -41,6 +41,7 @@ from supermimic.contracts import (
     ObjectsRequest,
     ObjectsResponse,
     Observation,
+    PlanCoverage,
     PlanRequest,
     PlanResponse,
     SafetyLimits,
@@ -275,10 +276,21 @@ def judge_outcome(job: JobPublic, baseline: BaselinePlan | None, verified: Seque
     if coverage is not None and not coverage.complete:
         raise JobFailed(JobError(
             code=CoordinatorCode.PLAN_INCOMPLETE, stage="abstract",
-            message=(f"every planned step was verified, but the demo shows {len(coverage.unexplained)} change(s) no "
-                     f"step accounts for (at px {coverage.unexplained}): the parse missed an event"),
+            message=f"every planned step was verified, but {coverage_gap(coverage)}: the parse missed an event",
             details=coverage.model_dump()), result=result)
     return result
+
+
+def coverage_gap(coverage: PlanCoverage) -> str:
+    """What the plan's coverage check found that no step accounts for, in words."""
+    found = []
+    if coverage.unpaired_carries:
+        found.append(f"the hand carried between keyframes no step uses ({', '.join(f'{a}-{b}' for a, b in coverage.unpaired_carries)}: "
+                     f"{coverage.implied_steps} steps implied, {coverage.implied_steps - len(coverage.unpaired_carries)} parsed)")
+    if coverage.unexplained:
+        found.append(f"the demo shows {len(coverage.unexplained)} change(s) no step accounts for (at px "
+                     f"{coverage.unexplained})")
+    return " and ".join(found) or "the plan's coverage check failed"
 
 
 async def attempt_subtask(ctx: JobContext, aid: AttemptId, sub: Subtask, before: Observation,
