@@ -44,16 +44,33 @@ def _grid(centre: np.ndarray, half: np.ndarray, n: int = 9) -> np.ndarray:
     return np.stack([gu.ravel(), gv.ravel()], axis=1)
 
 
+def hand_half_xy(grasp: GraspCandidate | GraspPose, object_point: np.ndarray, fingers: Sequence[tuple[np.ndarray,
+                 np.ndarray]], margin: float = 0.0) -> np.ndarray:
+    """Half the footprint (x, y, base frame) of the closed fingers around ``object_point`` (the carried object's
+    centroid), grown by ``margin``: ``fingers`` are the finger boxes (lo, hi) in the grip frame at the grasp's width.
+    The fingers reach past the object along the closing line, so the spot a released object needs is the larger of
+    its own footprint and this one."""
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_quat(np.asarray(grasp.quat, float)).as_matrix()
+    corners = np.array([[x, y, z] for lo, hi in fingers for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])])
+    xy = (corners @ R.T + np.asarray(grasp.position, float))[:, :2] - np.asarray(object_point, float)[:2]
+    return np.max(np.abs(xy), axis=0) + margin
+
+
 def release_point(destination: SceneObject, obj: SceneObject | None, clearance: float,
                   aim: np.ndarray | None = None, margin: float = 0.02,
-                  occupants: Sequence[SceneObject] = (), room_for: Sequence[SceneObject] = ()) -> np.ndarray:
+                  occupants: Sequence[SceneObject] = (), room_for: Sequence[SceneObject] = (),
+                  hand_half: np.ndarray | None = None) -> np.ndarray:
     """Where the carried object's centroid is released (base frame, m): above the destination's opening.
 
     xy: ``aim`` (the imagined final point) clamped into the opening shrunk by ``margin`` plus the object's half
     footprint (its centre without ``aim``), so the imagination chooses where in the receptacle and the geometry
     guarantees it is inside. With ``occupants`` (things already lying in the destination) or ``room_for`` (things the
     plan brings to it later) the spot is moved, within the same bounds, to where the carried object's footprint keeps
-    the most room from the occupants' (up to ``FREE_ROOM_M``) and, after it, leaves the most room for the largest
+    the most room from the occupants' (up to ``FREE_ROOM_M``; with ``hand_half``, the closed fingers' footprint
+    counts there too, so they do not close on an occupant: ``hand_half_xy``) and, after it, leaves the most room for the largest
     thing still to come; among spots as good, the one nearer the preferred point. A box set in the middle of a small
     bin leaves no room for the loaf that follows it; one pushed to a wall does. z: the destination's rim (``top_z``;
     the opening box's top, or the box's, when it is unknown), or the top of an occupant still under the object's
@@ -74,7 +91,7 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
     if boxes or room_for:
         cand = _grid(centre[:2], half)
         rects = [(b[0], b[1]) for b in boxes]
-        room = _room(cand, own, rects)
+        room = _room(cand, own if hand_half is None else np.maximum(own, hand_half), rects)
         score = np.minimum(room, FREE_ROOM_M)
         if room_for:
             # room left for the largest thing still to come, wherever it then goes in the opening

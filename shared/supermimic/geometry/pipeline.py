@@ -35,7 +35,7 @@ from .ablations import static_waypoints, straight_carry
 from .collision import CollisionChecker, CollisionModel, Contact, collides, segment_points
 from .errors import TrajectoryError
 from .lift import depth_to_points, lift_to_3d, scale_intrinsics
-from .pick_place import occupants_of, plan_pick_and_place, release_point
+from .pick_place import hand_half_xy, occupants_of, plan_pick_and_place, release_point
 from .rdp import rdp
 from .refine import RefineWeights, refine_path
 
@@ -286,7 +286,10 @@ def trajectory_from_imagination(
 
     occupants = occupants_of(dest, objects, exclude=[obj.id]) if dest is not None else []
     to_come = [o for o in objects if o.id in set(room_for or ()) and o.id != obj.id]
-    release = (release_point(dest, obj, p.release_clearance, aim, occupants=occupants, room_for=to_come)
+    fingers = p.collision.gripper.finger_boxes(float(grasp.width))
+    hand = hand_half_xy(grasp, centroid, fingers, p.collision.margin)
+    release = (release_point(dest, obj, p.release_clearance, aim, occupants=occupants, room_for=to_come,
+                             hand_half=hand)
                if dest is not None else
                np.array([aim[0], aim[1], max(aim[2], centroid[2]) + p.release_clearance]) if aim is not None else None)
     if release is None:
