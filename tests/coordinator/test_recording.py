@@ -230,8 +230,9 @@ def test_a_reclaimed_jobs_recording_holds_what_both_workers_recorded(make_coordi
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads in /proc")
 def test_a_finished_recording_leaves_no_thread_behind(tmp_path):
-    """Rerun keeps a stream's native threads until orphaned recordings are cleaned up, and a worker records one job
-    after another: each finished recording must give its threads back."""
+    """Rerun keeps a stream's native threads until orphaned recordings are cleaned up, and ``send_blueprint`` of
+    rerun-sdk leaves a blueprint stream behind on every call; a worker records one job after another: each finished
+    recording and each layout sent must give its threads back."""
     from sm_coordinator import recording
 
     def threads() -> int:
@@ -244,6 +245,8 @@ def test_a_finished_recording_leaves_no_thread_behind(tmp_path):
         spool = tmp_path / f"job{i}"
         spool.mkdir()
         rec = recording.JobRecording(f"job{i}", spool)
+        for k in range(3):  # a layout after each attempt, as Recorder.attempt sends
+            recording.send_blueprint(rec.stream, recording.blueprint([f"s{a}a1" for a in range(k + 1)]))
         recording.log_outcome(rec.stream, "succeeded", None)
         assert rec.finish()
     assert threads() <= before

@@ -407,6 +407,36 @@ class JobRecording:
         drop_orphaned_streams()
 
 
+def send_blueprint(stream: Any, layout: Any) -> None:
+    """``stream.send_blueprint(layout)`` without its leak. rerun-sdk's ``send_blueprint`` logs the layout into a
+    blueprint stream of its own (``rerun.blueprint.api.create_in_memory_blueprint``) that it never disconnects, and
+    orphan clean-up does not reach it: every call left two native threads and about a megabyte behind. A worker sends
+    one per attempt, so its idle RSS grew ~40 MB per five-step job (the soak's worker records, 300 -> 434 MB over 7
+    jobs; flat with recording off). The same steps as the SDK's, with that stream disconnected and cleaned up after.
+    (They use the SDK's own helpers, ``RecordingStream._from_native`` and ``Blueprint._log_to_stream``: pinned with
+    rerun-sdk in ``requirements.lock``; ``tests/coordinator/test_recording.py`` counts the threads.)"""
+    import rerun_bindings
+    from rerun.recording_stream import RecordingStream, get_application_id
+
+    holder = RecordingStream._from_native(rerun_bindings.new_blueprint(
+        application_id=get_application_id(recording=stream), make_default=False, make_thread_default=False,
+        default_enabled=True))
+    try:
+        _send_layout(holder, layout, stream)
+    finally:
+        holder.disconnect()
+        del holder
+        drop_orphaned_streams()
+
+
+def _send_layout(holder: Any, layout: Any, stream: Any) -> None:
+    import rerun_bindings
+
+    holder.set_time("blueprint", sequence=0)
+    layout.to_blueprint()._log_to_stream(holder)
+    rerun_bindings.send_blueprint(holder.memory_recording().storage, True, True, recording=stream.to_native())
+
+
 def drop_orphaned_streams() -> None:
     """Rerun keeps a dropped ``RecordingStream``'s native side (its batcher and sink threads) until it is told to
     clean up orphaned recordings (rerun-io/rerun#2116; ``rr.init`` does it for the recordings it replaces). A worker
@@ -485,7 +515,7 @@ class Recorder:
     async def attempt(self, ev: AttemptEvidence) -> None:
         def part(rec: Any) -> None:
             log_attempt(rec, ev, self.params)
-            rec.send_blueprint(blueprint([*self.attempts(), ev.aid.key]))
+            send_blueprint(rec, blueprint([*self.attempts(), ev.aid.key]))
 
         await self._log(ev.aid.key, part)
 
