@@ -195,12 +195,14 @@ def test_job_delivered_too_often_goes_to_dead_letter(make_coordinator, demo_mp4,
 
 def test_finished_jobs_expire_with_their_artifacts(make_coordinator, demo_mp4, world):
     world.M = 1
-    coordinator = make_coordinator(retention_s="0.5")
+    # 5 s: long enough that the folder is still there when the job is seen finished, on a loaded machine too (0.5 s
+    # raced the check below under load)
+    coordinator = make_coordinator(retention_s="5")
     job = coordinator.submit(demo_mp4).json()
     assert coordinator.wait(job["id"])["status"] == "succeeded"
     folder = Path(coordinator.env["COORDINATOR_ARTIFACT_ROOT"]) / job["id"]
     assert folder.is_dir()
-    coordinator.wait_until(lambda: coordinator.http.get(f"/v1/jobs/{job['id']}").status_code == 404, timeout_s=20)
+    coordinator.wait_until(lambda: coordinator.http.get(f"/v1/jobs/{job['id']}").status_code == 404, timeout_s=60)
     assert not folder.exists()
 
 
