@@ -287,9 +287,9 @@ def trajectory_from_imagination(
     occupants = occupants_of(dest, objects, exclude=[obj.id]) if dest is not None else []
     to_come = [o for o in objects if o.id in set(room_for or ()) and o.id != obj.id]
     fingers = p.collision.gripper.finger_boxes(float(grasp.width))
-    hand = hand_half_xy(grasp, centroid, fingers, p.collision.margin)
+    hand_half = hand_half_xy(grasp, centroid, fingers, p.collision.margin)
     release = (release_point(dest, obj, p.release_clearance, aim, occupants=occupants, room_for=to_come,
-                             hand_half=hand)
+                             hand_half=hand_half)
                if dest is not None else
                np.array([aim[0], aim[1], max(aim[2], centroid[2]) + p.release_clearance]) if aim is not None else None)
     if release is None:
