@@ -58,21 +58,28 @@ def test_release_height_uses_the_rim_not_the_top_of_the_opening_volume() -> None
     assert release_point(tall_opening, None, 0.03)[2] == sc.destination.hi[2] + 0.03
 
 
-def test_release_goes_beside_what_already_lies_in_the_receptacle() -> None:
-    """A narrow box already stands in the middle of the bin: the next object is released beside it, at the rim's height, not
-    on top of it; when the occupant fills the whole bin the release is above the occupant's top."""
-    from supermimic.geometry.pick_place import occupants_of
-
+def _box_in_tray():
+    """The test scene's tray and cube, and a narrow tall box standing in the middle of the tray:
+    (tray, cube, box, the tray's centre, its rim's height)."""
     sc = Scene()
     _, ids, _ = render(sc.boxes(), sc.K, sc.T)
     tray = scene_object(sc.destination, ids, 1, receptacle=True)
     cube = scene_object(sc.target, ids, 0)
     centre = np.asarray(sc.destination.centre)
     rim = sc.destination.hi[2]
-    lo, hi = np.asarray(tray.opening.min), np.asarray(tray.opening.max)
-    inner = hi[:2] - lo[:2]
     box = cube.model_copy(update={"id": "box", "centroid": [centre[0], centre[1], rim],
                                   "extent": [0.02, 0.02, 0.12], "top_z": rim + 0.06})
+    return tray, cube, box, centre, rim
+
+
+def test_release_goes_beside_what_already_lies_in_the_receptacle() -> None:
+    """A narrow box already stands in the middle of the bin: the next object is released beside it, at the rim's height, not
+    on top of it; when the occupant fills the whole bin the release is above the occupant's top."""
+    from supermimic.geometry.pick_place import occupants_of
+
+    tray, cube, box, centre, rim = _box_in_tray()
+    lo, hi = np.asarray(tray.opening.min), np.asarray(tray.opening.max)
+    inner = hi[:2] - lo[:2]
     assert [o.id for o in occupants_of(tray, [cube, box, tray], exclude=[cube.id])] == ["box"]
     plain = release_point(tray, cube, 0.03)
     r = release_point(tray, cube, 0.03, occupants=[box])
@@ -93,14 +100,7 @@ def test_release_keeps_the_closed_fingers_off_what_lies_in_the_receptacle() -> N
     from supermimic.geometry.collision import GripperModel
     from supermimic.geometry.pick_place import hand_half_xy
 
-    sc = Scene()
-    _, ids, _ = render(sc.boxes(), sc.K, sc.T)
-    tray = scene_object(sc.destination, ids, 1, receptacle=True)
-    cube = scene_object(sc.target, ids, 0)
-    centre = np.asarray(sc.destination.centre)
-    rim = sc.destination.hi[2]
-    box = cube.model_copy(update={"id": "box", "centroid": [centre[0], centre[1], rim],
-                                  "extent": [0.02, 0.02, 0.12], "top_z": rim + 0.06})
+    tray, cube, box, centre, _ = _box_in_tray()
     c = np.asarray(cube.centroid)
     # closing along the base frame's y (the grip frame's y; quat (1, 0, 0, 0) turns it about x: y stays the line)
     grasp = GRASP.model_copy(update={"position": c.tolist(), "width": float(cube.extent[1]) + 0.016})
