@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 
 import httpx
@@ -29,6 +31,7 @@ def test_stack_up_ready_then_ctrl_c_stops_everything(tmp_path) -> None:
          "--port-offset", str(offset), "--timeout", "150"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
+    children: list[psutil.Process] = []
     try:
         lines = []
         deadline = time.monotonic() + 170
@@ -38,6 +41,8 @@ def test_stack_up_ready_then_ctrl_c_stops_everything(tmp_path) -> None:
             if "press Ctrl-C" in line or proc.poll() is not None:
                 break
         assert "press Ctrl-C" in lines[-1], "".join(lines)
+        # keep reading what it prints, so a full pipe never blocks its shutdown
+        threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
         for spec in SERVICES:
             r = httpx.get(f"http://127.0.0.1:{spec.port + offset}/readyz", timeout=5)
             assert r.status_code == 200, (spec.name, r.text)
@@ -47,9 +52,12 @@ def test_stack_up_ready_then_ctrl_c_stops_everything(tmp_path) -> None:
         proc.send_signal(signal.SIGINT)
         time.sleep(0.2)
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 0
+        assert proc.wait(timeout=30) == 0, "".join(lines[-40:])
         _, alive = psutil.wait_procs(children, timeout=10)
         assert not alive, [p.cmdline() for p in alive]
     finally:
         if proc.poll() is None:
             proc.kill()
+        for child in children:  # never leave a stack behind for the next tests
+            with contextlib.suppress(psutil.Error):
+                child.kill()
