@@ -249,4 +249,7 @@ def test_a_finished_recording_leaves_no_thread_behind(tmp_path):
             recording.send_blueprint(rec.stream, recording.blueprint([f"s{a}a1" for a in range(k + 1)]))
         recording.log_outcome(rec.stream, "succeeded", None)
         assert rec.finish()
+    settled = time.monotonic() + 5  # a native thread being joined may still be listed for a moment
+    while threads() > before and time.monotonic() < settled:
+        time.sleep(0.05)
     assert threads() <= before
