@@ -430,6 +430,7 @@ def send_blueprint(stream: Any, layout: Any) -> None:
 
 
 def _send_layout(holder: Any, layout: Any, stream: Any) -> None:
+    """Its own frame, so the memory recording it takes from ``holder`` is gone before ``holder`` is cleaned up."""
     import rerun_bindings
 
     holder.set_time("blueprint", sequence=0)

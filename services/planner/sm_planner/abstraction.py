@@ -420,17 +420,13 @@ def _without_reseen(appeared: list[np.ndarray], landed: list[tuple[np.ndarray, A
     once those landings (grown by ``p.reseen_grow``) are cut out is the new thing, when it is still a thing (large
     enough and standing out); a component that was all an earlier landing is dropped."""
     hidden = [m for m, look in landed if not _shows(before, m & known_b, look, p)]
-    if not hidden:
+    if not appeared or not hidden:
         return appeared
     px = max(1, int(p.reseen_grow * diag))
-    cut = np.zeros_like(appeared[0]) if appeared else None
-    for m in hidden:
-        g = _grown(m, px=px)
-        if g is not None and cut is not None:
-            cut |= g
+    cut = np.logical_or.reduce([_grown(m, px=px) for m in hidden if m.any()] or [np.zeros_like(appeared[0])])
     out = []
     for c in appeared:
-        if cut is None or not (c & cut).any():
+        if not (c & cut).any():
             out.append(c)
             continue
         rest = _components(c & ~cut, min_area=min_area)
@@ -497,7 +493,8 @@ def detect_event(
     if np.linalg.norm(g_pt - r_pt) < p.min_hand_travel * diag:
         return None  # the hand did not travel: a pause, not a pick-and-place
     change = changed_pixels(before, after, known_b & known_a, diff_threshold, p)
-    comps = _components(change, min_area=max(p.min_component_px, int(h * w * p.min_component_frac)))
+    min_area = max(p.min_component_px, int(h * w * p.min_component_frac))
+    comps = _components(change, min_area=min_area)
     if not comps:
         return None
     assert g_frame.hand is not None  # hand_point found it
@@ -506,8 +503,7 @@ def detect_event(
     # hand may hide the object during the whole approach (a hand resting over it at the start).
     radius = p.search_radius * hand_scale
     appeared = [c for c in comps if _stands_out(after, c, known_a, p)]
-    appeared = _without_reseen(appeared, landed or [], before, known_b, after, known_a,
-                               max(p.min_component_px, int(h * w * p.min_component_frac)), diag, p)
+    appeared = _without_reseen(appeared, landed or [], before, known_b, after, known_a, min_area, diag, p)
     dst = _nearest(appeared, r_pt, radius=radius)
     carried = None
     if dst is None:

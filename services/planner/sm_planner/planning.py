@@ -220,7 +220,8 @@ def container_of(obj: SceneObject, objects: list[SceneObject], params: MatchPara
 
     A demo step that sets something on an object an earlier step put in a receptacle (a loaf laid on the cereal box
     in the snack bin) puts it in that receptacle: the thing under it is not where it is meant to stay, the container
-    is. An object on a flat destination (a block on a spot or a plate, which have no walls) stays the destination."""
+    is. An object on a flat destination (a block on a spot or a plate: perception gives a plate an opening too, but
+    its rim is not ``inside_rim_m`` above what rests on it) stays the destination."""
     bottom = obj.centroid[2] - obj.extent[2] / 2
     for o in objects:
         if o.id == obj.id or o.opening is None:
