@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from supermimic.bench.scoring import Trial, failure_causes, per_subtask_rate, ssr, tsr
+from supermimic.bench.scoring import Trial, failure_causes, knocks, per_subtask_rate, ssr, tsr
 from supermimic.bench.tables import NEEDS_VLM, Cell, markdown_table, table_json
 
 
@@ -41,3 +41,23 @@ def test_table_formats_cells_and_needs_vlm() -> None:
     js = table_json(rows, ["meal_prep", "tidy_up"])
     assert js["Super-Mimic (video)"]["meal_prep"] == {"available": True, "N": 2, "TSR": 50.0, "SSR": 75.0}
     assert js["Super-Mimic (short_language)"]["meal_prep"] == {"available": False, "reason": NEEDS_VLM}
+
+
+def test_collateral_damage_is_listed_with_what_touched_each_displaced_object() -> None:
+    """The scorer's motion records become one line per displaced object, and the honesty table lists them."""
+    from supermimic.bench.__main__ import honesty_table
+
+    motions = [
+        {"command_id": "j:0:1", "moved": "can", "displaced": [], "displaced_by": {}},
+        {"command_id": "j:3:2", "moved": "marker", "displaced": ["milk", "bottle"],
+         "displaced_by": {"milk": ["approach: right_finger"], "bottle": []}},
+        {"command_id": "j:4:1", "moved": None, "displaced": ["can"]},  # an older record: no contact field
+    ]
+    lines = knocks(motions)
+    assert lines == ["3:2 (holding marker): milk by approach: right_finger",
+                     "3:2 (holding marker): bottle by nothing but the table",
+                     "4:1 (holding nothing): can by nothing but the table"]
+    trial = Trial("tidy_up", "video", None, 1005, [True] * 5, displaced=["milk", "bottle", "can"], knocks=lines)
+    table = honesty_table([trial, Trial("tidy_up", "video", None, 1006, [True] * 5)], ["tidy_up"])
+    assert "| tidy_up | 2 |" in table and "| 1 | 0 |" in table  # one trial displaced something, none off the table
+    assert "- tidy_up seed 1005: 3:2 (holding marker): milk by approach: right_finger" in table

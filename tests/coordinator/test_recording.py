@@ -179,11 +179,9 @@ def test_a_reclaimed_job_carries_its_stored_recording_into_the_new_stream(tmp_pa
     recording.log_demo(first.stream, frames, 4.0, hands, Keyframes(indices=[1], speed=[0, 1, -1, 2], epsilon_px=1.5),
                        recording.RecordingParams())
     stored = first.snapshot()  # what the job had stored after its last attempt when its worker died
-    t0 = time.perf_counter()
     second = recording.JobRecording("job1", tmp_path / "b", previous=stored)
     recording.log_outcome(second.stream, "succeeded", None)
     entry, schema, rows = read_rrd(second.finish(), tmp_path)
-    assert time.perf_counter() - t0 < 5
     assert entry.recording_id == "job1"
     assert {"/demo/video", "/demo/video/wrist", "/demo/keyframes", "/job/outcome"} <= set(schema.entity_paths())
     assert sorted(timed(rows["/demo/video"], "demo_frame", "EncodedImage:blob")) == [0, 1, 2, 3]

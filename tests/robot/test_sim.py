@@ -123,7 +123,7 @@ def test_a_step_that_a_later_step_supersedes_is_scored_when_it_was_achieved():
 
 def test_the_scorer_records_each_motion_what_it_achieved_and_what_it_knocked_about(world):
     """Per motion: the task steps that hold after it, whether it advanced the task, the object held, and the other
-    objects it displaced by more than 3 cm. The robot's report carries its proprioception."""
+    objects it displaced by more than 3 cm, with what touched them in which phase. The robot's report carries its proprioception."""
     world.reset(1)
     first, second = world.task.sequence[:2]
     cmd = scripted_command(world, first.object, first.destination)
@@ -133,6 +133,7 @@ def test_the_scorer_records_each_motion_what_it_achieved_and_what_it_knocked_abo
     assert np.linalg.norm(np.subtract(rep.release_position[:2], cmd.waypoints[-1][:2])) < 0.02
     (m1,) = world.motion_evaluations()
     assert (m1.command_id, m1.achieved, m1.advanced, m1.moved, m1.displaced) == ("j:0:1", [0], True, first.object, [])
+    assert m1.displaced_by == {}
     assert world.off_table() == []
     # the next carry sweeps through a third object at grasp height: it is knocked about, and recorded so
     victim = next(o for o in world.object_names if o not in (first.object, second.object))
@@ -142,6 +143,10 @@ def test_the_scorer_records_each_motion_what_it_achieved_and_what_it_knocked_abo
     world.pick_and_place(cmd2.grasp.position, cmd2.grasp.quat, sweep, label="j:1:1")
     m2 = world.motion_evaluations()[1]
     assert m2.moved == second.object and victim in m2.displaced and first.object not in m2.displaced
+    # and what knocked it: something (a finger, a link or the held object) during the carry, not before the grasp
+    hits = m2.displaced_by[victim]
+    assert any(h.startswith("carry: ") for h in hits), hits
+    assert not any(h.split(":")[0] in ("approach", "descend") for h in hits), hits
     assert set(world.off_table()) <= {victim}  # a ball swept hard enough rolls off the table: counted too
 
 
@@ -171,3 +176,42 @@ def test_a_step_onto_another_object_is_scored_as_stacking():
     ok, detail = world.in_destination("yellow_cube", "blue_base")
     assert not ok, detail
     assert world.placement("yellow_cube") != "blue_base"
+
+
+def test_the_gripper_goes_down_and_up_only_above_the_grasp_and_the_release(world):
+    """Transit: from home the gripper crosses at home's height, turns its wrist up there, and goes down to the
+    pre-grasp vertically (the column the grasp check clears); after the release it goes up before crossing back. The
+    straight diagonal it used to take swept a finger, still turning, through a tall carton beside the target
+    (tidy_up 1005: the milk, knocked on the way to the marker; no check saw that path)."""
+    from sm_robot.sim.rotations import quat_to_mat, rotation_error
+
+    world.reset(4)
+    step = world.task.sequence[0]
+    cmd = scripted_command(world, step.object, step.destination)
+    ctl = world.control
+    home, _ = ctl.ee_pose()
+    grasp_rot = quat_to_mat(cmd.grasp.quat)
+    pre = np.asarray(cmd.grasp.position) + [0, 0, 0.10]
+    seen: list[tuple[str, np.ndarray, np.ndarray]] = []
+    real_step = ctl._control_step
+
+    def record(target_p, target_r):
+        real_step(target_p, target_r)
+        p, r = ctl.ee_pose()
+        seen.append((ctl.phase, p, r))
+
+    ctl._control_step = record
+    try:
+        rep = world.pick_and_place(cmd.grasp.position, cmd.grasp.quat, cmd.waypoints, label="transit:0:1")
+    finally:
+        del ctl._control_step
+    assert rep.status == "completed"
+    approach = [(p, r) for ph, p, r in seen if ph == "approach"]
+    low = [(p, r) for p, r in approach if p[2] < home[2] - 0.10]  # well below the crossing height
+    assert low and len(low) < len(approach)
+    for p, r in low:  # only above the pre-grasp, and with the wrist turned
+        assert np.linalg.norm(p[:2] - pre[:2]) < 0.02, p
+        assert np.linalg.norm(rotation_error(grasp_rot, r)) < 0.1
+    release = np.asarray(rep.release_position)
+    back = [p for ph, p, _ in seen if ph == "home"]
+    assert back and all(np.linalg.norm(p[:2] - release[:2]) < 0.03 for p in back if p[2] < home[2] - 0.10)

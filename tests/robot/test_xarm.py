@@ -139,24 +139,26 @@ def test_execute_drives_the_expected_calls_in_sdk_units(robot):
     assert res.status == "completed", res.message
     assert res.reached and res.grasp_detected and not res.duplicate
     motion = arm.motion_calls()
-    assert [c[0] for c in motion] == ["set_gripper_position", "set_position", "set_position", "set_gripper_position",
-                                      "set_position", "set_position", "set_position", "set_gripper_position",
-                                      "set_position", "set_position"]
+    assert [c[0] for c in motion] == ["set_gripper_position", "set_position", "set_position", "set_position",
+                                      "set_gripper_position", "set_position", "set_position", "set_position",
+                                      "set_gripper_position", "set_position", "set_position", "set_position"]
     grip = [c[1][0] for c in motion if c[0] == "set_gripper_position"]
     np.testing.assert_allclose(grip, [0.06 / 0.085 * 850, 0.0, 0.08 / 0.085 * 850])  # open, close, release
     moves = [c[2] for c in motion if c[0] == "set_position"]
     xyz = [[m["x"], m["y"], m["z"]] for m in moves]
-    np.testing.assert_allclose(xyz, [[400, 0, 150], [400, 0, 50], [400, 0, 170], [400, 200, 200], [400, 300, 100],
-                                     [400, 300, 200], [300, 0, 380]], atol=1e-9)
+    # across at home's height to above the pre-grasp, down to it; up from the retreat to home's height, then home
+    np.testing.assert_allclose(xyz, [[400, 0, 380], [400, 0, 150], [400, 0, 50], [400, 0, 170], [400, 200, 200],
+                                     [400, 300, 100], [400, 300, 200], [400, 300, 380], [300, 0, 380]], atol=1e-9)
     for m in moves:
         assert m["is_radian"] is True and m["wait"] is True
         np.testing.assert_allclose(_rot(m["roll"], m["pitch"], m["yaw"]), np.diag([1.0, -1.0, -1.0]), atol=1e-9)
         assert m["mvacc"] == pytest.approx(2500.0)  # 2.5 m/s^2
     speeds = [m["speed"] for m in moves]
-    assert speeds == pytest.approx([500, 50, 50, 500, 500, 50, 500])  # 0.5 m/s, slow 0.05 m/s near the object
+    assert speeds == pytest.approx([500, 500, 50, 50, 500, 500, 50, 500, 500])  # 0.5 m/s, slow 0.05 m/s near the object
     # every pose was checked through IK before the first motion
     first_motion = arm.names().index("set_gripper_position")
-    assert arm.names()[:first_motion].count("get_inverse_kinematics") == 7  # approach, grasp, lift, 2 waypoints, retreat, home
+    # approach, grasp, lift, 2 waypoints, retreat, home and the two transit poses
+    assert arm.names()[:first_motion].count("get_inverse_kinematics") == 9
     assert res.final_state is not None and res.final_state.ee_position == pytest.approx([0.30, 0.0, 0.38])
     # proprioception for the verifier: the grip after closing and through the carry, and where it let go
     assert res.grip_width_closed is not None and res.grip_width_min_carry is not None
@@ -189,14 +191,14 @@ def test_grasp_failed_when_the_gripper_closes_fully(robot):
 
 def test_contact_lost_during_the_carry(robot):
     arm: FakeXArmAPI = robot.inner.arm
-    arm.drop_after_moves = 4  # approach, grasp, lift, first waypoint
+    arm.drop_after_moves = 5  # transit, approach, grasp, lift, first waypoint
     res = robot.execute(_cmd("slip"))
     assert res.status == "contact_lost" and res.contact_lost and res.grasp_detected
 
 
 def test_sdk_error_code_becomes_a_clear_result(robot):
     arm: FakeXArmAPI = robot.inner.arm
-    arm.fail["set_position"] = [0, 1]  # the grasp descent hits a controller error
+    arm.fail["set_position"] = [0, 0, 1]  # (transit, approach) the grasp descent hits a controller error
     arm.fail_error_code = 22
     res = robot.execute(_cmd("collide"))
     assert res.status == "limit_hit"

@@ -24,6 +24,12 @@ from supermimic.service import ServiceError
 
 log = logging.getLogger("robot.motion")
 
+# Every backend's pick-and-place crosses the workspace at its home height (above every object) and goes down to the
+# pre-grasp, and up from the retreat, vertically: a straight diagonal from home to the pre-grasp swept the open fingers
+# through a tall object between them (tidy_up 1005: a finger clipped the milk carton on the way to the marker), a path
+# no check saw; the vertical stroke above the pre-grasp is the column the grasp check clears.
+TRANSIT_MIN_RISE_M = 0.03  # a vertical leg shorter than this is not split off
+
 
 class Robot(ABC):
     """A robot body. Every method is safe to call at any time; ``execute`` may block for the motion's duration."""

@@ -307,6 +307,11 @@ def honesty_table(trials: list[Trial], tasks: list[str]) -> str:
                      f"{c.false_failure} | {c.true_failure} | {c.false_success_rate:.1f} % | "
                      f"{sum(t.false_success for t in group)} | {sum(bool(t.displaced) for t in group)} | "
                      f"{sum(len(t.off_table) for t in group)} |")
+    knocked = [(t, k) for t in trials for k in t.knocks]
+    if knocked:
+        lines += ["", "Non-targets displaced by more than 3 cm, and what touched them (the scorer's contact record; "
+                  "motion = step:attempt):", ""]
+        lines += [f"- {t.task} seed {t.seed}: {k}" for t, k in knocked]
     return "\n".join(lines)
 
 

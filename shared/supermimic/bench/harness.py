@@ -14,7 +14,7 @@ from pathlib import Path
 
 import httpx
 
-from supermimic.bench.scoring import Trial
+from supermimic.bench.scoring import Trial, knocks
 from supermimic.demos import fetch_demo
 from supermimic.service import SERVICE_TOKEN_HEADER
 
@@ -135,7 +135,8 @@ def run_trial(lane: Lane, spec: TrialSpec, log_dir: Path, timeout_s: float = 900
     stage = failure_stage(job, verdicts)
     trial = Trial(spec.task, spec.setting, spec.ablation, spec.seed, verdicts, job["status"], stage, err.get("code"),
                   wall_s, stage_seconds(events), verifier_verdicts(job["id"], events, evaluation.get("motions", [])),
-                  list(evaluation.get("displaced", [])), list(evaluation.get("off_table", [])))
+                  list(evaluation.get("displaced", [])), list(evaluation.get("off_table", [])),
+                  knocks(evaluation.get("motions", [])))
     log_dir.mkdir(parents=True, exist_ok=True)
     name = f"{spec.task}-{spec.setting}-{spec.ablation or 'full'}-{spec.seed}.json"
     (log_dir / name).write_text(json.dumps({"trial": asdict(trial), "job": job, "evaluation": evaluation}, indent=1))

@@ -47,6 +47,8 @@ class Trial:
     verdicts: list[tuple[bool, bool]] = field(default_factory=list)
     displaced: list[str] = field(default_factory=list)  # non-target objects some motion moved by > the limit
     off_table: list[str] = field(default_factory=list)  # objects that left the table
+    # per displaced object: "<step>:<attempt> (holding X): Y by phase: part, ..." (what touched it, from the scorer)
+    knocks: list[str] = field(default_factory=list)
 
     @property
     def false_success(self) -> bool:
@@ -68,6 +70,18 @@ class Trial:
         if self.failure_stage is not None:
             return STAGE_CAUSE.get(self.failure_stage, "execution")
         return "execution"
+
+
+def knocks(motions: list[dict]) -> list[str]:
+    """The scorer's motion records (``GET /v1/sim/evaluation``'s ``motions``) as one line per displaced object: the
+    motion (step:attempt of its command id), what it held, and what touched the object in which phase."""
+    out = []
+    for m in motions:
+        where = m["command_id"].split(":", 1)[-1]
+        for obj in m.get("displaced", []):
+            by = ", ".join(m.get("displaced_by", {}).get(obj, [])) or "nothing but the table"
+            out.append(f"{where} (holding {m.get('moved') or 'nothing'}): {obj} by {by}")
+    return out
 
 
 def tsr(trials: list[Trial]) -> float:

@@ -140,6 +140,11 @@ class MotionEvaluation(Contract):
     moved: str | None = Field(default=None, description="the object the gripper held during the motion, if any")
     displaced: list[str] = Field(default_factory=list,
                                  description="other objects this motion moved by more than the displacement limit")
+    displaced_by: dict[str, list[str]] = Field(
+        default_factory=dict,
+        description="for each displaced object, what touched it during the motion, as 'phase: part' (phase: approach, "
+                    "descend, close, lift, carry, release, retreat, home, recover or settle; part: a robot body, "
+                    "'held <object>' or 'object <object>'); an empty list: nothing but the table touched it")
 
 
 class Evaluation(Contract):

@@ -28,7 +28,7 @@ from supermimic.service import ServiceError
 
 from sm_robot.calibration import Calibration, load_calibration
 from sm_robot.camera import Camera, load_factory, open_camera
-from sm_robot.robot import Robot, WaypointOutOfLimits
+from sm_robot.robot import TRANSIT_MIN_RISE_M, Robot, WaypointOutOfLimits
 from sm_robot.settings import Settings
 
 # xArm7 joint ranges (UFACTORY xArm7 user manual), radians.
@@ -264,6 +264,13 @@ class XArm7Robot(Robot):
         if arm_cal.home_position is not None:
             points["home"] = np.asarray(arm_cal.home_position, dtype=float)
             poses["home"] = pose_to_sdk(points["home"], arm_cal.home_quat or quat, arm_cal.grip_in_tcp_quat)
+            # transit at home's height (above the workspace): across to above the pre-grasp, then down to it, and up
+            # from the retreat before going home, so no diagonal sweeps the open fingers through a tall neighbour
+            top = float(points["home"][2])
+            for key, below in (("transit_in", points["approach"]), ("transit_out", points["retreat"])):
+                if top - below[2] > TRANSIT_MIN_RISE_M:
+                    points[key] = np.array([below[0], below[1], top])
+                    poses[key] = pose_to_sdk(points[key], quat, arm_cal.grip_in_tcp_quat)
         for name, p in points.items():
             try:
                 if self.safety is not None:
@@ -296,6 +303,8 @@ class XArm7Robot(Robot):
         speed = cmd.max_speed or self.settings.max_speed
         slow = min(speed, self.settings.xarm_approach_speed)
         self._gripper(cmd.grasp.width, closed=False)
+        if "transit_in" in poses:
+            self._move("transit_in", poses["transit_in"], speed)
         result["reached"] &= self._move("approach", poses["approach"], speed)
         result["reached"] &= self._move("grasp", poses["grasp"], slow)
         self._gripper(0.0, closed=True)
@@ -315,6 +324,8 @@ class XArm7Robot(Robot):
         result["release_position"] = pose_from_sdk(pose, self.calib.arm.grip_in_tcp_quat)[0].tolist()
         self._gripper(cmd.release_width, closed=False)
         self._move("retreat", poses["retreat"], slow)
+        if "transit_out" in poses:
+            self._move("transit_out", poses["transit_out"], speed)
         if "home" in poses:
             self._move("home", poses["home"], speed)
 

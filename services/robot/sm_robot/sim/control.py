@@ -10,6 +10,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from sm_robot.robot import TRANSIT_MIN_RISE_M
 from sm_robot.sim.rotations import TOP_DOWN, mat_to_quat, quat_to_mat, rotation_error, slerp_mat
 from sm_robot.sim.scene import Scene
 from supermimic.contracts import RobotState
@@ -44,6 +45,15 @@ class MotionReport:
     release_position: list[float] | None = None  # grip point when the fingers opened, base frame, m
 
 
+def _part_name(scene: Scene, geom: int) -> str:
+    """The robot body a geom belongs to, without robosuite's prefixes (``link5``, ``left_inner_finger``, ...)."""
+    m = scene.mj
+    name = m.mj_id2name(scene.model, m.mjtObj.mjOBJ_BODY, int(scene.model.geom_bodyid[geom])) or f"geom{geom}"
+    for prefix in ("robot0_", "gripper0_right_", "gripper0_", "mount0_"):
+        name = name.removeprefix(prefix)
+    return name
+
+
 class MotionAborted(Exception):
     def __init__(self, status: str, message: str):
         super().__init__(message)
@@ -62,6 +72,12 @@ class ArmController:
         robot = scene.robot
         self._robot_q = np.concatenate([scene.arm_qpos, np.asarray(robot._ref_gripper_joint_pos_indexes["right"])])
         self._robot_v = np.concatenate([scene.arm_qvel, np.asarray(robot._ref_gripper_joint_vel_indexes["right"])])
+        # Scorer's record only (the pipeline never reads it): which part touched which object, in which phase.
+        self.phase = "idle"
+        self.touches: dict[str, set[str]] = {}
+        self._touch_held: str | None = None
+        self._geom_owner = {int(g): n for n, gs in scene.object_geoms.items() for g in gs}
+        self._robot_part = {int(g): _part_name(scene, int(g)) for g in scene.robot_geoms}
 
     def record_home(self) -> None:
         """Hold the arm still once in ``HOME_Q`` and record that joint state: every reset starts from it, so an
@@ -175,7 +191,28 @@ class ArmController:
             sim.step1()
             self.scene.robot.control(action, policy_step=i == 0)
             sim.step2()
+            self._log_touches()  # every physics step: a fast link's hit lasts a few milliseconds
         env.cur_time += env.control_timestep
+
+    def _log_touches(self) -> None:
+        """Scorer's record: every object a robot part, the held object or another object touches now, as
+        ``phase: part`` (``part``: a robot body, ``held <object>`` or ``object <object>``)."""
+        d = self.scene.data
+        for i in range(d.ncon):
+            c = d.contact[i]
+            for a, b in ((int(c.geom1), int(c.geom2)), (int(c.geom2), int(c.geom1))):
+                obj = self._geom_owner.get(a)
+                if obj is None:
+                    continue
+                part = self._robot_part.get(b)
+                other = self._geom_owner.get(b)
+                if part is None and other is not None and other != obj:
+                    part = f"{'held' if other == self._touch_held else 'object'} {other}"
+                if part is not None:
+                    self.touches.setdefault(obj, set()).add(f"{self.phase}: {part}")
+
+    def start_touch_log(self) -> None:
+        self.touches, self._touch_held, self.phase = {}, None, "idle"
 
     def _check(self, monitor: Monitor | None) -> None:
         if self.stop_event.is_set():
@@ -232,6 +269,9 @@ class ArmController:
             return
         self._integral[:] = 0
         goal = self._home_p
+        here, r = self.ee_pose()
+        if goal[2] - here[2] > TRANSIT_MIN_RISE_M:  # straight up first, then across above everything
+            self.move_to([here[0], here[1], goal[2]], r, speed=0.6, accel=2.5, tol=0.03, settle_steps=5)
         self.move_to(goal, TOP_DOWN, speed=0.6, accel=2.5, tol=0.03, settle_steps=5)
         if joints:
             self.joint_home()
@@ -257,6 +297,7 @@ class ArmController:
                 tau = kp * (target - q) - kd * qd + s.data.qfrc_bias[s.arm_qvel]
                 s.data.ctrl[act] = np.clip(tau, lo, hi)
                 s.sim.step2()
+                self._log_touches()
             s.env.cur_time += s.env.control_timestep
         self._integral[:] = 0
 
@@ -296,16 +337,24 @@ class ArmController:
             pre = g - approach_dir * approach_height
             # Settle above the object before descending: lateral error at the pre-grasp becomes a finger landing on it.
             # The fingers sit 4 cm off the axis: a wrist still turning during the descent sweeps them into the object.
+            self.phase = "approach"
+            here, _ = self.ee_pose()
+            if here[2] - pre[2] > TRANSIT_MIN_RISE_M:  # across at this height, turning the wrist up here
+                self.move_to([pre[0], pre[1], here[2]], rot, speed, accel, tol=0.02, monitor=monitor, settle_steps=5)
             self.move_to(pre, rot, speed, accel, tol=0.006, monitor=monitor, settle_steps=40, rot_tol=0.05)
+            self.phase = "descend"
             rep.reached &= self.move_to(g, rot, min(speed, 0.15), accel, tol=0.008, monitor=monitor, settle_steps=15)
+            self.phase = "close"
             self.set_gripper(True, steps=14, monitor=monitor)
-            held = self.held_object()
+            held = self._touch_held = self.held_object()
             rep.grasp_detected = held is not None
             rep.grip_width_closed = rep.grip_width_min_carry = self.finger_width()
             lift = g + np.array([0, 0, lift_height])
+            self.phase = "lift"
             self.move_to(lift, rot, speed, accel, tol=0.02, monitor=monitor, settle_steps=5)
             if self.held_object() is None:
                 raise MotionAborted("grasp_failed", "no object between the finger pads after closing and lifting")
+            self.phase = "carry"
             for i, w in enumerate(waypoints):
                 last = i == len(waypoints) - 1
                 # Intermediate waypoints are via points (passed within 3 cm); the last one is where the release is.
@@ -318,15 +367,20 @@ class ArmController:
                     rep.contact_lost = True
                     raise MotionAborted("contact_lost", f"object slipped out of the gripper before waypoint {i}")
             rep.release_position = self.ee_pose()[0].tolist()
+            self.phase = "release"
             self.set_gripper(False, steps=10, monitor=monitor)
+            self._touch_held = None
             p, _ = self.ee_pose()
+            self.phase = "retreat"
             self.move_to(p + np.array([0, 0, retreat_height]), rot, speed, accel, tol=0.02, monitor=monitor,
                          settle_steps=5)
+            self.phase = "home"
             self.home()
         except MotionAborted as exc:
             rep.status, rep.message = exc.status, exc.message
             if exc.status in ("grasp_failed", "contact_lost", "limit_hit"):
                 self.grip_cmd = -1.0
+                self.phase, self._touch_held = "recover", None
                 try:
                     p, _ = self.ee_pose()
                     self.move_to(p + np.array([0, 0, 0.05]), rot, speed, accel, tol=0.02, settle_steps=5)
@@ -339,6 +393,7 @@ class ArmController:
         if rep.status != "stopped":
             # a real arm's controller waits a moment at home before reporting done: a ball still rolls, a box still
             # tips, and the after-image should show where they come to rest (a fixed time, not the simulator's speeds)
+            self.phase = "settle"
             self.settle(POST_MOTION_SETTLE_S)
         rep.sim_time_s = self.sim_time - t0
         return rep, held

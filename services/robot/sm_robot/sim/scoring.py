@@ -79,10 +79,11 @@ class Scorer:
         self._placements.append({o: self.placement(o) for o in self.scene.object_names})
 
     def record_motion(self, label: str, moved: str | None, before: dict[str, np.ndarray],
-                      after: dict[str, np.ndarray]) -> None:
+                      after: dict[str, np.ndarray], touches: dict[str, set[str]] | None = None) -> None:
         """One executed motion: its command id, the object it moved (or aimed at), every object's position before
-        and after it."""
-        self._motions.append({"label": label, "moved": moved, "before": before, "after": after})
+        and after it, and what touched each object during it (``phase: part``, from the controller)."""
+        self._motions.append({"label": label, "moved": moved, "before": before, "after": after,
+                              "touches": {o: sorted(t) for o, t in (touches or {}).items()}})
 
     def _credited(self, placements: list[dict[str, str | None]]) -> dict[int, int]:
         """Sequence index -> the motion (1-based) after which it was achieved, matched in the sequence's order: a step
@@ -124,7 +125,8 @@ class Scorer:
                                float(np.linalg.norm(p - m["before"][o])) > DISPLACEMENT_LIMIT_M)
             out.append(MotionEvaluation(command_id=m["label"], achieved=sorted(achieved),
                                         advanced=bool(achieved - before) and before <= achieved, moved=m["moved"],
-                                        displaced=displaced))
+                                        displaced=displaced,
+                                        displaced_by={o: m["touches"].get(o, []) for o in displaced}))
             before = achieved
         return out
 

@@ -267,6 +267,7 @@ class SimWorld:
         for the scorer under ``label``. ``monitor(world)`` runs every control step and returns a limit violation or
         None."""
         start = self.object_positions()  # scorer's record only
+        self.control.start_touch_log()
         rep, held = self.control.pick_and_place(grasp_pos, grasp_quat, waypoints, approach_height, lift_height,
                                                 retreat_height, speed, accel, self._monitor(monitor))
         self.scorer.record_placements()
@@ -275,5 +276,5 @@ class SimWorld:
         if moved is None and start:  # nothing held: the object the grasp was aimed at
             near = min(start, key=lambda o: float(np.linalg.norm(start[o] - g)))
             moved = near if float(np.linalg.norm(start[near] - g)) < 0.10 else None
-        self.scorer.record_motion(label, moved, start, self.object_positions())
+        self.scorer.record_motion(label, moved, start, self.object_positions(), self.control.touches)
         return rep
