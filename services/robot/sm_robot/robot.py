@@ -39,7 +39,8 @@ class Robot(ABC):
 
     @abstractmethod
     def execute(self, command: ExecuteCommand) -> ExecuteResult:
-        """Run one pick-and-place (approach, grasp, lift, waypoints, release, retreat) and report what happened."""
+        """Run one pick-and-place (across at home's height, down to the approach, grasp, lift, waypoints, release,
+        retreat, up, home) and report what happened."""
 
     @abstractmethod
     def stop(self) -> None:

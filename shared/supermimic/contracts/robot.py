@@ -50,6 +50,9 @@ class GraspPose(Contract):
 class ExecuteCommand(Contract):
     """One pick-and-place: approach -> grasp -> lift -> follow waypoints -> release -> retreat.
 
+    The approach crosses at the robot's home height and goes down to the pre-grasp (``approach_height`` above the
+    grasp, along its approach axis) vertically; after the retreat the gripper rises to home's height before it goes
+    home. So the only strokes near the table are the column above the grasp and the planned waypoints.
     ``waypoints`` are grip-point positions in the base frame (m), after the lift and ending at the release point.
     ``command_id`` fences execution: the robot performs a given id at most once.
     """
