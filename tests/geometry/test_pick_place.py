@@ -2,7 +2,7 @@ import numpy as np
 from supermimic.contracts import GraspCandidate, GraspPose
 from supermimic.geometry.pick_place import plan_pick_and_place, release_point
 
-from .scene import Box, Scene, render, scene_object
+from .scene import Box, Scene, _appearance, render, scene_object
 
 GRASP = GraspCandidate(position=[0.4, -0.2, 0.03], quat=[1.0, 0.0, 0.0, 0.0], width=0.04, quality=1.0,
                        approach=[0.0, 0.0, -1.0])
@@ -140,3 +140,28 @@ def test_release_leaves_room_for_what_the_plan_brings_to_the_same_receptacle_lat
     half = np.asarray(box.extent[:2]) / 2
     assert np.all(packed[:2] >= lo + 0.02 + half - 1e-9) and np.all(packed[:2] <= hi - 0.02 - half + 1e-9)
     assert packed[2] == plain[2]
+
+
+def test_a_small_plate_holding_a_cube_takes_the_next_one_beside_it_not_on_it() -> None:
+    """irregular_traversal 1006 (the segments perception gave, base frame): a 17 cm plate holds a 6 cm cube near its
+    middle; with the 2 cm wall margin no spot for the next 6 cm cube clears it, and the release stacked the orange
+    cube on the red one (the verifier then failed it as resting on something). The margin gives way first: the cube
+    goes beside the occupant, at the plate's height, and stays over the plate."""
+    from supermimic.contracts import Box3D, SceneObject
+
+    def seg(name, centre, extent, top, receptacle=False):
+        c, e = np.asarray(centre), np.asarray(extent)
+        opening = Box3D(min=[*(c[:2] - e[:2] / 2), top - 0.01], max=[*(c[:2] + e[:2] / 2), top]) if receptacle else None
+        return SceneObject(id=name, mask={"size": [4, 4], "counts": [16]}, box=[0, 0, 1, 1], centroid=list(centre),
+                           extent=list(extent), appearance=_appearance(), is_receptacle=receptacle, top_z=top,
+                           opening=opening)
+
+    plate = seg("cyan_plate", [0.414, -0.297, -0.101], [0.169, 0.166, 0.021], -0.091, receptacle=True)
+    red = seg("red_cube", [0.405, -0.320, -0.085], [0.060, 0.062, 0.054], -0.058)
+    orange = seg("orange_cube", [0.570, -0.209, -0.085], [0.059, 0.060, 0.054], -0.058)
+    r = release_point(plate, orange, 0.03, aim=np.array([0.43, -0.31, 0.0]), occupants=[red])
+    gap = np.abs(r[:2] - np.asarray(red.centroid[:2])) - (np.asarray(red.extent[:2]) + orange.extent[:2]) / 2
+    assert np.max(gap) >= -1e-9  # the footprints do not overlap
+    assert r[2] == -0.091 + orange.extent[2] / 2 + 0.03  # at the plate's height, not on the red cube
+    lo, hi = np.asarray(plate.opening.min[:2]), np.asarray(plate.opening.max[:2])
+    assert np.all(r[:2] >= lo) and np.all(r[:2] <= hi)  # its centre over the plate

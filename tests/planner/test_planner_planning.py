@@ -449,3 +449,28 @@ def test_a_thing_set_on_an_object_in_a_bin_goes_in_the_bin_and_one_set_on_a_bloc
                                               step("loaf", "box", "box", False), step("cube", "base", "base", False)])
     subtasks = plan_subtasks(plan, img, objs, done_steps=[0, 1])
     assert [(s.obj, s.loc) for s in subtasks] == [("loaf", "bin"), ("cube", "base")]
+
+
+def test_a_destination_seen_before_is_never_another_receptacle(baseline, demo):
+    """Receptacles stay put: a destination whose look changed (a plate covered by what was put on it), with a
+    look-alike elsewhere, is matched where it was first seen or left out of this plan, never sent to the look-alike
+    (irregular_traversal 1006: a retry carried a cube to another plate)."""
+    from supermimic.codec import rle_to_mask
+
+    rgb, objects, ids = robot_scene(NAMES, seed=3)
+    by_name = {ids[o.id]: o for o in objects}
+    refs = {d: baseline.refs(i)[1] for i, (_, d) in enumerate(demo.sequence)}
+    dest, other = "cyan", "white"
+    assert {dest, other} <= set(refs)
+    looks = {n: np.median(rgb[rle_to_mask(by_name[n].mask)], axis=0).astype(np.uint8) for n in (dest, other)}
+    rgb = rgb.copy()  # the two plates trade looks: the destination no longer looks like itself, the other one does
+    rgb[rle_to_mask(by_name[dest].mask)] = looks[other]
+    rgb[rle_to_mask(by_name[other].mask)] = looks[dest]
+    step = next(i for i, (_, d) in enumerate(demo.sequence) if d == dest)
+
+    def loc_of_step(memory):
+        plan = {s.step: ids[s.loc] for s in plan_subtasks(baseline, rgb, objects, [], memory)}
+        return plan.get(step)
+
+    assert loc_of_step({}) == other  # by look alone: the look-alike
+    assert loc_of_step({refs[dest]: list(by_name[dest].centroid)}) in (dest, None)  # seen before: there, or not now

@@ -48,6 +48,10 @@ class MatchParams:
     forbid_cost: float = 10.0  # cost added to a forbidden pairing, above any real cost (1 - similarity + priors <= 2)
     inside_rim_m: float = 0.02  # m: a thing whose bottom is below a receptacle's rim by at least this, over its
     #                             opening, lies in that receptacle (a thing set on it is put in the receptacle)
+    receptacle_stays_m: float = 0.08  # m: a destination seen before is only ever the receptacle within this of
+    #   where it was first seen (x/y): receptacles stay put. A plate covered by the cubes put on it looks like
+    #   another plate; the memory prior alone let a retry carry a cube to that other plate (irregular_traversal
+    #   1006). Beyond it the destination is out of view for now, not elsewhere.
 
 
 MATCH = MatchParams()
@@ -203,10 +207,14 @@ def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[Sc
     pen_o = _memory_penalty(list(obj_refs), movables, by_id, memory,
                             params.memory_weight * params.memory_weight_object, params.memory_radius_m)
     pen_d = _memory_penalty(list(dst_refs), receptacles, by_id, memory, params.memory_weight, params.memory_radius_m)
+    moved = np.array([[r in memory and float(np.linalg.norm(np.subtract(by_id[p].centroid[:2], memory[r][:2])))
+                       > params.receptacle_stays_m for p in receptacles] for r in dst_refs], bool).reshape(
+        len(dst_refs), len(receptacles))
     claimed = _claims(baseline, obj_refs, movables, by_id, looks, memory, done_steps or [], params)
     objs = _assign(obj_refs, movables, looks, share=True, penalty=pen_o, share_margin=params.share_margin,
                    forbid=claimed, forbid_cost=params.forbid_cost)
-    dsts = _assign(dst_refs, receptacles, looks, share=True, penalty=pen_d, forbid_cost=params.forbid_cost)
+    dsts = _assign(dst_refs, receptacles, looks, share=True, penalty=pen_d, forbid=moved,
+                   forbid_cost=params.forbid_cost)
     for r in stacked:
         if r in objs:
             holder = container_of(by_id[objs[r][0]], objects, params)

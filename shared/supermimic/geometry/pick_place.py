@@ -67,7 +67,8 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
 
     xy: ``aim`` (the imagined final point) clamped into the opening shrunk by ``margin`` plus the object's half
     footprint (its centre without ``aim``), so the imagination chooses where in the receptacle and the geometry
-    guarantees it is inside. With ``occupants`` (things already lying in the destination) or ``room_for`` (things the
+    guarantees it is inside (where occupants leave no room so, the margin, then the footprint's own half, give way
+    before a spot on top of an occupant is taken). With ``occupants`` (things already lying in the destination) or ``room_for`` (things the
     plan brings to it later) the spot is moved, within the same bounds, to where the carried object's footprint keeps
     the most room from the occupants' (up to ``FREE_ROOM_M``; with ``hand_half``, the closed fingers' footprint
     counts there too, so they do not close on an occupant: ``hand_half_xy``) and, after it, leaves the most room for the largest
@@ -89,9 +90,16 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
     boxes = [(np.asarray(o.centroid[:2], float) - _half_xy(o), np.asarray(o.centroid[:2], float) + _half_xy(o),
               o.top_z if o.top_z is not None else o.centroid[2] + o.extent[2] / 2) for o in occupants]
     if boxes or room_for:
-        cand = _grid(centre[:2], half)
         rects = [(b[0], b[1]) for b in boxes]
-        room = _room(cand, own if hand_half is None else np.maximum(own, hand_half), rects)
+        need = own if hand_half is None else np.maximum(own, hand_half)
+        # Spots keep ``margin`` from the walls; where every such spot overlaps an occupant, the margin gives way
+        # before the occupant does: an object against the wall, or its centre over the edge of a flat plate, beats one
+        # set on top of another (irregular_traversal 1006: an orange cube stacked on the red one in a small plate).
+        for bound in (half, np.maximum((hi[:2] - lo[:2]) / 2 - own, 0.0), (hi[:2] - lo[:2]) / 2):
+            cand = _grid(centre[:2], bound)
+            room = _room(cand, need, rects)
+            if np.max(room) >= -1e-9:  # touching is room enough
+                break
         score = np.minimum(room, FREE_ROOM_M)
         if room_for:
             # room left for the largest thing still to come, wherever it then goes in the opening
