@@ -50,6 +50,9 @@ class GraspPose(Contract):
 class ExecuteCommand(Contract):
     """One pick-and-place: approach -> grasp -> lift -> follow waypoints -> release -> retreat.
 
+    The approach crosses at the robot's home height and goes down to the pre-grasp (``approach_height`` above the
+    grasp, along its approach axis) vertically; after the retreat the gripper rises to home's height before it goes
+    home. So the only strokes near the table are the column above the grasp and the planned waypoints.
     ``waypoints`` are grip-point positions in the base frame (m), after the lift and ending at the release point.
     ``command_id`` fences execution: the robot performs a given id at most once.
     """
@@ -140,6 +143,11 @@ class MotionEvaluation(Contract):
     moved: str | None = Field(default=None, description="the object the gripper held during the motion, if any")
     displaced: list[str] = Field(default_factory=list,
                                  description="other objects this motion moved by more than the displacement limit")
+    displaced_by: dict[str, list[str]] = Field(
+        default_factory=dict,
+        description="for each displaced object, what touched it during the motion, as 'phase: part' (phase: approach, "
+                    "descend, close, lift, carry, release, retreat, home, recover or settle; part: a robot body, "
+                    "'held <object>' or 'object <object>'); an empty list: nothing but the table touched it")
 
 
 class Evaluation(Contract):
