@@ -137,6 +137,21 @@ def test_verify_fails_a_target_perched_on_something_in_the_destination():
     assert not ok and "rests on something else" in reason
 
 
+def test_verify_does_not_take_a_thing_far_larger_than_the_target_for_it():
+    """A segment in the destination that looks like the target but whose bounding box is more than twice the
+    target's is not the target re-found (tidy_up 1014: a strip of the basket's wall passed as the eraser)."""
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"red": "white"})
+    red = next(o for o in after if ids_a[o.id] == "red")
+    own = np.asarray(next(o for o in before if ids_b[o.id] == "red").extent)
+    red.extent = (own * 1.8).tolist()  # seen larger (less occluded, say): still the target
+    assert verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)[0]
+    red.extent = (own * [6.0, 1.2, 1.2]).tolist()  # a long strip: not the target
+    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    assert not ok and "not found" in reason
+
+
 def test_verify_does_not_take_a_look_alike_that_was_already_there_for_the_target():
     """A red-painted blue block already lies in the white plate; the red block is put in the black plate instead. The
     block in the white plate has not moved, so it is the blue one: the red block is found in the black plate."""

@@ -74,6 +74,10 @@ class VerifyParams:
     refind_dist_weight: float = 0.05  # similarity per m of distance when re-finding a moved thing (a tie-breaker)
     flat_band_m: float = 0.10  # m: above a destination without an opening volume (a plate), a thing this high still
     #                            rests on it
+    refind_max_size_ratio: float = 2.0  # a thing whose bounding-box diagonal is more than this times the target's (as
+    #   seen before the motion) is not the target re-found: a rigid thing's diagonal does not change as it turns, and
+    #   occlusion only shrinks it; that large is the target merged with something, or something else (tidy_up 1014:
+    #   a strip of the basket's wall, split off its segment, re-found as the eraser that lay outside the basket)
 
 
 class PlanningError(Exception):
@@ -526,8 +530,10 @@ def verify_placement(
                     similarity(looks_b[b.id], looks_a[c.id]) >= sim_t:
                 still[c.id] = (c, b)
                 break
+    own = float(np.linalg.norm(before[subtask.obj].extent))
+    too_big = {c.id for c in objects_after if float(np.linalg.norm(c.extent)) > params.refind_max_size_ratio * own}
     target_hit = _refind(before[subtask.obj], target_look, _like(before[subtask.obj]), looks_a,
-                         {dest.id} | set(still), prefer_still=False, params=params)
+                         {dest.id} | set(still) | too_big, prefer_still=False, params=params)
     if holding_after:
         return False, "the gripper is still holding something: the object is not at rest", None
     lo, hi = fixed_destination_volume(before[subtask.loc], dest, params.flat_band_m)

@@ -67,8 +67,8 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
 
     xy: ``aim`` (the imagined final point) clamped into the opening shrunk by ``margin`` plus the object's half
     footprint (its centre without ``aim``), so the imagination chooses where in the receptacle and the geometry
-    guarantees it is inside (where occupants leave no room so, the margin, then the footprint's own half, give way
-    before a spot on top of an occupant is taken). With ``occupants`` (things already lying in the destination) or ``room_for`` (things the
+    guarantees it is inside (where occupants leave no room so, the margin gives way before a spot on top of an
+    occupant is taken). With ``occupants`` (things already lying in the destination) or ``room_for`` (things the
     plan brings to it later) the spot is moved, within the same bounds, to where the carried object's footprint keeps
     the most room from the occupants' (up to ``FREE_ROOM_M``; with ``hand_half``, the closed fingers' footprint
     counts there too, so they do not close on an occupant: ``hand_half_xy``) and, after it, leaves the most room for the largest
@@ -93,9 +93,10 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
         rects = [(b[0], b[1]) for b in boxes]
         need = own if hand_half is None else np.maximum(own, hand_half)
         # Spots keep ``margin`` from the walls; where every such spot overlaps an occupant, the margin gives way
-        # before the occupant does: an object against the wall, or its centre over the edge of a flat plate, beats one
-        # set on top of another (irregular_traversal 1006: an orange cube stacked on the red one in a small plate).
-        for bound in (half, np.maximum((hi[:2] - lo[:2]) / 2 - own, 0.0), (hi[:2] - lo[:2]) / 2):
+        # before the occupant does: an object against the wall beats one set on top of another (irregular_traversal
+        # 1006: an orange cube stacked on the red one in a small plate). The footprint stays inside the opening: a
+        # centre let out to the plate's edge left the cube on its rim (1005, in a check run), a false success.
+        for bound in (half, np.maximum((hi[:2] - lo[:2]) / 2 - own, 0.0)):
             cand = _grid(centre[:2], bound)
             room = _room(cand, need, rects)
             if np.max(room) >= -1e-9:  # touching is room enough
