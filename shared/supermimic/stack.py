@@ -9,6 +9,7 @@ demo job) and keeps the stack up afterwards.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import os
 import secrets
 import shutil
@@ -365,6 +366,8 @@ def main(argv: list[str] | None = None) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _terminate)
+    # ``kill -USR1 <pid>`` prints every thread's stack: where a stack that does not stop is stuck
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rc = 0
     try:
         t0 = time.monotonic()
@@ -389,6 +392,9 @@ def main(argv: list[str] | None = None) -> int:
                     return 1
             time.sleep(1.0)
     except KeyboardInterrupt:
+        # a second Ctrl-C (an impatient user, or make forwarding its own) must not cut the clean-up short
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         print("\nstopping ...", flush=True)
         return rc
     finally:

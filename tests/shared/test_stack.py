@@ -52,7 +52,13 @@ def test_stack_up_ready_then_ctrl_c_stops_everything(tmp_path) -> None:
         proc.send_signal(signal.SIGINT)
         time.sleep(0.2)
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 0, "".join(lines[-40:])
+        try:
+            rc = proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:  # where is it stuck? (the stack registers faulthandler on SIGUSR1)
+            proc.send_signal(signal.SIGUSR1)
+            time.sleep(2)
+            raise AssertionError("the stack did not stop in 30 s:\n" + "".join(lines[-80:])) from None
+        assert rc == 0, "".join(lines[-40:])
         _, alive = psutil.wait_procs(children, timeout=10)
         assert not alive, [p.cmdline() for p in alive]
     finally:
