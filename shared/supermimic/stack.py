@@ -366,6 +366,9 @@ def main(argv: list[str] | None = None) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _terminate)
+    # Ctrl-C stops the stack whatever SIGINT was left as: a shell without job control starts background commands
+    # (``make test &``, ``nohup``) with SIGINT ignored, Python then keeps it ignored, and the stack never stopped
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     # ``kill -USR1 <pid>`` prints every thread's stack: where a stack that does not stop is stuck
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     rc = 0
