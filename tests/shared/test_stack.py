@@ -28,11 +28,13 @@ def test_stack_up_ready_then_ctrl_c_stops_everything(tmp_path) -> None:
     offset = 1500
     # started with SIGINT ignored, as a shell without job control starts a background command (``make test &``): the
     # stack must stop on Ctrl-C all the same (it never did under such a make test)
+    # (through an exec that keeps SIG_IGN: a preexec_fn can deadlock the fork of a threaded pytest)
+    argv = [sys.executable, "-m", "supermimic.stack", "up", "--run-dir", str(tmp_path), "--redis-port",
+            str(free_port()), "--port-offset", str(offset), "--timeout", "150"]
+    ignore_then_exec = "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); os.execv(sys.argv[1], sys.argv[1:])"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "supermimic.stack", "up", "--run-dir", str(tmp_path), "--redis-port", str(free_port()),
-         "--port-offset", str(offset), "--timeout", "150"],
+        [sys.executable, "-c", ignore_then_exec, *argv],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
     )
     children: list[psutil.Process] = []
     try:
