@@ -141,7 +141,7 @@ class ArmController:
         """Objects touched by the left and by the right finger pads (the real pad geoms, not robosuite's names)."""
         s = self.scene
         left, right = set(s.pad_geoms[0]), set(s.pad_geoms[1])
-        owner = {int(g): n for n, gs in s.object_geoms.items() for g in gs}
+        owner = self._geom_owner
         touch_l, touch_r = set(), set()
         for i in range(s.data.ncon):
             c = s.data.contact[i]
