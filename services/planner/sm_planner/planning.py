@@ -84,6 +84,10 @@ class VerifyParams:
     #   of what appeared in the depth image after the motion lies outside the destination's footprint (x/y): more,
     #   and it leans on the wall half outside, or lies elsewhere
     change_max_height_m: float = 0.35  # what appeared this high above the destination's floor is not on the table, m
+    footprint_outside_share: float = 0.2  # a re-found target rests in its destination only when at most this share of
+    #   its footprint (x/y box) lies outside a walled destination's outer footprint (walls included): a thing in a
+    #   walled receptacle lies within its walls, one propped on the wall half outside does not, though its centroid
+    #   can lie within ``margin_m`` of the opening (irregular_traversal 2006, 2008: a cube tilted on a plate's wall)
     change: ChangeParams = ChangeParams()  # what counts as appeared (``supermimic.geometry.change``)
 
 
@@ -515,18 +519,65 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
                         checks=checks)
 
 
+def footprint(o: SceneObject) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) x/y corners of a segmented thing's axis-aligned footprint, base frame, m (walls included)."""
+    c, e = np.asarray(o.centroid[:2], float), np.asarray(o.extent[:2], float)
+    return c - e / 2, c + e / 2
+
+
+def _union_not_grown_by(lo_b: np.ndarray, hi_b: np.ndarray, lo_a: np.ndarray, hi_a: np.ndarray,
+                        target: SceneObject | None) -> tuple[np.ndarray, np.ndarray]:
+    """The union of two views' boxes, except on a side (x/y) where the after view reaches beyond the before view into
+    the target's footprint: there the growth may be the target itself, merged into the receptacle's segment where it
+    touches it (a cube against a plate's outer wall grew the plate's opening over it), and the before view bounds it."""
+    lo, hi = np.minimum(lo_a, lo_b), np.maximum(hi_a, hi_b)
+    if target is None:
+        return lo, hi
+    t_lo, t_hi = footprint(target)
+    for i in (0, 1):
+        j = 1 - i
+        overlaps_j = t_hi[j] > max(lo_b[j], lo_a[j]) and t_lo[j] < min(hi_b[j], hi_a[j])
+        if overlaps_j and hi_a[i] > hi_b[i] and t_hi[i] > hi_b[i]:
+            hi[i] = hi_b[i]
+        if overlaps_j and lo_a[i] < lo_b[i] and t_lo[i] < lo_b[i]:
+            lo[i] = lo_b[i]
+    return lo, hi
+
+
 def fixed_destination_volume(dest_before: SceneObject, dest_after: SceneObject,
-                             flat_band_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                             flat_band_m: float | None = None,
+                             target: SceneObject | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Where a thing put in a destination that stays put rests, from both views of it: the union of its volume seen
     before the motion and re-found after it. What rests in or in front of a receptacle hides part of it, so each
     view's segment is at most the receptacle's true extent and usually less (a plate crowded by the blocks on it);
-    the union of two views of the same fixed receptacle is the better estimate. ``dest_after`` is the re-found
-    destination (``_refind_receptacle``: within ``receptacle_moved_m`` of where it was, or the before view itself)."""
+    the union of two views of the same fixed receptacle is the better estimate. A view can also be larger than the
+    receptacle, by what touches it merged into its segment: the after view does not widen the volume into the
+    re-found ``target``'s footprint (``_union_not_grown_by``). ``dest_after`` is the re-found destination
+    (``_refind_receptacle``: within ``receptacle_moved_m`` of where it was, or the before view itself)."""
     lo, hi = destination_volume(dest_after, flat_band_m)
     if dest_after is dest_before:
         return lo, hi
     lo_b, hi_b = destination_volume(dest_before, flat_band_m)
-    return np.minimum(lo, lo_b), np.maximum(hi, hi_b)
+    xy_lo, xy_hi = _union_not_grown_by(lo_b[:2], hi_b[:2], lo[:2], hi[:2], target)
+    return np.r_[xy_lo, min(lo[2], lo_b[2])], np.r_[xy_hi, max(hi[2], hi_b[2])]
+
+
+def outer_footprint(dest_before: SceneObject, dest_after: SceneObject,
+                    target: SceneObject | None) -> tuple[np.ndarray, np.ndarray]:
+    """A destination's footprint with its walls, from both views, as ``fixed_destination_volume``."""
+    lo_b, hi_b = footprint(dest_before)
+    if dest_after is dest_before:
+        return lo_b, hi_b
+    lo_a, hi_a = footprint(dest_after)
+    return _union_not_grown_by(lo_b, hi_b, lo_a, hi_a, target)
+
+
+def outside_share(o: SceneObject, lo: np.ndarray, hi: np.ndarray) -> float:
+    """The share of ``o``'s footprint area lying outside the x/y box (lo, hi)."""
+    t_lo, t_hi = footprint(o)
+    area = float(np.prod(np.maximum(t_hi - t_lo, 1e-9)))
+    inter = float(np.prod(np.clip(np.minimum(t_hi, hi[:2]) - np.maximum(t_lo, lo[:2]), 0, None)))
+    return 1.0 - inter / area
 
 
 def _refind_receptacle(dest: SceneObject, look: AppearanceDescriptor, candidates: list[SceneObject],
@@ -590,8 +641,10 @@ def verify_placement(
                          {dest.id} | set(still) | too_big, prefer_still=False, params=params)
     if holding_after:
         return False, "the gripper is still holding something: the object is not at rest", None
-    lo, hi = fixed_destination_volume(before[subtask.loc], dest, params.flat_band_m)
-    if target_hit is None or target_hit[1] < params.min_match_similarity:
+    found = target_hit is not None and target_hit[1] >= params.min_match_similarity
+    lo, hi = fixed_destination_volume(before[subtask.loc], dest, params.flat_band_m,
+                                      target_hit[0] if found and target_hit is not None else None)
+    if not found or target_hit is None:
         # Set down touching a look-alike already in the destination, the two segment as one: that one's footprint
         # grew by at least half the target's, inside the destination, and the target is seen nowhere else.
         t_area = float(np.prod(before[subtask.obj].extent[:2]))
@@ -610,6 +663,12 @@ def verify_placement(
     if inside and high:
         return (False, f"target {target.id} lies in destination {dest.id}'s footprint but {above:.3f} m above its "
                 f"rim, more than its own size ({size:.3f} m): it rests on something else", target.id)
+    if inside and before[subtask.loc].opening is not None:
+        # walled: what rests in it lies within its walls (a flat destination or a block stacked on may overhang)
+        o_lo, o_hi = outer_footprint(before[subtask.loc], dest, target)
+        if (share := outside_share(target, o_lo, o_hi)) > params.footprint_outside_share:
+            return (False, f"target {target.id}'s centre lies in destination {dest.id}, but {share:.0%} of its footprint "
+                    f"lies outside the destination's walls: it is propped on the wall, half outside", target.id)
     if inside:
         return True, f"target {target.id} rests inside destination {dest.id} (moved {moved:.3f} m)", target.id
     off = np.maximum(lo - margin_m - c, 0) + np.maximum(c - hi - margin_m, 0)

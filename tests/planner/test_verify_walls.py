@@ -1,0 +1,79 @@
+"""A re-found target rests in a walled destination only when it lies within the walls: its centroid within the opening
+(and ``margin_m``) is not enough, and the destination's own segment after the motion, grown by the target touching it,
+does not stretch the destination over the target."""
+
+from __future__ import annotations
+
+from sm_planner.planning import VerifyParams, verify_placement, verify_step
+from supermimic.contracts import Box3D
+from synthetic import robot_scene
+from test_planner_planning import NAMES, _report, _subtask
+
+
+def _placed_at(dx: float):
+    """The red block put in the white plate, its centre ``dx`` m beyond the plate's +x opening edge (negative: inside)."""
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"red": "white"})
+    dest = next(o for o in before if o.id == st.loc)
+    edge = dest.opening.max[0]
+    after = [o.model_copy(update={"centroid": [edge + dx, dest.centroid[1], o.centroid[2]]}) if ids_a[o.id] == "red"
+             else o for o in after]
+    return st, rgb_b, rgb_a, before, after, ids_a, ids_b, dest
+
+
+def test_a_target_propped_on_the_wall_half_outside_fails_though_its_centre_is_within_the_margin():
+    """irregular_traversal 2006, 2008 (held out): a cube tilted on a plate's wall, half outside, was re-found with its
+    centroid within the opening widened by ``margin_m`` and passed."""
+    p = VerifyParams()
+    st, rgb_b, rgb_a, before, after, ids_a, _, _ = _placed_at(0.005)  # 1.4 cm block: 86 % of it beyond the edge
+    assert 0.005 < p.margin_m  # the centroid rule alone passes it
+    ok, reason, target = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False, params=p)
+    assert not ok and "outside the destination's walls" in reason, reason
+    assert ids_a[target] == "red"
+
+
+def test_a_target_flush_against_the_inner_wall_passes():
+    for dx in (-0.0075, -0.02):  # its side at the edge, and well inside
+        st, rgb_b, rgb_a, before, after, _, _, _ = _placed_at(dx)
+        ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+        assert ok, (dx, reason)
+    # just over the threshold: 4 mm of the 14 mm block (29 %) beyond the wall fails, 2 mm (14 %) passes
+    for dx, want in ((-0.003, False), (-0.005, True)):
+        st, rgb_b, rgb_a, before, after, _, _, _ = _placed_at(dx)
+        ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+        assert ok is want, (dx, reason)
+
+
+def test_a_flat_destination_may_be_overhung():
+    """Without walls (no opening volume: a flat plate, or a block stacked on), a thing resting on it may overhang."""
+    st, rgb_b, rgb_a, before, after, ids_a, _, dest = _placed_at(0.005)
+    flat = [o.model_copy(update={"opening": None}) if o.id in (st.loc,) else o for o in before]
+    flat_a = [o.model_copy(update={"opening": None}) if ids_a[o.id] == "white" else o
+              for o in after]
+    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, flat, flat_a, holding_after=False)
+    assert ok, reason
+
+
+def test_the_destination_segment_grown_over_the_target_outside_does_not_take_it_in():
+    """A cube set down on the table against a plate's outer wall merges partly into the plate's segment after the
+    motion, which then reaches over it; the union of the two views of the plate took the cube in (a false success).
+    The after view does not widen the destination into the target's footprint."""
+    st, rgb_b, rgb_a, before, after, ids_a, ids_b, dest = _placed_at(0.03)  # beyond the margin: outside
+    grow = 0.045
+
+    def grown(o):
+        op = o.opening
+        return o.model_copy(update={
+            "centroid": [o.centroid[0] + grow / 2, o.centroid[1], o.centroid[2]],
+            "extent": [o.extent[0] + grow, o.extent[1], o.extent[2]],
+            "opening": Box3D(min=op.min, max=[op.max[0] + grow, op.max[1], op.max[2]])})
+
+    after = [grown(o) if ids_a[o.id] == "white" else o for o in after]
+    v = verify_step(st, rgb_b, rgb_a, before, after, holding_after=False, execution=_report(ids_b, before, "white"))
+    assert not v.success and "outside destination" in v.reason, v.reason
+    # grown where the target does not lie, the after view still counts (it may be less occluded than the first)
+    st, rgb_b, rgb_a, before, after, ids_a, ids_b, dest = _placed_at(-0.02)
+    after = [grown(o) if ids_a[o.id] == "white" else o for o in after]
+    v = verify_step(st, rgb_b, rgb_a, before, after, holding_after=False, execution=_report(ids_b, before, "white"))
+    assert v.success, v.reason
