@@ -25,7 +25,7 @@ from collections import defaultdict
 from dataclasses import asdict
 from pathlib import Path
 
-from supermimic.bench.harness import VLM_SETTINGS, Lane, TrialSpec, failure_stage, run_trial
+from supermimic.bench.harness import VLM_SETTINGS, Lane, TrialSpec, failure_stage, rejudge_verdicts, run_trial
 from supermimic.bench.scoring import Trial, VerifierConfusion, failure_causes, per_subtask_rate
 from supermimic.bench.tables import NEEDS_VLM, Cell, markdown_table, table_json
 from supermimic.stack import ROOT, Stack, ensure_secrets, stop_on_signals
@@ -178,8 +178,10 @@ def main(argv: list[str] | None = None) -> int:
         for f in logs:
             rec = json.loads(f.read_text())
             trial = Trial(**rec["trial"])
-            if "job" in rec:  # the cause again, with the harness's current rules
+            if "job" in rec:  # the cause and the verifier's truth again, with the harness's current rules
                 trial.failure_stage = failure_stage(rec["job"], trial.subtask_success)
+                trial.verdicts = rejudge_verdicts(rec["job"]["id"], trial.verdicts,
+                                                  (rec.get("evaluation") or {}).get("motions", []))
             logged.append(trial)
         present = {t.task for t in logged}
         names = [t for t, _ in tasks if t in present] + sorted(present - {t for t, _ in tasks})

@@ -78,22 +78,48 @@ def stage_seconds(events: list[dict]) -> dict[str, float]:
     return out
 
 
+def attempt_done(job_id: str, motions: list[dict]) -> list[tuple[tuple[int, int], bool]]:
+    """((step, attempt), the scorer says the step is done after it) for each of the job's motions, in order (command id
+    ``{job}:{step}:{attempt}``): the motion advanced the task, or it is a retry of a step that an earlier attempt
+    already advanced (the verifier failed a done step) and everything that attempt achieved still holds, nothing
+    undone. Such a retry advances nothing, since the step held before it, yet a verifier passing it passed a step
+    that is done: not a false success."""
+    gained: dict[int, set[int]] = {}
+    before: set[int] = set()
+    out = []
+    for m in motions:
+        achieved = set(m.get("achieved") or [])
+        job, _, rest = str(m.get("command_id", "")).partition(":")
+        step, _, attempt = rest.partition(":")
+        if job == job_id and step.isdigit() and attempt.isdigit():
+            s = int(step)
+            if m["advanced"]:
+                gained[s] = achieved - before
+            done = bool(m["advanced"]) or (s in gained and gained[s] <= achieved and before <= achieved)
+            out.append(((s, int(attempt)), done))
+        before = achieved
+    return out
+
+
 def verifier_verdicts(job_id: str, events: list[dict], motions: list[dict]) -> list[tuple[bool, bool]]:
-    """(verifier passed, scorer says the motion advanced the task) for every executed attempt of the job: the robot's
-    motion record is keyed by the command id ``{job}:{step}:{attempt}``, the verifier's verdict is the subtask event
-    that closed that attempt."""
+    """(verifier passed, the scorer says the step is done after the motion: ``attempt_done``) for every executed
+    attempt of the job: the verifier's verdict is the subtask event that closed that attempt."""
     verdict: dict[tuple[int, int], bool] = {}
     for ev in events:
         d = ev.get("data") or {}
         if ev.get("event") == "subtask" and d.get("status") in ("succeeded", "failed", "pending"):
             verdict[(int(d["step"]), int(d["attempts"]))] = d["status"] == "succeeded"
-    out = []
-    for m in motions:
-        job, _, rest = str(m.get("command_id", "")).partition(":")
-        step, _, attempt = rest.partition(":")
-        if job == job_id and step.isdigit() and attempt.isdigit() and (int(step), int(attempt)) in verdict:
-            out.append((verdict[(int(step), int(attempt))], bool(m["advanced"])))
-    return out
+    return [(verdict[k], done) for k, done in attempt_done(job_id, motions) if k in verdict]
+
+
+def rejudge_verdicts(job_id: str, verdicts: list[tuple[bool, bool]], motions: list[dict]) -> list[tuple[bool, bool]]:
+    """A per-trial log's (verdict, truth) pairs with the truth taken again by ``attempt_done``'s rules. The pairs were
+    stored in the order of the job's motions; when their counts differ (an attempt without a verdict) the log's own
+    pairs stand."""
+    done = attempt_done(job_id, motions)
+    if len(done) != len(verdicts):
+        return verdicts
+    return [(bool(v), d) for (v, _), (_, d) in zip(verdicts, done, strict=True)]
 
 
 def run_trial(lane: Lane, spec: TrialSpec, log_dir: Path, timeout_s: float = 900.0) -> Trial:
