@@ -641,10 +641,9 @@ def verify_placement(
                          {dest.id} | set(still) | too_big, prefer_still=False, params=params)
     if holding_after:
         return False, "the gripper is still holding something: the object is not at rest", None
-    found = target_hit is not None and target_hit[1] >= params.min_match_similarity
-    lo, hi = fixed_destination_volume(before[subtask.loc], dest, params.flat_band_m,
-                                      target_hit[0] if found and target_hit is not None else None)
-    if not found or target_hit is None:
+    target = target_hit[0] if target_hit is not None and target_hit[1] >= params.min_match_similarity else None
+    lo, hi = fixed_destination_volume(before[subtask.loc], dest, params.flat_band_m, target)
+    if target is None:
         # Set down touching a look-alike already in the destination, the two segment as one: that one's footprint
         # grew by at least half the target's, inside the destination, and the target is seen nowhere else.
         t_area = float(np.prod(before[subtask.obj].extent[:2]))
@@ -655,7 +654,6 @@ def verify_placement(
                 return True, (f"target merged with {cid} inside destination {dest.id}: its footprint grew by "
                               f"{grown / t_area:.0%} of the target's"), cid
         return False, NOT_FOUND, None
-    target = target_hit[0]
     c = np.asarray(target.centroid, float)
     inside = bool(np.all(c >= lo - margin_m) and np.all(c <= hi + margin_m))
     moved = float(np.linalg.norm(c - np.asarray(before[subtask.obj].centroid)))
