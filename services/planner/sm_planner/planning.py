@@ -417,16 +417,16 @@ def _overhanging(dest: SceneObject, objects_after: list[SceneObject], params: Ve
     destination's by more than ``params.margin_m``: a target propped on its wall (over the rim, half outside) merges
     into the receptacle's segment and stretches it outwards (tidy_up 2002: a milk carton leaning on the bin's wall
     passed as hidden inside). A thing standing inside, merged with it, leaves the footprint as it was."""
-    c, e = np.asarray(dest.centroid[:2], float), np.asarray(dest.extent[:2], float)
-    lo, hi = c - e / 2, c + e / 2
+    lo, hi = footprint(dest)
     out = []
     for o in objects_after:
         if not (o.is_receptacle or o.opening is not None):
             continue
-        oc, oe = np.asarray(o.centroid[:2], float), np.asarray(o.extent[:2], float)
+        oc = np.asarray(o.centroid[:2], float)
         if not (np.all(oc >= lo) and np.all(oc <= hi)):
             continue
-        beyond = np.max(np.concatenate([lo - (oc - oe / 2), (oc + oe / 2) - hi]))
+        o_lo, o_hi = footprint(o)
+        beyond = np.max(np.concatenate([lo - o_lo, o_hi - hi]))
         if beyond > params.margin_m:
             out.append(o.id)
     return out
@@ -544,6 +544,18 @@ def _union_not_grown_by(lo_b: np.ndarray, hi_b: np.ndarray, lo_a: np.ndarray, hi
     return lo, hi
 
 
+def _both_views(box: Callable[[SceneObject], tuple[np.ndarray, np.ndarray]], dest_before: SceneObject,
+                dest_after: SceneObject, target: SceneObject | None) -> tuple[np.ndarray, np.ndarray]:
+    """``box`` (a (min, max) pair, x/y first) of a fixed destination from both views of it: the after view alone when
+    it is the before view, else their union, not widened in x/y into ``target``'s footprint (``_union_not_grown_by``)."""
+    lo, hi = box(dest_after)
+    if dest_after is dest_before:
+        return lo, hi
+    lo_b, hi_b = box(dest_before)
+    xy_lo, xy_hi = _union_not_grown_by(lo_b[:2], hi_b[:2], lo[:2], hi[:2], target)
+    return np.r_[xy_lo, np.minimum(lo, lo_b)[2:]], np.r_[xy_hi, np.maximum(hi, hi_b)[2:]]
+
+
 def fixed_destination_volume(dest_before: SceneObject, dest_after: SceneObject,
                              flat_band_m: float | None = None,
                              target: SceneObject | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -554,22 +566,13 @@ def fixed_destination_volume(dest_before: SceneObject, dest_after: SceneObject,
     receptacle, by what touches it merged into its segment: the after view does not widen the volume into the
     re-found ``target``'s footprint (``_union_not_grown_by``). ``dest_after`` is the re-found destination
     (``_refind_receptacle``: within ``receptacle_moved_m`` of where it was, or the before view itself)."""
-    lo, hi = destination_volume(dest_after, flat_band_m)
-    if dest_after is dest_before:
-        return lo, hi
-    lo_b, hi_b = destination_volume(dest_before, flat_band_m)
-    xy_lo, xy_hi = _union_not_grown_by(lo_b[:2], hi_b[:2], lo[:2], hi[:2], target)
-    return np.r_[xy_lo, min(lo[2], lo_b[2])], np.r_[xy_hi, max(hi[2], hi_b[2])]
+    return _both_views(lambda o: destination_volume(o, flat_band_m), dest_before, dest_after, target)
 
 
 def outer_footprint(dest_before: SceneObject, dest_after: SceneObject,
                     target: SceneObject | None) -> tuple[np.ndarray, np.ndarray]:
     """A destination's footprint with its walls, from both views, as ``fixed_destination_volume``."""
-    lo_b, hi_b = footprint(dest_before)
-    if dest_after is dest_before:
-        return lo_b, hi_b
-    lo_a, hi_a = footprint(dest_after)
-    return _union_not_grown_by(lo_b, hi_b, lo_a, hi_a, target)
+    return _both_views(footprint, dest_before, dest_after, target)
 
 
 def outside_share(o: SceneObject, lo: np.ndarray, hi: np.ndarray) -> float:
