@@ -58,6 +58,24 @@ def path(t: int, stops: list[tuple[int, np.ndarray]]) -> np.ndarray:
     return stops[-1][1]
 
 
+def drawer(fixed: list[tuple[np.ndarray, tuple[int, int, int]]],
+           things: list[tuple[np.ndarray, np.ndarray, tuple[int, int, int], int, int]]) -> Callable[[int], np.ndarray]:
+    """The scene at frame t: the floor, the ``fixed`` (region, colour) receptacles, and each of the ``things``
+    (source, landing, colour, grasp, release) at its source before its grasp and at its landing from its release
+    (in the hand between), later ones drawn over earlier ones."""
+    def draw(t: int) -> np.ndarray:
+        img = np.full((H, W, 3), FLOOR, np.uint8)
+        for region, colour in fixed:
+            img[region] = colour
+        for src, land, colour, grasp, release in things:
+            if t < grasp:
+                img[src] = colour
+            if t >= release:
+                img[land] = colour
+        return img
+    return draw
+
+
 def demo(draw: Callable[[int], np.ndarray], point: Callable[[int], np.ndarray],
          covers: Callable[[int], np.ndarray | None]) -> list[DemoImage]:
     """Frames 0..N-1: the scene ``draw(t)`` with the hand's mask (a disc at its point, or ``covers(t)`` where that
@@ -80,18 +98,8 @@ def test_the_first_of_two_things_set_in_one_bowl_is_its_own_landing_and_both_ste
     stops = [(0, FAR), (5, FAR), (G1, centre(src_a)), (R1, centre(land_a)), (45, centre(land_a)),
              (47, centre(src_b)), (G2, centre(src_b)), (R2, centre(land_b)), (80, FAR)]
 
-    def draw(t: int) -> np.ndarray:
-        img = np.full((H, W, 3), FLOOR, np.uint8)
-        img[bowl] = (235, 235, 235)
-        if t < G1:
-            img[src_a] = (230, 200, 30)
-        if t >= R1:
-            img[land_a] = (230, 200, 30)
-        if t < G2:
-            img[src_b] = (200, 30, 30)
-        if t >= R2:
-            img[land_b] = (200, 30, 30)
-        return img
+    draw = drawer([(bowl, (235, 235, 235))], [(src_a, land_a, (230, 200, 30), G1, R1),
+                                              (src_b, land_b, (200, 30, 30), G2, R2)])
 
     # the hand lingers over the bowl after the first release, and carries the second thing in over it
     over_bowl = np.pad(bowl[5:-5, 5:-5], 5, constant_values=False) | bowl
@@ -119,19 +127,9 @@ def test_a_thing_picked_where_the_previous_step_then_hides_it_is_still_a_step():
     stops = [(0, FAR), (5, FAR), (G1, centre(src_box)), (R1, centre(land_box)), (G2, centre(src_ball)),
              (R2, centre(land_ball)), (80, FAR)]
 
-    def draw(t: int) -> np.ndarray:
-        img = np.full((H, W, 3), FLOOR, np.uint8)
-        img[bin_] = (30, 60, 200)
-        img[tray] = (235, 235, 235)
-        if t < G2:
-            img[src_ball] = (40, 190, 40)
-        if t >= R2:
-            img[land_ball] = (40, 190, 40)
-        if t < G1:
-            img[src_box] = (230, 110, 20)
-        if t >= R1:
-            img[land_box] = (230, 110, 20)  # in front of where the ball lay: it hides it from the camera
-        return img
+    # the box is drawn last: standing in front of where the ball lay, it hides that from the camera
+    draw = drawer([(bin_, (30, 60, 200)), (tray, (235, 235, 235))],
+                  [(src_ball, land_ball, (40, 190, 40), G2, R2), (src_box, land_box, (230, 110, 20), G1, R1)])
 
     # between the box's release and the ball's grasp the hand stays over the box and the ball behind it
     over = rect(35, 110, 40, 100)
