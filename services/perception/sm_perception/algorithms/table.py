@@ -150,8 +150,7 @@ def segment_tabletop(
         if np.linalg.norm(np.median(pts[members, :2], axis=0)) < p.robot_base_radius:  # the arm's mount
             continue
         groups.append(members)
-    groups = [part for i, g in enumerate(groups)
-              for part in _split_wide(g, pts, p, occluders=[m for j, m in enumerate(groups) if j != i])]
+    groups = [part for g in groups for part in _split_wide(g, pts, p)]
 
     def describe(members: np.ndarray) -> Segment:
         mask = np.zeros((h, w), dtype=bool)
@@ -272,21 +271,13 @@ def _describe(mask: np.ndarray, cp: np.ndarray, hgt: np.ndarray, table_z: float 
     return seg
 
 
-def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: float = 0.005,
-                occluders: list[np.ndarray] | None = None) -> list[np.ndarray]:
+def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: float = 0.005) -> list[np.ndarray]:
     """Split a cluster wider than ``max_footprint`` into touching receptacles. Rasterise its footprint on the table at
     ``cell`` metres and find one seed per receptacle: the holes a bin, bowl or tray leaves in it (its floor sits below
     ``min_height``), at least 4 x 4 cm each, closing gaps in the rims up to 4 cm first; or, for flat plates, which leave no hole, the cores that eroding the
     footprint leaves once the narrow bridges between plates are gone (an object lying across two plates' edges, or
     plates closer than the clustering radius), at least 6 x 6 cm each. With two or more seeds every point goes to its
-    nearest seed.
-
-    ``occluders`` are the other clusters (point indices). One standing inside the footprint hides the rim right
-    behind it from the camera: a cube and a cylinder side by side in a tray hide 12 cm of its far wall, which no
-    closing bridges, and the tray's hole leaked out (irregular_traversal 1001: the tray merged with the one beside it).
-    So a hole is what the rim *and* the occluders enclose, less the rim: the cells under an occluder belong to the
-    hole it stands in (things stand on a floor), and occluders never divide one floor into several. They are never
-    assigned to a part."""
+    nearest seed."""
     xy = pts[members, :2]
     if np.ptp(xy, axis=0).max() <= p.max_footprint:
         return [members]
@@ -294,27 +285,15 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
     ij = np.floor((xy - lo) / cell).astype(int)
     grid = np.zeros((ij[:, 1].max() + 3, ij[:, 0].max() + 3), np.uint8)
     grid[ij[:, 1], ij[:, 0]] = 1
-    occupied = grid.copy()
-    for other in occluders or []:
-        oij = np.floor((pts[other, :2] - lo) / cell).astype(int)
-        inside = np.all((oij >= 0) & (oij < [grid.shape[1], grid.shape[0]]), axis=1)
-        occupied[oij[inside, 1], oij[inside, 0]] = 1
     raw = grid
     # An object standing in a tray hides the rim behind it and the hole leaks out through the gap: close the footprint
-    # with a growing disc until the holes are found (a receptacle's floor is far wider than any of these discs); when
-    # the rim alone encloses too few at every radius, what it and the occluders enclose (a small pocket between an
-    # occluder and a rim must not stand for a tray where the rim alone finds the trays).
-    for enclosing in (raw, occupied) if occluders else (raw,):
-        for radius_m in (cell, 0.02, 0.03, 0.04):
-            r = max(1, round(radius_m / cell))
-            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-            grid = cv2.morphologyEx(raw, cv2.MORPH_CLOSE, disc)
-            enclosed = _fill_holes(cv2.morphologyEx(enclosing, cv2.MORPH_CLOSE, disc).astype(bool))
-            holes = (enclosed & ~grid.astype(bool)).astype(np.uint8)
-            n, seed_lab, stats, _ = cv2.connectedComponentsWithStats(holes)
-            big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= (0.04 / cell) ** 2]
-            if len(big) >= 2:
-                break
+    # with a growing disc until the holes are found (a receptacle's floor is far wider than any of these discs).
+    for radius_m in (cell, 0.02, 0.03, 0.04):
+        r = max(1, round(radius_m / cell))
+        grid = cv2.morphologyEx(raw, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+        holes = (_fill_holes(grid.astype(bool)) & ~grid.astype(bool)).astype(np.uint8)
+        n, seed_lab, stats, _ = cv2.connectedComponentsWithStats(holes)
+        big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= (0.04 / cell) ** 2]
         if len(big) >= 2:
             break
     if len(big) < 2:
