@@ -63,7 +63,10 @@ def test_concurrent_jobs_on_one_robot_run_one_at_a_time(make_coordinator, demo_m
 
 
 def test_worker_killed_holding_the_robot_frees_it_after_the_lease(make_coordinator, demo_mp4, world, tmp_path):
-    world.execute_delay_s = 1.5
+    # Each motion lasts long enough that the first job still holds the robot while a second worker process starts
+    # and the second job is submitted: at 1.5 s, on a loaded 2-core machine the first job had finished by then, and
+    # the second never waited.
+    world.execute_delay_s = 4.0
     coordinator = make_coordinator(workers="0", robot_lease_s="2.0")
     holder = worker_process(coordinator.env, tmp_path / "w1.log")
     waiter = None
