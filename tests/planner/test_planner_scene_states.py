@@ -1,13 +1,8 @@
-"""Hand-free scene states that belong to their own step (issue 20): two mechanisms by which the demo parse lost a
-step although both of its keyframes were right (MediaPipe wrists, meal_prep demo seeds 6110 and 6112).
-
-1. A release's "after" composite took the pixels its lingering hand hid from frames after the *next* release, where
-   the next thing had already been set down beside this one: the first fruit's landing in a bowl took in the second
-   fruit, and the second step then "reappeared" as the first and was dropped. No scene state reaches past the
-   keyframe beyond its neighbour now (``scene_state(limit=...)``).
-2. A ball picked from behind a bin that the previous step had just set a tall box in: after the ball's step the box
-   hides where the ball lay, so "nothing like the ball left the grasp point, which is seen both before and after"
-   rejected the step. Pixels an earlier landing hides in the after state are not seen there (``_reseen``).
+"""Pixels an earlier landing hides in the after state are not "seen" at the grasp (issue 20): a ball picked from
+behind a bin that the previous step had just set a tall box in. After the ball's step the box hides where the ball
+lay, so "nothing like the ball left the grasp point, which is seen both before and after" rejected the step, though
+both of its keyframes were right (MediaPipe wrists, meal_prep demo seed 6112). Pixels an earlier landing, hidden by
+the hand in the before state and seen again after, covers are not seen there (``_reseen``).
 
 Synthetic demos: every frame's hand mask is given, so what each composite sees is known exactly.
 """
@@ -17,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from sm_planner.abstraction import DemoImage, baseline_plan, find_events, scene_state
+from sm_planner.abstraction import DemoImage, baseline_plan, find_events
 from supermimic.contracts import HandFrame
 
 H, W = 240, 320
@@ -89,34 +84,6 @@ def demo(draw: Callable[[int], np.ndarray], point: Callable[[int], np.ndarray],
         img[mask] = (224, 172, 140)
         frames.append(DemoImage(t, img, hand(t, pt), hand_mask=mask))
     return frames
-
-
-def test_the_first_of_two_things_set_in_one_bowl_is_its_own_landing_and_both_steps_are_found():
-    bowl = rect(100, 160, 190, 290)
-    src_a, land_a = rect(40, 60, 40, 60), rect(120, 140, 215, 235)
-    src_b, land_b = rect(40, 60, 120, 140), rect(120, 140, 235, 255)  # set down touching the first
-    stops = [(0, FAR), (5, FAR), (G1, centre(src_a)), (R1, centre(land_a)), (45, centre(land_a)),
-             (47, centre(src_b)), (G2, centre(src_b)), (R2, centre(land_b)), (80, FAR)]
-
-    draw = drawer([(bowl, (235, 235, 235))], [(src_a, land_a, (230, 200, 30), G1, R1),
-                                              (src_b, land_b, (200, 30, 30), G2, R2)])
-
-    # the hand lingers over the bowl after the first release, and carries the second thing in over it
-    over_bowl = np.pad(bowl[5:-5, 5:-5], 5, constant_values=False) | bowl
-    frames = demo(draw, lambda t: path(t, stops), lambda t: over_bowl if R1 <= t < 45 or 55 <= t < R2 else None)
-
-    # the first release's scene, as far as the second release: the second thing is not in it
-    after, known = scene_state(frames, R1, backwards=False, bound=G2, limit=R2)
-    assert known[land_b].all() and np.abs(after[land_b].astype(int) - (235, 235, 235)).max() < 10
-    reached, _ = scene_state(frames, R1, backwards=False, bound=G2)  # no limit: the next step's scene leaks in
-    assert (np.abs(reached[land_b].astype(int) - (200, 30, 30)).max(axis=1) < 10).mean() > 0.25
-
-    events = find_events(frames, [G1, R1, G2, R2])
-    assert [(e.grasp, e.release) for e in events] == [(G1, R1), (G2, R2)]
-    assert not (events[0].dest_mask & land_b).any()
-    plan = baseline_plan(events)
-    assert plan.refs(0)[1] == plan.refs(1)[1]  # one bowl
-    assert plan.refs(0)[0] != plan.refs(1)[0]  # two things
 
 
 def test_a_thing_picked_where_the_previous_step_then_hides_it_is_still_a_step():

@@ -235,7 +235,7 @@ def _composite(ordered: list[DemoImage], samples: int, p: AbstractionParams = DE
 
 def scene_state(
     frames: list[DemoImage], anchor: int, backwards: bool, bound: int | None = None, samples: int | None = None,
-    stride: int | None = None, p: AbstractionParams = DEFAULT, limit: int | None = None,
+    stride: int | None = None, p: AbstractionParams = DEFAULT,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Hand-free composite of the scene just before (``backwards``) or just after ``anchor``; (image, known mask).
 
@@ -243,16 +243,10 @@ def scene_state(
     free, taking every ``stride``-th frame. Frames up to ``bound`` (the neighbouring keyframe, while nothing else
     has moved) come first; a pixel with fewer than ``p.composite_min_near`` free samples there takes them from further on, since after a
     release the hand often lingers over the destination until it leaves for the next object. The median removes hand
-    pixels no mask covers (e.g. when only the wrist is known) as long as they stay under half the samples.
-
-    ``limit`` (the keyframe beyond ``bound``) is as far as any sample is taken from: past the next release the hand
-    may set another thing down on this one's landing (a second fruit into the same bowl), and before the previous
-    grasp a thing still lay where the hand took it from; the composite would show another step's scene there. A
-    pixel with no free sample within the limit stays unknown, and unknown pixels never count as change."""
+    pixels no mask covers (e.g. when only the wrist is known) as long as they stay under half the samples."""
     samples = p.composite_samples if samples is None else samples
     stride = p.composite_stride if stride is None else stride
-    ordered = [f for f in frames if (f.index <= anchor if backwards else f.index >= anchor)
-               and (limit is None or (f.index > limit if backwards else f.index < limit))]
+    ordered = [f for f in frames if (f.index <= anchor if backwards else f.index >= anchor)]
     ordered.sort(key=lambda f: -f.index if backwards else f.index)
     ordered = ordered[::stride]
     if not ordered:
@@ -486,14 +480,11 @@ def detect_event(
     placed: np.ndarray | None = None,
     landed: list[tuple[np.ndarray, AppearanceDescriptor]] | None = None,
     p: AbstractionParams = DEFAULT,
-    lo_limit: int | None = None,
-    hi_limit: int | None = None,
 ) -> PickPlaceEvent | None:
     """A pick-and-place between keyframes ``grasp`` and ``release``, or None when the images show none.
 
-    ``lo``/``hi`` are the neighbouring keyframes: the scene states prefer frames between them (see ``scene_state``);
-    ``lo_limit``/``hi_limit``, the keyframes beyond those, are as far as they reach. ``placed`` covers what earlier
-    events put down (grown), ``landed`` their exact landings and looks."""
+    ``lo``/``hi`` are the neighbouring keyframes: the scene states prefer frames between them (see ``scene_state``).
+    ``placed`` covers what earlier events put down (grown), ``landed`` their exact landings and looks."""
 
     diff_threshold = p.diff_threshold if diff_threshold is None else diff_threshold
     diag = float(np.hypot(*frames[0].image.shape[:2]))
@@ -506,8 +497,8 @@ def detect_event(
     g_pt, r_pt = _point(g_frame), _point(r_frame)
     if g_pt is None or r_pt is None:
         return None
-    before, known_b = scene_state(frames, grasp, backwards=True, bound=lo, p=p, limit=lo_limit)
-    after, known_a = scene_state(frames, release, backwards=False, bound=hi, p=p, limit=hi_limit)
+    before, known_b = scene_state(frames, grasp, backwards=True, bound=lo, p=p)
+    after, known_a = scene_state(frames, release, backwards=False, bound=hi, p=p)
     h, w = before.shape[:2]
     if np.linalg.norm(g_pt - r_pt) < p.min_hand_travel * diag:
         return None  # the hand did not travel: a pause, not a pick-and-place
@@ -627,20 +618,13 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
             out = g if out is None else out | g
         return out
 
-    def bounds_before(k: int) -> tuple[int, int | None]:  # (bound, limit) of the scene before keyframe k
-        return (ks[k - 1] if k > 0 else first), (ks[k - 2] if k > 1 else None)
-
-    def bounds_after(k: int) -> tuple[int, int | None]:  # (bound, limit) of the scene after keyframe k
-        return (ks[k + 1] if k + 1 < len(ks) else last), (ks[k + 2] if k + 2 < len(ks) else None)
-
     while i < len(ks) - 1:
         placed = placed_now()
         found = None
         for j in range(i + 1, min(i + 1 + lookahead, len(ks))):
-            lo, lo_limit = bounds_before(i)
-            hi, hi_limit = bounds_after(j)
-            ev = detect_event(frames, ks[i], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p,
-                              lo_limit=lo_limit, hi_limit=hi_limit)
+            lo = ks[i - 1] if i > 0 else first
+            hi = ks[j + 1] if j + 1 < len(ks) else last
+            ev = detect_event(frames, ks[i], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p)
             if ev is not None:
                 found = (j, ev)
                 break
@@ -651,10 +635,9 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
         if j > i + 1:
             # a keyframe skipped between grasp and release may be the real grasp (the earlier one a pause after the
             # previous release): the latest grasp that still closes an event with the same release wins
-            lo, lo_limit = bounds_before(j - 1)
-            hi, hi_limit = bounds_after(j)
-            tighter = detect_event(frames, ks[j - 1], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p,
-                                   lo_limit=lo_limit, hi_limit=hi_limit)
+            lo = ks[j - 2] if j > 1 else first
+            hi = ks[j + 1] if j + 1 < len(ks) else last
+            tighter = detect_event(frames, ks[j - 1], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p)
             if tighter is not None and similarity(tighter.object_desc, ev.object_desc) >= p.min_same_object:
                 ev = tighter
         events.append(ev)
