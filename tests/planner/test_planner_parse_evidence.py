@@ -5,7 +5,7 @@ last step. Fast unit tests on hand-made masks and scenes; the rendered new-task 
 from __future__ import annotations
 
 import numpy as np
-from sm_planner.abstraction import AbstractionParams, PickPlaceEvent, _source_at, _support, _without_reseen
+from sm_planner.abstraction import AbstractionParams, PickPlaceEvent, _reseen, _source_at, _support, _without_reseen
 from sm_planner.planning import plan_subtasks
 from supermimic.appearance import describe_region
 from supermimic.codec import mask_to_rle
@@ -69,14 +69,15 @@ def test_an_earlier_landing_seen_again_is_cut_out_of_this_steps_landing():
     known_a = np.ones((h, w), bool)
     look = describe_region(after, lemon)
     diag = float(np.hypot(h, w))
-    out = _without_reseen([lemon | ball], [(lemon, look)], before, known_b, after, known_a, 20, diag, P)
+    cut = _reseen([(lemon, look)], before, known_b, diag, P)
+    out = _without_reseen([lemon | ball], cut, after, known_a, 20, P)
     assert len(out) == 1 and (out[0] & ball).sum() > 0.8 * ball.sum() and not (out[0] & lemon).any()
-    assert _without_reseen([lemon], [(lemon, look)], before, known_b, after, known_a, 20, diag, P) == []
+    assert _without_reseen([lemon], cut, after, known_a, 20, P) == []
     # the lemon seen in the before state (nothing hid it): what changed there is not it, and nothing is cut
     shown = before.copy()
     shown[lemon] = (230, 200, 30)
-    assert len(_without_reseen([lemon | ball], [(lemon, look)], shown, np.ones((h, w), bool), after, known_a, 20,
-                               diag, P)[0].nonzero()[0]) == int((lemon | ball).sum())
+    cut = _reseen([(lemon, look)], shown, np.ones((h, w), bool), diag, P)
+    assert len(_without_reseen([lemon | ball], cut, after, known_a, 20, P)[0].nonzero()[0]) == int((lemon | ball).sum())
 
 
 def _scene(i: int, colour: tuple[int, int, int], xy: tuple[float, float], receptacle: bool) -> SceneObject:

@@ -423,15 +423,13 @@ def _reseen(landed: list[tuple[np.ndarray, AppearanceDescriptor]], before: np.nd
     return np.logical_or.reduce([_grown(m, px=px) for m in hidden])
 
 
-def _without_reseen(appeared: list[np.ndarray], landed: list[tuple[np.ndarray, AppearanceDescriptor]],
-                    before: np.ndarray, known_b: np.ndarray, after: np.ndarray, known_a: np.ndarray, min_area: int,
-                    diag: float, p: AbstractionParams = DEFAULT) -> list[np.ndarray]:
+def _without_reseen(appeared: list[np.ndarray], cut: np.ndarray | None, after: np.ndarray, known_a: np.ndarray,
+                    min_area: int, p: AbstractionParams = DEFAULT) -> list[np.ndarray]:
     """``appeared`` less the earlier landings that the hand hid in the before state and that are seen again after:
     a hand that lingers over a receptacle between a release and the next grasp nearby hides what it just put there,
     so that object "appears" again, merged with this step's landing when the two touch. What is left of a component
     once those landings (grown by ``p.reseen_grow``) are cut out is the new thing, when it is still a thing (large
-    enough and standing out); a component that was all an earlier landing is dropped."""
-    cut = _reseen(landed, before, known_b, diag, p)
+    enough and standing out); a component that was all an earlier landing is dropped. ``cut`` is ``_reseen``'s."""
     if not appeared or cut is None:
         return appeared
     out = []
@@ -512,8 +510,10 @@ def detect_event(
     # The destination is required: the object, now at rest where the hand released it. The source is optional: the
     # hand may hide the object during the whole approach (a hand resting over it at the start).
     radius = p.search_radius * hand_scale
+    # earlier landings the hand hid in the before state, seen again after (see ``_reseen``)
+    reseen = _reseen(landed or [], before, known_b, diag, p)
     appeared = [c for c in comps if _stands_out(after, c, known_a, p)]
-    appeared = _without_reseen(appeared, landed or [], before, known_b, after, known_a, min_area, diag, p)
+    appeared = _without_reseen(appeared, reseen, after, known_a, min_area, p)
     dst = _nearest(appeared, r_pt, radius=radius)
     carried = None
     if dst is None:
@@ -557,7 +557,6 @@ def detect_event(
                 break
     # An earlier landing the before state does not show, seen again after, hides in the after state what lay
     # there (a ball picked from behind the bin that the previous step set a cereal box in): no evidence either way.
-    reseen = _reseen(landed or [], before, known_b, diag, p)
     seen = known_b & known_a if reseen is None else known_b & known_a & ~reseen
     if src is None and _seen_near(seen, g_pt, p.source_seen_radius * hand_scale) >= p.min_source_seen:
         # The scene around the grasp is seen both before and after, yet nothing like the object left it: no object
