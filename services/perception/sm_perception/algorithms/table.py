@@ -50,6 +50,8 @@ class TabletopParams:
     colour_split_hue: float = 40.0  # degrees of Lab hue between two touching things (shading keeps the hue)
     colour_split_chroma: float = 15.0  # both must be this colourful for their hue to mean anything
     colour_split_mixing: float = 0.15  # at most this share of points with a neighbour of the other colour
+    split_max_overlap: float = 0.25  # of the smaller part's x/y box: touching receptacles split with the help of the
+    #                                  things standing in them overlap at most this much (they lie side by side)
 
 
 @dataclass
@@ -150,7 +152,8 @@ def segment_tabletop(
         if np.linalg.norm(np.median(pts[members, :2], axis=0)) < p.robot_base_radius:  # the arm's mount
             continue
         groups.append(members)
-    groups = [part for g in groups for part in _split_wide(g, pts, p)]
+    groups = [part for i, g in enumerate(groups)
+              for part in _split_wide(g, pts, p, occluders=[m for j, m in enumerate(groups) if j != i])]
 
     def describe(members: np.ndarray) -> Segment:
         mask = np.zeros((h, w), dtype=bool)
@@ -271,13 +274,24 @@ def _describe(mask: np.ndarray, cp: np.ndarray, hgt: np.ndarray, table_z: float 
     return seg
 
 
-def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: float = 0.005) -> list[np.ndarray]:
+def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: float = 0.005,
+                occluders: list[np.ndarray] | None = None) -> list[np.ndarray]:
     """Split a cluster wider than ``max_footprint`` into touching receptacles. Rasterise its footprint on the table at
     ``cell`` metres and find one seed per receptacle: the holes a bin, bowl or tray leaves in it (its floor sits below
     ``min_height``), at least 4 x 4 cm each, closing gaps in the rims up to 4 cm first; or, for flat plates, which leave no hole, the cores that eroding the
     footprint leaves once the narrow bridges between plates are gone (an object lying across two plates' edges, or
     plates closer than the clustering radius), at least 6 x 6 cm each. With two or more seeds every point goes to its
-    nearest seed."""
+    nearest seed.
+
+    ``occluders`` are the other clusters (point indices). One standing inside the footprint hides the rim right
+    behind it from the camera: a cube and a cylinder side by side in a tray hide 12 cm of its far wall, which no
+    closing bridges, and the tray's hole leaked out (irregular_traversal 1001: the tray merged with the one beside it).
+    When the rim alone encloses fewer than two holes at every radius, a hole is what the rim *and* the occluders
+    enclose, less the rim: the cells under an occluder belong to the hole it stands in (things stand on a floor), and
+    occluders never divide one floor into several. They are never assigned to a part. Such a split stands only when
+    its parts lie side by side (their x/y boxes overlap by at most ``split_max_overlap`` of the smaller): two
+    receptacles cannot share a footprint, while pockets between a bin's rim and the things leaning in it (tidy_up
+    1010) would cut one bin into overlapping parts."""
     xy = pts[members, :2]
     if np.ptp(xy, axis=0).max() <= p.max_footprint:
         return [members]
@@ -285,17 +299,41 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
     ij = np.floor((xy - lo) / cell).astype(int)
     grid = np.zeros((ij[:, 1].max() + 3, ij[:, 0].max() + 3), np.uint8)
     grid[ij[:, 1], ij[:, 0]] = 1
+    occupied = grid.copy()
+    for other in occluders or []:
+        oij = np.floor((pts[other, :2] - lo) / cell).astype(int)
+        inside = np.all((oij >= 0) & (oij < [grid.shape[1], grid.shape[0]]), axis=1)
+        occupied[oij[inside, 1], oij[inside, 0]] = 1
     raw = grid
+    radii = (cell, 0.02, 0.03, 0.04)
+
+    def holes_at(enclosing: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray, list[int], int]:
+        """(the rim closed by a disc of ``radius_m``, hole labels, the big holes, their total area): the holes are
+        what ``enclosing``, closed alike, encloses, less the closed rim."""
+        r = max(1, round(radius_m / cell))
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        closed = cv2.morphologyEx(raw, cv2.MORPH_CLOSE, disc)
+        enclosed = _fill_holes(cv2.morphologyEx(enclosing, cv2.MORPH_CLOSE, disc).astype(bool))
+        n, labels, stats, _ = cv2.connectedComponentsWithStats((enclosed & ~closed.astype(bool)).astype(np.uint8))
+        big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= (0.04 / cell) ** 2]
+        return closed, labels, big, int(sum(stats[k, cv2.CC_STAT_AREA] for k in big))
+
     # An object standing in a tray hides the rim behind it and the hole leaks out through the gap: close the footprint
     # with a growing disc until the holes are found (a receptacle's floor is far wider than any of these discs).
-    for radius_m in (cell, 0.02, 0.03, 0.04):
-        r = max(1, round(radius_m / cell))
-        grid = cv2.morphologyEx(raw, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
-        holes = (_fill_holes(grid.astype(bool)) & ~grid.astype(bool)).astype(np.uint8)
-        n, seed_lab, stats, _ = cv2.connectedComponentsWithStats(holes)
-        big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= (0.04 / cell) ** 2]
+    for radius_m in radii:
+        grid, seed_lab, big, _ = holes_at(raw, radius_m)
         if len(big) >= 2:
             break
+    if len(big) < 2 and occluders:
+        # The rim alone encloses too few at every radius: what it and the occluders enclose, at the radius whose
+        # holes are most fully enclosed (the largest total area: a smaller disc leaves a tray's hole leaking, so
+        # only a pocket between an occluder and a rim is found; a larger one eats into the floors).
+        found = [h for h in (holes_at(occupied, radius_m) for radius_m in radii) if len(h[2]) >= 2]
+        if found:
+            best = max(found, key=lambda h: h[3])
+            parts = _parts_of(best[1], best[2], members, ij, p)
+            if _side_by_side([xy[np.isin(members, part)] for part in parts], p.split_max_overlap):
+                return parts
     if len(big) < 2:
         solid = _fill_holes(grid.astype(bool)).astype(np.uint8)
         for radius_m in (0.01, 0.02, 0.03, 0.04):
@@ -307,6 +345,12 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
                 break
         if len(big) < 2:
             return [members]
+    return _parts_of(seed_lab, big, members, ij, p)
+
+
+def _parts_of(seed_lab: np.ndarray, big: list[int], members: np.ndarray, ij: np.ndarray,
+              p: TabletopParams) -> list[np.ndarray]:
+    """Each point of ``members`` (raster cells ``ij``) goes to its nearest seed (the ``big`` labels of ``seed_lab``)."""
     seeds = np.isin(seed_lab, big)
     _, nearest = cv2.distanceTransformWithLabels((~seeds).astype(np.uint8), cv2.DIST_L2, 5,
                                                  labelType=cv2.DIST_LABEL_PIXEL)
@@ -315,6 +359,22 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
     seed_of[nearest[vs, us]] = seed_lab[vs, us]
     part = seed_of[nearest[ij[:, 1], ij[:, 0]]]
     return [members[part == k] for k in big if np.sum(part == k) >= p.min_points]
+
+
+def _side_by_side(parts_xy: list[np.ndarray], max_overlap: float) -> bool:
+    """Whether at least two parts remain and every two of their x/y boxes overlap by at most ``max_overlap`` of the
+    smaller box's area."""
+    if len(parts_xy) < 2:
+        return False
+    boxes = [(q.min(axis=0), q.max(axis=0)) for q in parts_xy]
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            (lo_a, hi_a), (lo_b, hi_b) = boxes[i], boxes[j]
+            inter = np.clip(np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b), 0, None).prod()
+            smaller = min(np.prod(hi_a - lo_a), np.prod(hi_b - lo_b))
+            if inter > max_overlap * max(float(smaller), 1e-9):
+                return False
+    return True
 
 
 def _convex_fill(mask: np.ndarray) -> np.ndarray:
