@@ -48,10 +48,17 @@ class AbstractionParams:
     wrist_only_forearm_width: float = 0.08  # diag: the assumed forearm's width
     hand_margin: float = 0.35  # of the hand's size: the hull of the landmarks is dilated by this (fingers' thickness)
     min_hand_size_px: float = 8.0  # px: a landmark hull smaller than this is taken as this big (a degenerate hull)
+    hand_core: float = 0.1  # of the hand's size: a bare hand's mask keeps at least its hull grown by this
+    forearm_look_len: float = 1.0  # of the hand's size: how far around the hull a bare arm is looked for
+    forearm_skin_diff: float = 90.0  # summed |dRGB| from the palm's median colour: a pixel that looks like the hand
+    forearm_skin_share: float = 0.3  # of the mask's pixels around the hull looking like the palm: the arm is bare
+    forearm_edge: float = 0.1  # of the hand's size: a bare arm's mask is its palm-like pixels grown by this
 
     # -- hand-free scene states (median composites over the frames between keyframes)
     composite_samples: int = 7  # free samples per pixel in a composite (the median needs over half of them clean)
     composite_stride: int = 3  # frames: every stride-th frame enters a composite (neighbours are near-duplicates)
+    carry_share: float = 0.5  # of a carry from its grasp (before) or release (after): fills the pixels a scene state
+    #                           never saw free
     composite_min_near: int = 3  # free samples a pixel needs between the neighbouring keyframes to take them from there
 
     # -- change between scene states
@@ -162,10 +169,11 @@ def hand_point(hand: HandFrame | None, shape: tuple[int, int], p: AbstractionPar
 
 
 def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float | None = None,
-              p: AbstractionParams = DEFAULT) -> np.ndarray:
+              p: AbstractionParams = DEFAULT, image: np.ndarray | None = None) -> np.ndarray:
     """Pixels of the hand and forearm: the dilated convex hull of the 21 landmarks, plus palm-wide bands from the
     wrist away from the fingers and towards the assumed shoulder, out to the image border (MediaPipe has no forearm
-    landmarks). ``margin`` is a fraction of the hand's size (default ``p.hand_margin``)."""
+    landmarks). ``margin`` is a fraction of the hand's size (default ``p.hand_margin``). With the frame's ``image``, a
+    bare hand's mask is cut to the pixels that look like it (``_trim_to_skin``)."""
     import cv2
 
     margin = p.hand_margin if margin is None else margin
@@ -190,6 +198,8 @@ def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float | No
             if norm > 1e-6:
                 far = wrist + direction / norm * float(np.hypot(h, w))
                 cv2.line(mask, tuple(int(x) for x in wrist), tuple(int(x) for x in far), 1, thickness=width)
+        if image is not None:
+            mask = _trim_to_skin(image, hull, mask, size, p)
     elif hand.wrist_px:
         wrist = np.asarray(hand.wrist_px, dtype=float)
         diag = float(np.hypot(h, w))
@@ -202,9 +212,38 @@ def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float | No
     return mask.astype(bool)
 
 
+def _trim_to_skin(image: np.ndarray, hull: np.ndarray, mask: np.ndarray, size: float,
+                  p: AbstractionParams = DEFAULT) -> np.ndarray:
+    """Cut a bare hand's mask to the pixels that look like it. The mask drawn from the landmarks alone is wide: the
+    hull grown by ``p.hand_margin`` and both candidate forearm bands, palm-wide plus that margin. It also hides the
+    scene around the hand, so a block the hand has just set down beside its wrist stays hidden in every frame until
+    the next grasp, and the scene state there is taken from before it arrived. When the mask's pixels within
+    ``p.forearm_look_len`` hand sizes of the hull look like the palm's median colour (within ``p.forearm_skin_diff``)
+    in at least ``p.forearm_skin_share`` of them, the arm is bare, and the mask keeps the hull grown by
+    ``p.hand_core`` (the fingers' thickness) and its palm-like pixels grown by ``p.forearm_edge`` hand sizes. Else (a
+    sleeve, a glove unlike the palm, a hand too small to read) it stays whole: masking too much costs samples, masking
+    too little puts the arm in the scene."""
+    import cv2
+
+    palm = np.zeros(image.shape[:2], np.uint8)
+    cv2.fillConvexPoly(palm, hull, 1)
+    if palm.sum() < p.min_hand_size_px ** 2:
+        return mask
+    skin = np.median(image[palm.astype(bool)].reshape(-1, 3), axis=0).astype(np.float32)
+    like = np.abs(image.astype(np.float32) - skin).sum(axis=2) <= p.forearm_skin_diff
+    dist = cv2.distanceTransform((1 - palm).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    around = mask.astype(bool) & (dist > 0) & (dist <= p.forearm_look_len * size)
+    if not around.any() or float(like[around].mean()) < p.forearm_skin_share:
+        return mask
+    r = max(1, int(round(p.forearm_edge * size)))
+    grown = cv2.dilate((like & mask.astype(bool)).astype(np.uint8), cv2.getStructuringElement(
+        cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
+    return ((dist <= p.hand_core * size) | grown) & mask.astype(bool)
+
+
 def _mask_of(f: DemoImage, p: AbstractionParams = DEFAULT) -> np.ndarray:
     if f.hand_mask is None:  # computed on first use: only frames that enter a composite need one
-        f.hand_mask = hand_mask(f.image.shape[:2], f.hand, p=p)
+        f.hand_mask = hand_mask(f.image.shape[:2], f.hand, p=p, image=f.image)
     return f.hand_mask
 
 
@@ -259,6 +298,26 @@ def scene_state(
             use = count_near >= min(p.composite_min_near, samples)
             img = np.where(use[..., None], img_near, img)
     return img, count > 0
+
+
+def fill_from_carry(frames: list[DemoImage], image: np.ndarray, known: np.ndarray, grasp: int, release: int,
+                    backwards: bool, p: AbstractionParams = DEFAULT) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fill the pixels a scene state does not know (the hand hid them on that whole side of its keyframe: a hand
+    resting over the first destination from the start, or over the last source to the end) from the carry between
+    ``grasp`` and ``release``: the before state (``backwards``) from its first ``p.carry_share``, while the hand and
+    the object are still near the source, so the rest of the scene shows as it was; the after state from its last,
+    when they are near the destination and the source shows empty. (image, known, the pixels filled.)"""
+    span = release - grasp
+    if backwards:
+        mid = [f for f in frames if grasp < f.index <= grasp + p.carry_share * span]
+    else:
+        mid = sorted((f for f in frames if release - p.carry_share * span <= f.index < release), key=lambda f: -f.index)
+    mid = mid[::p.composite_stride]
+    if not mid or known.all():
+        return image, known, np.zeros_like(known)
+    img_mid, count_mid = _composite(mid, p.composite_samples, p)
+    fill = ~known & (count_mid > 0)
+    return np.where(fill[..., None], img_mid, image), known | fill, fill
 
 
 def changed_pixels(before: np.ndarray, after: np.ndarray, known: np.ndarray, diff_threshold: float,
@@ -497,6 +556,10 @@ def detect_event(
         return None
     before, known_b = scene_state(frames, grasp, backwards=True, bound=lo, p=p)
     after, known_a = scene_state(frames, release, backwards=False, bound=hi, p=p)
+    # pixels the hand hid on one whole side, from the carry (see ``fill_from_carry``); they show neither the object
+    # at its source (before) nor at its destination (after), so they are no evidence about either
+    before, known_b, carried_b = fill_from_carry(frames, before, known_b, grasp, release, True, p)
+    after, known_a, carried_a = fill_from_carry(frames, after, known_a, grasp, release, False, p)
     h, w = before.shape[:2]
     if np.linalg.norm(g_pt - r_pt) < p.min_hand_travel * diag:
         return None  # the hand did not travel: a pause, not a pick-and-place
@@ -557,7 +620,9 @@ def detect_event(
                 break
     # An earlier landing the before state does not show, seen again after, hides in the after state what lay
     # there (a ball picked from behind the bin that the previous step set a cereal box in): no evidence either way.
-    seen = known_b & known_a if reseen is None else known_b & known_a & ~reseen
+    seen = known_b & known_a & ~carried_b & ~carried_a
+    if reseen is not None:
+        seen &= ~reseen
     if src is None and _seen_near(seen, g_pt, p.source_seen_radius * hand_scale) >= p.min_source_seen:
         # The scene around the grasp is seen both before and after, yet nothing like the object left it: no object
         # was picked there. What "appeared" near the release is then something the hand had hidden in the before
@@ -573,6 +638,8 @@ def detect_event(
                 (source_mask & dest_mask).sum() > p.overlap_at_rest * min(source_mask.sum(), dest_mask.sum()):
             # "vanished" and "appeared" at one place: the hand lingered over an object at rest (a pause after a
             # release, half hiding it in one state), not a pick-and-place
+            return None
+        if carried_backwards(source_px, dest_px, g_pt, r_pt):
             return None
     else:
         source_px = g_pt
@@ -591,6 +658,17 @@ def detect_event(
         dest_region=region,
         evidence={"changed_px": int(change.sum()), "components": len(comps), "source_seen": bool(source_mask.any())},
     )
+
+
+def carried_backwards(source_px: np.ndarray, dest_px: np.ndarray, grasp_pt: np.ndarray, release_pt: np.ndarray) -> bool:
+    """Whether a thing "left" nearer where the hand ends and "arrived" nearer where it starts: the hand carries an
+    object from its source to its landing, never back. A release paired with the next grasp reads so when the before
+    state lacks what the release set down and the after state lacks what the grasp lifts (tower_and_basket demo
+    7001: the can's grasp paired with the cube's release, and the step taken for the cube's was lost unflagged)."""
+    def nearer(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+        return float(np.linalg.norm(x - a)) < float(np.linalg.norm(x - b))
+
+    return nearer(source_px, release_pt, grasp_pt) and nearer(dest_px, grasp_pt, release_pt)
 
 
 def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | None = None,

@@ -1,0 +1,113 @@
+"""Scene the hand hides on one whole side of a keyframe, and a hand mask wider than the hand (issue 20).
+
+1. A demo whose hand rests over the first destination from its first frame until the first grasp leaves that
+   destination unseen in every frame before the grasp: the before state does not know it, no change shows at the
+   landing, and the step was lost (``tower_and_basket`` demo seed 7000 with MediaPipe wrists). The same holds for a
+   hand resting over the last source to the demo's end (``tidy_up`` 6102). Such pixels are taken from the carry
+   (``fill_from_carry``), and they are no evidence about the object's source or landing.
+2. The mask drawn from MediaPipe's landmarks alone is the hull grown by a wide margin plus two palm-wide forearm bands:
+   it also hides what lies beside a bare arm, such as a block the hand has just set down next to its wrist. On a bare
+   arm it is cut to the pixels that look like the palm (``_trim_to_skin``); on a sleeve it stays whole.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scenes import FAR, FLOOR, H, W, centre, demo, drawer, path, rect
+from sm_planner.abstraction import DEFAULT, baseline_plan, fill_from_carry, find_events, hand_mask, scene_state
+from supermimic.contracts import HandFrame
+
+G1, R1, G2, R2 = 20, 40, 60, 80
+
+
+def test_a_destination_hidden_from_the_start_until_the_grasp_is_taken_from_the_carry():
+    spot = rect(150, 210, 200, 290)
+    src_a, land_a = rect(60, 90, 60, 90), rect(165, 195, 230, 260)
+    src_b, land_b = rect(60, 90, 140, 170), rect(165, 195, 30, 60)
+    stops = [(0, centre(src_a)), (G1, centre(src_a)), (R1, centre(land_a)), (G2, centre(src_b)),
+             (R2, centre(land_b)), (100, FAR)]
+    draw = drawer([(spot, (235, 120, 175))],
+                  [(src_a, land_a, (40, 170, 60), G1, R1), (src_b, land_b, (200, 30, 30), G2, R2)])
+    # the arm lies over the spot from the first frame until the first grasp
+    arm = rect(95, H, 190, 300)
+    frames = demo(draw, lambda t: path(t, stops), lambda t: arm if t <= G1 else None)
+
+    before, known = scene_state(frames, G1, backwards=True, bound=0)
+    assert not known[land_a].any()  # never seen before the grasp
+    filled, known2, carried = fill_from_carry(frames, before, known, G1, R1, True, DEFAULT)
+    assert known2[land_a].all() and carried[land_a].all() and not carried[src_b].any()
+    assert np.abs(filled[land_a].astype(int) - (235, 120, 175)).sum(axis=1).max() == 0  # the spot, still empty
+
+    events = find_events(frames, [G1, R1, G2, R2])
+    assert [(e.grasp, e.release) for e in events] == [(G1, R1), (G2, R2)]
+    assert (events[0].dest_mask & land_a).sum() > 0.8 * land_a.sum()
+    assert len(baseline_plan(events).steps) == 2
+
+
+def test_a_source_hidden_from_the_release_to_the_end_is_taken_from_the_carry():
+    src_a, land_a = rect(60, 90, 60, 90), rect(165, 195, 230, 260)
+    src_b, land_b = rect(60, 90, 180, 210), rect(165, 195, 30, 60)
+    stops = [(0, FAR), (10, FAR), (G1, centre(src_a)), (R1, centre(land_a)), (G2, centre(src_b)),
+             (R2, centre(land_b)), (100, FAR)]
+    draw = drawer([], [(src_a, land_a, (40, 170, 60), G1, R1), (src_b, land_b, (200, 30, 30), G2, R2)])
+    # from the last release to the end, the arm lies over the last source (the hand reaching back for the camera)
+    over = rect(40, 110, 160, 230)
+    frames = demo(draw, lambda t: path(t, stops), lambda t: over if t >= R2 else None)
+
+    after, known = scene_state(frames, R2, backwards=False, bound=119)
+    filled, known2, carried = fill_from_carry(frames, after, known, G2, R2, False, DEFAULT)
+    assert not known[src_b].any()
+    assert known2[src_b].all() and carried[src_b].all()
+    assert np.abs(filled[src_b].astype(int) - FLOOR).sum(axis=1).max() == 0  # the source, empty
+
+    events = find_events(frames, [G1, R1, G2, R2])
+    assert [(e.grasp, e.release) for e in events] == [(G1, R1), (G2, R2)]
+
+
+SKIN = np.array([163, 106, 66], np.uint8)
+
+
+def _arm_scene(arm_colour: np.ndarray) -> tuple[np.ndarray, HandFrame, np.ndarray]:
+    """An upright open hand (landmarks) over a table, its forearm down to the bottom edge, and a green block set
+    down beside the wrist."""
+    img = np.full((H, W, 3), (170, 165, 155), np.uint8)
+    block = rect(150, 180, 105, 135)
+    img[block] = (40, 160, 65)
+    wrist = np.array([160.0, 170.0])
+    lm = [wrist]
+    for dx in (-24, -12, 0, 12, 24):  # five fingers, four landmarks each
+        for k in range(1, 5):
+            lm.append(wrist + [dx * (0.6 + 0.1 * k), -14.0 * k])
+    lm_arr = np.array(lm)
+    palm = rect(100, 172, 138, 184)
+    img[palm] = SKIN
+    img[rect(172, H, 145, 177)] = arm_colour  # the forearm, narrower than the hand
+    hand = HandFrame(index=0, detected=True, wrist_px=wrist.tolist(), landmarks_px=lm_arr.tolist())
+    return img, hand, block
+
+
+def test_a_bare_arm_mask_frees_the_block_beside_the_wrist():
+    img, hand, block = _arm_scene(SKIN)
+    wide = hand_mask((H, W), hand)
+    trimmed = hand_mask((H, W), hand, image=img)
+    assert wide[block].mean() > 0.5  # the landmarks alone hide most of the block
+    assert trimmed[block].mean() < 0.3
+    arm = rect(180, H, 148, 174)
+    assert trimmed[arm].all() and trimmed[rect(110, 165, 145, 178)].all()  # the arm and the palm stay masked
+
+
+def test_a_sleeve_keeps_the_whole_mask():
+    img, hand, block = _arm_scene(np.array([30, 40, 120], np.uint8))  # a blue sleeve: nothing looks like the palm
+    assert np.array_equal(hand_mask((H, W), hand, image=img), hand_mask((H, W), hand))
+
+
+def test_a_thing_carried_back_from_where_the_hand_ends_to_where_it_starts_is_no_event():
+    from sm_planner.abstraction import carried_backwards
+
+    grasp, release = np.array([100.0, 100.0]), np.array([220.0, 120.0])
+    assert not carried_backwards(np.array([104.0, 98.0]), np.array([216.0, 125.0]), grasp, release)
+    # a release (the hand at a block it just set a cube on) paired with the next grasp (at the can): the can
+    # "vanished" under the hand's end, the cube "appeared" under its start
+    assert carried_backwards(np.array([216.0, 125.0]), np.array([104.0, 98.0]), grasp, release)
+    # a short carry whose source lies past the release, seen from the grasp, is still carried forwards
+    assert not carried_backwards(np.array([230.0, 110.0]), np.array([225.0, 121.0]), grasp, release)
