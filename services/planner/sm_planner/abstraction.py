@@ -186,6 +186,7 @@ def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float | No
         size = max(hand_size_px(hand), p.min_hand_size_px)
         hull = cv2.convexHull(lm.astype(np.float32)).astype(np.int32)
         cv2.fillConvexPoly(mask, hull, 1)
+        palm = mask.astype(bool)
         pad = int(round(margin * size))
         # dilation by a disc of radius pad, as a distance threshold: linear time whatever the radius
         dist = cv2.distanceTransform((1 - mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
@@ -199,7 +200,7 @@ def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float | No
                 far = wrist + direction / norm * float(np.hypot(h, w))
                 cv2.line(mask, tuple(int(x) for x in wrist), tuple(int(x) for x in far), 1, thickness=width)
         if image is not None:
-            mask = _trim_to_skin(image, hull, mask, size, p)
+            mask = _trim_to_skin(image, palm, dist, mask, size, p)
     elif hand.wrist_px:
         wrist = np.asarray(hand.wrist_px, dtype=float)
         diag = float(np.hypot(h, w))
@@ -212,7 +213,7 @@ def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float | No
     return mask.astype(bool)
 
 
-def _trim_to_skin(image: np.ndarray, hull: np.ndarray, mask: np.ndarray, size: float,
+def _trim_to_skin(image: np.ndarray, palm: np.ndarray, dist: np.ndarray, mask: np.ndarray, size: float,
                   p: AbstractionParams = DEFAULT) -> np.ndarray:
     """Cut a bare hand's mask to the pixels that look like it. The mask drawn from the landmarks alone is wide: the
     hull grown by ``p.hand_margin`` and both candidate forearm bands, palm-wide plus that margin. It also hides the
@@ -222,23 +223,22 @@ def _trim_to_skin(image: np.ndarray, hull: np.ndarray, mask: np.ndarray, size: f
     in at least ``p.forearm_skin_share`` of them, the arm is bare, and the mask keeps the hull grown by
     ``p.hand_core`` (the fingers' thickness) and its palm-like pixels grown by ``p.forearm_edge`` hand sizes. Else (a
     sleeve, a glove unlike the palm, a hand too small to read) it stays whole: masking too much costs samples, masking
-    too little puts the arm in the scene."""
+    too little puts the arm in the scene. ``palm`` is the landmarks' hull, ``dist`` each pixel's distance from it."""
     import cv2
 
-    palm = np.zeros(image.shape[:2], np.uint8)
-    cv2.fillConvexPoly(palm, hull, 1)
     if palm.sum() < p.min_hand_size_px ** 2:
         return mask
-    skin = np.median(image[palm.astype(bool)].reshape(-1, 3), axis=0).astype(np.float32)
-    like = np.abs(image.astype(np.float32) - skin).sum(axis=2) <= p.forearm_skin_diff
-    dist = cv2.distanceTransform((1 - palm).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    around = mask.astype(bool) & (dist > 0) & (dist <= p.forearm_look_len * size)
+    inside = mask.astype(bool)
+    skin = np.median(image[palm].reshape(-1, 3), axis=0).astype(np.float32)
+    like = np.zeros_like(inside)  # only the mask's pixels are read: the trimmed mask lies within it
+    like[inside] = np.abs(image[inside].astype(np.float32) - skin).sum(axis=1) <= p.forearm_skin_diff
+    around = inside & (dist > 0) & (dist <= p.forearm_look_len * size)
     if not around.any() or float(like[around].mean()) < p.forearm_skin_share:
         return mask
     r = max(1, int(round(p.forearm_edge * size)))
-    grown = cv2.dilate((like & mask.astype(bool)).astype(np.uint8), cv2.getStructuringElement(
+    grown = cv2.dilate(like.astype(np.uint8), cv2.getStructuringElement(
         cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
-    return ((dist <= p.hand_core * size) | grown) & mask.astype(bool)
+    return ((dist <= p.hand_core * size) | grown) & inside
 
 
 def _mask_of(f: DemoImage, p: AbstractionParams = DEFAULT) -> np.ndarray:
@@ -308,10 +308,9 @@ def fill_from_carry(frames: list[DemoImage], image: np.ndarray, known: np.ndarra
     the object are still near the source, so the rest of the scene shows as it was; the after state from its last,
     when they are near the destination and the source shows empty. (image, known, the pixels filled.)"""
     span = release - grasp
-    if backwards:
-        mid = [f for f in frames if grasp < f.index <= grasp + p.carry_share * span]
-    else:
-        mid = sorted((f for f in frames if release - p.carry_share * span <= f.index < release), key=lambda f: -f.index)
+    lo, hi = (grasp + 1, grasp + p.carry_share * span) if backwards else (release - p.carry_share * span, release - 1)
+    # nearest the keyframe whose side is filled first
+    mid = sorted((f for f in frames if lo <= f.index <= hi), key=lambda f: f.index, reverse=not backwards)
     mid = mid[::p.composite_stride]
     if not mid or known.all():
         return image, known, np.zeros_like(known)
@@ -554,6 +553,8 @@ def detect_event(
     g_pt, r_pt = _point(g_frame), _point(r_frame)
     if g_pt is None or r_pt is None:
         return None
+    if np.linalg.norm(g_pt - r_pt) < p.min_hand_travel * diag:
+        return None  # the hand did not travel: a pause, not a pick-and-place
     before, known_b = scene_state(frames, grasp, backwards=True, bound=lo, p=p)
     after, known_a = scene_state(frames, release, backwards=False, bound=hi, p=p)
     # pixels the hand hid on one whole side, from the carry (see ``fill_from_carry``); they show neither the object
@@ -561,8 +562,6 @@ def detect_event(
     before, known_b, carried_b = fill_from_carry(frames, before, known_b, grasp, release, True, p)
     after, known_a, carried_a = fill_from_carry(frames, after, known_a, grasp, release, False, p)
     h, w = before.shape[:2]
-    if np.linalg.norm(g_pt - r_pt) < p.min_hand_travel * diag:
-        return None  # the hand did not travel: a pause, not a pick-and-place
     change = changed_pixels(before, after, known_b & known_a, diff_threshold, p)
     min_area = max(p.min_component_px, int(h * w * p.min_component_frac))
     comps = _components(change, min_area=min_area)
