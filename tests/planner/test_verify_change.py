@@ -4,7 +4,7 @@ not find on its own came to rest."""
 from __future__ import annotations
 
 import numpy as np
-from supermimic.geometry.change import ChangeParams, appeared_points
+from supermimic.geometry.change import ChangeParams, DepthChange, appeared_points, surface_top
 from synthetic import robot_scene
 from test_planner_planning import NAMES, _report, _subtask
 
@@ -62,6 +62,15 @@ def _points_over(dest, share_inside: float, n: int = 400, top: float = 0.02) -> 
     return np.column_stack([xy, rng.uniform(0.005, top, n)])
 
 
+def _seen(appeared: np.ndarray, before: np.ndarray | None = None) -> DepthChange:
+    """The depth evidence: ``appeared``, and the surface before the motion (none in view unless given)."""
+    return DepthChange(appeared=appeared, before=np.zeros((0, 3)) if before is None else before)
+
+
+def _rim(dest) -> float:
+    return dest.top_z if dest.top_z is not None else float(dest.opening.max[2])
+
+
 def test_a_target_merged_in_its_destination_passes_on_what_appeared_there():
     """Not re-found on its own (merged with what already stands in the bin, or with the bin's wall it leans on), with
     the robot's evidence all good: what appeared lies in the destination's footprint, so it rests there (tidy_up 1001:
@@ -72,12 +81,12 @@ def test_a_target_merged_in_its_destination_passes_on_what_appeared_there():
     st, rgb_b, rgb_a, before, hidden, ids_b, dest = _scene()
     ex = _report(ids_b, before, "white")
     v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex,
-                    appeared=lambda: _points_over(dest, 1.0))
+                    change=lambda: _seen(_points_over(dest, 1.0)))
     assert v.success and "rests in destination" in v.reason, v.reason
     # the robot's evidence still counts: the fingers closed on nothing
     v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False,
                     execution=_report(ids_b, before, "white", grip_width_min_carry=0.0),
-                    appeared=lambda: _points_over(dest, 1.0))
+                    change=lambda: _seen(_points_over(dest, 1.0)))
     assert not v.success
 
 
@@ -92,15 +101,15 @@ def test_a_target_half_outside_or_on_top_of_something_fails_on_what_appeared():
     assert verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex).success  # segments: hidden
     share = 1.0 - VerifyParams().change_outside_share
     v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex,
-                    appeared=lambda: _points_over(dest, share - 0.1))
+                    change=lambda: _seen(_points_over(dest, share - 0.1)))
     assert not v.success and "outside destination" in v.reason, v.reason
     v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex,
-                    appeared=lambda: _points_over(dest, share + 0.05))
+                    change=lambda: _seen(_points_over(dest, share + 0.05)))
     assert v.success, v.reason
     size = float(np.max(next(o for o in before if o.id == st.obj).extent))
-    rim = dest.top_z if dest.top_z is not None else float(dest.opening.max[2])
+    rim = _rim(dest)
     v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex,
-                    appeared=lambda: _points_over(dest, 1.0, top=rim + size + 0.05))
+                    change=lambda: _seen(_points_over(dest, 1.0, top=rim + size + 0.05)))
     assert not v.success and "rests on something else" in v.reason, v.reason
 
 
@@ -110,9 +119,79 @@ def test_nothing_appeared_is_a_target_hidden_behind_the_wall_and_the_arm_is_igno
     st, rgb_b, rgb_a, before, hidden, ids_b, dest = _scene()
     ex = _report(ids_b, before, "white")
     v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex,
-                    appeared=lambda: np.zeros((0, 3)))
+                    change=lambda: _seen(np.zeros((0, 3))))
     assert v.success and "hidden" in v.reason, v.reason
     high = _points_over(dest, 0.0)  # all outside the footprint, but far above the table: the arm, not a target
     high[:, 2] += float(dest.opening.min[2]) + VerifyParams().change_max_height_m + 0.05
-    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex, appeared=lambda: high)
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex, change=lambda: _seen(high))
     assert v.success and "hidden" in v.reason, v.reason
+
+
+def test_a_target_leaning_out_over_the_wall_from_inside_passes_and_one_outside_below_the_rim_fails():
+    """A thing resting in a walled receptacle reaches beyond its walls only above the rim (tidy_up 1016 and 1018: the
+    bottle lying across the can in the bin, its neck over the wall, 38 % of what appeared outside the footprint, all
+    of it above the rim). Outside below the rim, it rests outside; and the greater part must lie over the opening."""
+    from sm_planner.planning import VerifyParams, verify_step
+
+    st, rgb_b, rgb_a, before, hidden, ids_b, dest = _scene()
+    ex = _report(ids_b, before, "white")
+    p, rim = VerifyParams(), _rim(dest)
+
+    def lifted(share_inside: float, z_outside: float) -> np.ndarray:
+        pts = _points_over(dest, share_inside)
+        outside = pts[:, 0] > float(dest.opening.max[0]) + p.margin_m
+        pts[outside, 2] = z_outside
+        return pts
+
+    over_wall = lifted(0.6, rim + 0.03)  # 40 % outside, all 3 cm above the rim
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex, change=lambda: _seen(over_wall))
+    assert v.success, v.reason
+    beside = lifted(0.6, rim - 2 * p.margin_m)  # the same share outside, below the rim: on the table beside it
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex, change=lambda: _seen(beside))
+    assert not v.success and "below its rim" in v.reason, v.reason
+    mostly_out = lifted(1.0 - p.change_overhang_share - 0.1, rim + 0.03)  # above the rim, but mostly beyond the wall
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex,
+                    change=lambda: _seen(mostly_out))
+    assert not v.success and "beyond destination" in v.reason, v.reason
+
+
+def test_a_target_set_on_what_already_lay_in_the_destination_rests_in_it():
+    """What already lay in the destination raises where the target can rest: its top may stand that much higher
+    (meal_prep 1002, the loaf on the cereal box in the bin; tidy_up 1018, the carton on the bottle). What lay there is
+    seen as a segment of its own, or only in the depth surface over the opening (merged into the bin's segment)."""
+    from sm_planner.planning import VerifyParams, verify_step
+
+    st, rgb_b, rgb_a, before, hidden, ids_b, dest = _scene()
+    ex = _report(ids_b, before, "white")
+    p, rim = VerifyParams(), _rim(dest)
+    size = float(np.max(next(o for o in before if o.id == st.obj).extent))
+    on_top = _points_over(dest, 1.0, top=rim + size + 0.05)
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex, change=lambda: _seen(on_top))
+    assert not v.success and "rests on something else" in v.reason, v.reason  # nothing lay there: perched on what?
+    # the depth surface before the motion shows something 6 cm above the rim over the opening
+    lo, hi = np.asarray(dest.opening.min), np.asarray(dest.opening.max)
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(lo[:2] + p.margin_m, hi[:2] - p.margin_m, (300, 2))
+    box_top = np.column_stack([xy, np.full(len(xy), rim + 0.06)])
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex,
+                    change=lambda: _seen(on_top, before=box_top))
+    assert v.success, v.reason
+    # the same surface beside the destination is no support in it
+    beside = box_top + np.array([float(hi[0] - lo[0]) + 0.1, 0.0, 0.0])
+    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex,
+                    change=lambda: _seen(on_top, before=beside))
+    assert not v.success, v.reason
+    # a segment of its own lying in the destination before does as well
+    other = next(o for o in before if o.id not in (st.obj, st.loc) and not (o.is_receptacle or o.opening is not None))
+    inside = other.model_copy(update={"centroid": [float(dest.centroid[0]), float(dest.centroid[1]), rim],
+                                      "top_z": rim + 0.06})
+    v = verify_step(st, rgb_b, rgb_a, [o if o.id != other.id else inside for o in before], hidden, holding_after=False,
+                    execution=ex, change=lambda: _seen(on_top))
+    assert v.success, v.reason
+
+
+def test_surface_top_is_the_highest_surface_over_the_box():
+    pts = np.array([[0.0, 0.0, 0.01], [0.01, 0.0, 0.05], [0.5, 0.5, 0.9]])
+    assert surface_top(pts, np.array([-0.1, -0.1]), np.array([0.1, 0.1]), percentile=100) == 0.05
+    assert surface_top(pts, np.array([1.0, 1.0]), np.array([2.0, 2.0])) is None
+    assert surface_top(np.zeros((0, 3)), np.array([0.0, 0.0]), np.array([1.0, 1.0])) is None

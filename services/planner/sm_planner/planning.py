@@ -29,7 +29,7 @@ from supermimic.contracts import (
     VerifyResult,
 )
 from supermimic.contracts.errors import PlannerCode, UnmatchedDetails
-from supermimic.geometry.change import ChangeParams
+from supermimic.geometry.change import ChangeParams, DepthChange, surface_top
 
 GUIDE_TEMPLATE = "a robot arm picks up the {obj} and places it in the {loc}"
 
@@ -82,7 +82,11 @@ class VerifyParams:
     #   a strip of the basket's wall, split off its segment, re-found as the eraser that lay outside the basket)
     change_outside_share: float = 0.2  # a target not re-found is inside its destination only when at most this share
     #   of what appeared in the depth image after the motion lies outside the destination's footprint (x/y): more,
-    #   and it leans on the wall half outside, or lies elsewhere
+    #   and it leans on the wall half outside, or lies elsewhere. For a walled destination, only what lies outside
+    #   below the rim counts here: a thing resting inside reaches beyond the walls only above the rim (a bottle
+    #   lying across the can in the bin, its neck over the wall: tidy_up 1016, 1018)
+    change_overhang_share: float = 0.5  # what appeared outside a walled destination above its rim may be at most
+    #   this share of all that appeared: a thing resting inside has the greater part of itself over the opening
     change_max_height_m: float = 0.35  # what appeared this high above the destination's floor is not on the table, m
     footprint_outside_share: float = 0.2  # a re-found target rests in its destination only when at most this share of
     #   its footprint (x/y box) lies outside a walled destination's outer footprint (walls included): a thing in a
@@ -395,21 +399,43 @@ def _top(o: SceneObject) -> float:
     return o.top_z if o.top_z is not None else float(o.centroid[2] + o.extent[2] / 2)
 
 
+def _in_footprint(dest: SceneObject, o: SceneObject, params: VerifyParams) -> bool:
+    """Whether ``o``'s centroid lies over ``dest``'s opening (x/y, within ``params.margin_m``)."""
+    lo, hi = destination_volume(dest, params.flat_band_m)
+    xy = np.asarray(o.centroid[:2], float)
+    return bool(np.all(xy >= lo[:2] - params.margin_m) and np.all(xy <= hi[:2] + params.margin_m))
+
+
+def contents_top(dest: SceneObject, target_id: str, objects_before: list[SceneObject],
+                 params: VerifyParams) -> float:
+    """The highest surface a thing put in ``dest`` can rest on: its rim, or the top of the highest thing (the target
+    aside) that lay over its opening before the motion, m. A loaf set on the cereal box already in the bin rests that
+    much higher and is still in the bin."""
+    rim = dest.top_z if dest.top_z is not None else float(destination_volume(dest, params.flat_band_m)[1][2])
+    return max([rim] + [_top(o) for o in objects_before if o.id != target_id
+                        and not (o.is_receptacle or o.opening is not None) and _in_footprint(dest, o, params)])
+
+
+def destination_base(dest: SceneObject, target_id: str, objects_before: list[SceneObject],
+                     surface_before: np.ndarray, params: VerifyParams) -> float:
+    """``contents_top``, raised to the depth surface seen over ``dest``'s opening before the motion
+    (``surface_before``, base-frame points; the opening shrunk by ``params.margin_m`` to leave out its walls): a
+    thing already put there merges into the receptacle's segment and is no segment of its own, but its surface shows
+    in the depth (tidy_up 1018: the milk carton set on the bottle lying across the bin)."""
+    lo, hi = destination_volume(dest, params.flat_band_m)
+    m = params.margin_m
+    seen = surface_top(surface_before, lo[:2] + m, hi[:2] - m) if np.all(hi[:2] - lo[:2] > 2 * m) else None
+    base = contents_top(dest, target_id, objects_before, params)
+    return base if seen is None else max(base, seen)
+
+
 def _risen_above_rim(dest: SceneObject, target_id: str, objects_before: list[SceneObject],
                      objects_after: list[SceneObject], params: VerifyParams) -> list[str]:
     """Things in ``dest``'s footprint after the motion that rise above its rim higher than anything there did before
     (by more than ``params.margin_m``)."""
-    lo, hi = destination_volume(dest, params.flat_band_m)
-    rim = dest.top_z if dest.top_z is not None else float(hi[2])
-
-    def inside(o: SceneObject) -> bool:
-        xy = np.asarray(o.centroid[:2], float)
-        return bool(np.all(xy >= lo[:2] - params.margin_m) and np.all(xy <= hi[:2] + params.margin_m))
-
-    before_top = max([rim] + [_top(o) for o in objects_before
-                              if o.id != target_id and not (o.is_receptacle or o.opening is not None) and inside(o)])
-    return [o.id for o in objects_after if not (o.is_receptacle or o.opening is not None) and inside(o)
-            and _top(o) > before_top + params.margin_m]
+    before_top = contents_top(dest, target_id, objects_before, params)
+    return [o.id for o in objects_after if not (o.is_receptacle or o.opening is not None)
+            and _in_footprint(dest, o, params) and _top(o) > before_top + params.margin_m]
 
 
 def _overhanging(dest: SceneObject, objects_after: list[SceneObject], params: VerifyParams) -> list[str]:
@@ -432,24 +458,24 @@ def _overhanging(dest: SceneObject, objects_after: list[SceneObject], params: Ve
     return out
 
 
-def perched(top: float, dest: SceneObject, dest_hi: np.ndarray, target: SceneObject,
-            margin_m: float) -> tuple[bool, float, float]:
-    """Resting in ``dest``, not perched on something in it: a thing whose top (``top``, m) is no higher than the rim
-    plus the target's own largest size (and ``margin_m``). Returns (perched, height above the rim, that size);
-    ``dest_hi`` is the top corner of its volume, the rim when the segment has no top."""
-    rim = dest.top_z if dest.top_z is not None else float(dest_hi[2])
+def perched(top: float, base: float, target: SceneObject, margin_m: float) -> tuple[bool, float, float]:
+    """Resting in a destination, not perched on something else: a thing whose top (``top``, m) is no higher than
+    ``base`` (``contents_top``: the rim, or the top of what already lay in it) plus the target's own largest size (and
+    ``margin_m``). Returns (perched, height above ``base``, that size)."""
     size = float(np.max(target.extent))
-    return top > rim + size + margin_m, top - rim, size
+    return top > base + size + margin_m, top - base, size
 
 
-def placed_by_change(dest: SceneObject, target: SceneObject, appeared: np.ndarray,
+def placed_by_change(dest: SceneObject, target: SceneObject, appeared: np.ndarray, base: float,
                      params: VerifyParams) -> tuple[bool, str]:
     """Whether a target the segmentation did not find on its own after the motion came to rest inside ``dest``, from
     what appeared in the depth image (``supermimic.geometry.change.appeared_points``, base frame): in a receptacle
     with other things in it, or leaning on its wall, the target merges into their segments, while its surface still
-    shows as new depth. Inside when at most ``change_outside_share`` of what appeared lies outside the destination's
-    footprint and its top is no higher than the rim plus the target's own size (else it rests on something else, as
-    for a re-found target); nothing appeared at all: it is out of view behind a wall."""
+    shows as new depth. Inside when what appeared lies in the destination's footprint (at most
+    ``change_outside_share`` outside it; for a walled one, outside below the rim, and at most
+    ``change_overhang_share`` outside over the wall) and its top is no higher than ``base`` (the rim, or the top of
+    what already lay in it) plus the target's own size (else it rests on something else, as for a re-found target);
+    nothing appeared at all: it is out of view behind a wall."""
     lo, hi = destination_volume(dest, params.flat_band_m)
     pts = appeared[appeared[:, 2] <= lo[2] + params.change_max_height_m] if len(appeared) else appeared
     if not len(pts):
@@ -458,29 +484,39 @@ def placed_by_change(dest: SceneObject, target: SceneObject, appeared: np.ndarra
     m = params.margin_m
     inside = np.all((pts[:, :2] >= lo[:2] - m) & (pts[:, :2] <= hi[:2] + m), axis=1)
     outside = 1.0 - float(inside.mean())
-    if outside > params.change_outside_share:
-        return False, (f"{NOT_FOUND}; {outside:.0%} of what appeared after the motion lies outside destination "
-                       f"{dest.id}'s footprint: the target leans on its wall half outside, or lies elsewhere")
-    high, above, size = perched(float(np.percentile(pts[inside, 2], 98)), dest, hi, target, m)
+    walled = dest.opening is not None
+    rim = dest.top_z if dest.top_z is not None else float(hi[2])
+    low = float(np.mean(~inside & (pts[:, 2] < rim - m))) if walled else outside
+    if low > params.change_outside_share:
+        where = "below its rim " if walled else ""
+        return False, (f"{NOT_FOUND}; {low:.0%} of what appeared after the motion lies outside destination "
+                       f"{dest.id}'s footprint {where}: the target leans on its wall from outside, or lies elsewhere")
+    if walled and outside > params.change_overhang_share:
+        return False, (f"{NOT_FOUND}; {outside:.0%} of what appeared after the motion lies beyond destination "
+                       f"{dest.id}'s walls: the greater part of the target is not over its opening")
+    high, above, size = perched(float(np.percentile(pts[inside, 2], 98)), base, target, m)
     if high:
-        return False, (f"{NOT_FOUND}; what appeared in destination {dest.id} reaches {above:.3f} m above its rim, "
-                       f"more than the target's own size ({size:.3f} m): it rests on something else")
+        return False, (f"{NOT_FOUND}; what appeared in destination {dest.id} reaches {above:.3f} m above its rim "
+                       f"and what lay in it, more than the target's own size ({size:.3f} m): it rests on something "
+                       f"else")
     return True, (f"the target rests in destination {dest.id}: not segmented on its own after the motion, but what "
                   f"appeared lies in its footprint ({1 - outside:.0%} of {len(pts)} points, top {above:.3f} m above "
-                  f"the rim), and the arm held it through the carry, released it over the opening, and it is gone "
-                  f"from where it was")
+                  f"the rim and what lay in it), and the arm held it through the carry, released it over the opening, "
+                  f"and it is gone from where it was")
 
 
 def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.ndarray | None,
                 objects_before: list[SceneObject], objects_after: list[SceneObject], holding_after: bool,
                 execution: ExecuteResult | None = None, params: VerifyParams = VerifyParams(),
-                appeared: Callable[[], np.ndarray | None] | None = None) -> VerifyResult:
+                change: Callable[[], DepthChange | None] | None = None) -> VerifyResult:
     """Verify one subtask on independent evidence: the robot's (``motion_checks``), the target's absence from its old
     place, and its re-found position in the destination (``verify_placement``). Success only when all agree.
 
     A target not re-found as a segment of its own, with the robot's evidence all good, is judged by what appeared in
-    the depth image (``placed_by_change``; ``appeared`` returns its base-frame points, or None without usable depth,
-    and is only called then: two depth images decoded and compared on every verification would mostly go unused).
+    the depth image (``placed_by_change``; ``change`` returns the depth evidence, or None without usable depth, and
+    is only called then: two depth images decoded and compared on every verification would mostly go unused). What
+    lay in the destination before is the highest of its segments there and of the depth surface over its opening
+    (``destination_base``).
     Without depth, by the segments alone:
     not inside when a receptacle's segment over the destination reaches beyond its footprint (it leans on the wall)
     or something there rose above everything before (it rests on that), hidden inside otherwise."""
@@ -494,8 +530,9 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
     checks.append(absence_check(before[subtask.obj], looks_b[subtask.obj], objects_after, looks_a, params))
     if not ok and reason == NOT_FOUND and execution is not None and all(c.passed for c in checks) and \
             {c.name for c in checks} >= {"execution", "grip", "release"}:
-        if (points := appeared() if appeared is not None else None) is not None:
-            ok, reason = placed_by_change(before[subtask.loc], before[subtask.obj], points, params)
+        if (seen := change() if change is not None else None) is not None:
+            base = destination_base(before[subtask.loc], subtask.obj, objects_before, seen.before, params)
+            ok, reason = placed_by_change(before[subtask.loc], before[subtask.obj], seen.appeared, base, params)
         elif overhang := _overhanging(before[subtask.loc], objects_after, params):
             reason = (f"{NOT_FOUND}; {', '.join(overhang)} over destination {subtask.loc} now reaches beyond its "
                       f"footprint: the target may lean on its wall, merged with it, not inside")
@@ -660,10 +697,13 @@ def verify_placement(
     c = np.asarray(target.centroid, float)
     inside = bool(np.all(c >= lo - margin_m) and np.all(c <= hi + margin_m))
     moved = float(np.linalg.norm(c - np.asarray(before[subtask.obj].centroid)))
-    high, above, size = perched(_top(target), dest, hi, before[subtask.obj], margin_m)
+    rim = dest.top_z if dest.top_z is not None else float(hi[2])
+    base = max(rim, contents_top(before[subtask.loc], subtask.obj, objects_before, params))
+    high, above, size = perched(_top(target), base, before[subtask.obj], margin_m)
     if inside and high:
         return (False, f"target {target.id} lies in destination {dest.id}'s footprint but {above:.3f} m above its "
-                f"rim, more than its own size ({size:.3f} m): it rests on something else", target.id)
+                f"rim and what lay in it, more than its own size ({size:.3f} m): it rests on something else",
+                target.id)
     if inside and before[subtask.loc].opening is not None:
         # walled: what rests in it lies within its walls (a flat destination or a block stacked on may overhang)
         o_lo, o_hi = outer_footprint(before[subtask.loc], dest, target)

@@ -44,3 +44,29 @@ def appeared_points(depth_before: np.ndarray, depth_after: np.ndarray, K: np.nda
         return np.zeros((0, 3))
     pts, _ = depth_to_points(np.where(keep, a, 0.0), K, T_base_cam)
     return pts
+
+
+@dataclass(frozen=True)
+class DepthChange:
+    """The depth evidence of one motion, base frame, metres: ``appeared`` (N, 3), the surface that came nearer
+    (``appeared_points``), and ``before`` (M, 3), every valid pixel of the image before the motion (what already lay
+    where the target was put)."""
+
+    appeared: np.ndarray
+    before: np.ndarray
+
+
+def depth_change(depth_before: np.ndarray, depth_after: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray,
+                 params: ChangeParams = ChangeParams()) -> DepthChange:
+    """``appeared_points`` and the surface seen before the motion, from two depth images of one camera pose."""
+    before, _ = depth_to_points(np.asarray(depth_before, dtype=float), K, T_base_cam)
+    return DepthChange(appeared=appeared_points(depth_before, depth_after, K, T_base_cam, params), before=before)
+
+
+def surface_top(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, percentile: float = 98.0) -> float | None:
+    """The height (z, m) of the highest surface among ``points`` over the x/y box (``lo``, ``hi``), as their
+    ``percentile``-th z (a few stray pixels at depth edges do not raise it); None with no point there."""
+    if not len(points):
+        return None
+    over = np.all((points[:, :2] >= lo[:2]) & (points[:, :2] <= hi[:2]), axis=1)
+    return float(np.percentile(points[over, 2], percentile)) if over.any() else None

@@ -16,7 +16,7 @@ from supermimic.contracts import (
     VerifyResult,
 )
 from supermimic.contracts.errors import CommonCode, PlannerCode
-from supermimic.geometry.change import appeared_points
+from supermimic.geometry.change import DepthChange, depth_change
 from supermimic.service import ServiceError, check_abandoned
 
 from sm_planner.abstraction import DemoImage, baseline_plan, find_events, plan_coverage
@@ -56,8 +56,8 @@ def demo_images(req: AbstractRequest) -> list[DemoImage]:
     return [DemoImage(i, img, hands.get(i)) for i, img in enumerate(video)]
 
 
-def appeared_between(before: Observation, after: Observation, params: VerifyParams) -> np.ndarray | None:
-    """Base-frame points of what appeared between two observations (``supermimic.geometry.change``), or None when
+def change_between(before: Observation, after: Observation, params: VerifyParams) -> DepthChange | None:
+    """The depth evidence of the motion between two observations (``supermimic.geometry.change``), or None when
     they do not come from one camera pose and size (a moved camera changes every pixel's depth)."""
     same_pose = np.allclose(before.T_base_cam.matrix, after.T_base_cam.matrix, atol=1e-4)
     if not same_pose or before.K != after.K:
@@ -65,7 +65,7 @@ def appeared_between(before: Observation, after: Observation, params: VerifyPara
     d_b, d_a = blob_depth(before.depth), blob_depth(after.depth)
     if d_b.shape != d_a.shape:
         return None
-    return appeared_points(d_b, d_a, after.K.matrix(), np.asarray(after.T_base_cam.matrix, float), params.change)
+    return depth_change(d_b, d_a, after.K.matrix(), np.asarray(after.T_base_cam.matrix, float), params.change)
 
 
 class ReferencePlanner:
@@ -123,7 +123,7 @@ class ReferencePlanner:
             return verify_step(req.subtask, blob_image(req.before.rgb), blob_image(req.after.rgb), req.objects_before,
                                req.objects_after, holding_after=req.after.robot_state.holding,
                                execution=req.execution, params=self.verify_params,
-                               appeared=lambda: appeared_between(req.before, req.after, self.verify_params))
+                               change=lambda: change_between(req.before, req.after, self.verify_params))
         except PlanningError as exc:
             raise planning_error(exc) from exc
 
