@@ -4,7 +4,7 @@ not find on its own came to rest."""
 from __future__ import annotations
 
 import numpy as np
-from supermimic.geometry.change import ChangeParams, DepthChange, appeared_points, surface_top
+from supermimic.geometry.change import ChangeParams, appeared_points, surface_top
 from synthetic import robot_scene
 from test_planner_planning import NAMES, _report, _subtask
 
@@ -62,9 +62,17 @@ def _points_over(dest, share_inside: float, n: int = 400, top: float = 0.02) -> 
     return np.column_stack([xy, rng.uniform(0.005, top, n)])
 
 
-def _seen(appeared: np.ndarray, before: np.ndarray | None = None) -> DepthChange:
-    """The depth evidence: ``appeared``, and the surface before the motion (none in view unless given)."""
-    return DepthChange(appeared=appeared, before=np.zeros((0, 3)) if before is None else before)
+class _Seen:
+    """A test double of ``DepthChange``: fixed points that appeared, and the surface before the motion (none in view
+    unless given)."""
+
+    def __init__(self, appeared: np.ndarray, before: np.ndarray | None = None):
+        self.appeared = appeared
+        self.before = np.zeros((0, 3)) if before is None else before
+
+
+def _seen(appeared: np.ndarray, before: np.ndarray | None = None) -> _Seen:
+    return _Seen(appeared, before)
 
 
 def _rim(dest) -> float:
@@ -127,32 +135,20 @@ def test_nothing_appeared_is_a_target_hidden_behind_the_wall_and_the_arm_is_igno
     assert v.success and "hidden" in v.reason, v.reason
 
 
-def test_a_target_leaning_out_over_the_wall_from_inside_passes_and_one_outside_below_the_rim_fails():
-    """A thing resting in a walled receptacle reaches beyond its walls only above the rim (tidy_up 1016 and 1018: the
-    bottle lying across the can in the bin, its neck over the wall, 38 % of what appeared outside the footprint, all
-    of it above the rim). Outside below the rim, it rests outside; and the greater part must lie over the opening."""
+def test_what_appeared_beyond_the_wall_fails_at_any_height():
+    """A fifth of what appeared beyond the walls fails whether it lies low or above the rim: a carton lying across
+    the bin's wall (its centre 6 mm outside) shows its outer part above the rim, like a bottle leaning out from
+    inside; the two are not told apart, and a false success is the error the loop cannot recover from."""
     from sm_planner.planning import VerifyParams, verify_step
 
     st, rgb_b, rgb_a, before, hidden, ids_b, dest = _scene()
     ex = _report(ids_b, before, "white")
     p, rim = VerifyParams(), _rim(dest)
-
-    def lifted(share_inside: float, z_outside: float) -> np.ndarray:
-        pts = _points_over(dest, share_inside)
-        outside = pts[:, 0] > float(dest.opening.max[0]) + p.margin_m
-        pts[outside, 2] = z_outside
-        return pts
-
-    over_wall = lifted(0.6, rim + 0.03)  # 40 % outside, all 3 cm above the rim
-    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex, change=lambda: _seen(over_wall))
-    assert v.success, v.reason
-    beside = lifted(0.6, rim - 2 * p.margin_m)  # the same share outside, below the rim: on the table beside it
-    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex, change=lambda: _seen(beside))
-    assert not v.success and "below its rim" in v.reason, v.reason
-    mostly_out = lifted(1.0 - p.change_overhang_share - 0.1, rim + 0.03)  # above the rim, but mostly beyond the wall
-    v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex,
-                    change=lambda: _seen(mostly_out))
-    assert not v.success and "beyond destination" in v.reason, v.reason
+    for z in (rim - 2 * p.margin_m, rim + 0.03):
+        pts = _points_over(dest, 1.0 - p.change_outside_share - 0.1)
+        pts[pts[:, 0] > float(dest.opening.max[0]) + p.margin_m, 2] = z
+        v = verify_step(st, rgb_b, rgb_a, before, hidden, holding_after=False, execution=ex, change=lambda pts=pts: _seen(pts))
+        assert not v.success and "outside destination" in v.reason, (z, v.reason)
 
 
 def test_a_target_set_on_what_already_lay_in_the_destination_rests_in_it():

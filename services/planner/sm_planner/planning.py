@@ -82,11 +82,9 @@ class VerifyParams:
     #   a strip of the basket's wall, split off its segment, re-found as the eraser that lay outside the basket)
     change_outside_share: float = 0.2  # a target not re-found is inside its destination only when at most this share
     #   of what appeared in the depth image after the motion lies outside the destination's footprint (x/y): more,
-    #   and it leans on the wall half outside, or lies elsewhere. For a walled destination, only what lies outside
-    #   below the rim counts here: a thing resting inside reaches beyond the walls only above the rim (a bottle
-    #   lying across the can in the bin, its neck over the wall: tidy_up 1016, 1018)
-    change_overhang_share: float = 0.5  # what appeared outside a walled destination above its rim may be at most
-    #   this share of all that appeared: a thing resting inside has the greater part of itself over the opening
+    #   and it leans on the wall half outside, lies across it, or lies elsewhere. Heights do not tell these apart from
+    #   a thing resting inside and leaning out over the wall: a milk carton lying across the bin's wall, its centre
+    #   6 mm beyond it, showed 27 % outside, all above the rim, like a bottle leaning out from inside (38 %)
     change_max_height_m: float = 0.35  # what appeared this high above the destination's floor is not on the table, m
     footprint_outside_share: float = 0.2  # a re-found target rests in its destination only when at most this share of
     #   its footprint (x/y box) lies outside a walled destination's outer footprint (walls included): a thing in a
@@ -471,11 +469,10 @@ def placed_by_change(dest: SceneObject, target: SceneObject, appeared: np.ndarra
     """Whether a target the segmentation did not find on its own after the motion came to rest inside ``dest``, from
     what appeared in the depth image (``supermimic.geometry.change.appeared_points``, base frame): in a receptacle
     with other things in it, or leaning on its wall, the target merges into their segments, while its surface still
-    shows as new depth. Inside when what appeared lies in the destination's footprint (at most
-    ``change_outside_share`` outside it; for a walled one, outside below the rim, and at most
-    ``change_overhang_share`` outside over the wall) and its top is no higher than ``base`` (the rim, or the top of
-    what already lay in it) plus the target's own size (else it rests on something else, as for a re-found target);
-    nothing appeared at all: it is out of view behind a wall."""
+    shows as new depth. Inside when at most ``change_outside_share`` of what appeared lies outside the destination's
+    footprint and its top is no higher than ``base`` (``contents_top``: the rim, or the top of what already lay in
+    it) plus the target's own size (else it rests on something else, as for a re-found target); nothing appeared at
+    all: it is out of view behind a wall."""
     lo, hi = destination_volume(dest, params.flat_band_m)
     pts = appeared[appeared[:, 2] <= lo[2] + params.change_max_height_m] if len(appeared) else appeared
     if not len(pts):
@@ -484,16 +481,9 @@ def placed_by_change(dest: SceneObject, target: SceneObject, appeared: np.ndarra
     m = params.margin_m
     inside = np.all((pts[:, :2] >= lo[:2] - m) & (pts[:, :2] <= hi[:2] + m), axis=1)
     outside = 1.0 - float(inside.mean())
-    walled = dest.opening is not None
-    rim = dest.top_z if dest.top_z is not None else float(hi[2])
-    low = float(np.mean(~inside & (pts[:, 2] < rim - m))) if walled else outside
-    if low > params.change_outside_share:
-        where = "below its rim " if walled else ""
-        return False, (f"{NOT_FOUND}; {low:.0%} of what appeared after the motion lies outside destination "
-                       f"{dest.id}'s footprint {where}: the target leans on its wall from outside, or lies elsewhere")
-    if walled and outside > params.change_overhang_share:
-        return False, (f"{NOT_FOUND}; {outside:.0%} of what appeared after the motion lies beyond destination "
-                       f"{dest.id}'s walls: the greater part of the target is not over its opening")
+    if outside > params.change_outside_share:
+        return False, (f"{NOT_FOUND}; {outside:.0%} of what appeared after the motion lies outside destination "
+                       f"{dest.id}'s footprint: the target leans on its wall half outside, or lies elsewhere")
     high, above, size = perched(float(np.percentile(pts[inside, 2], 98)), base, target, m)
     if high:
         return False, (f"{NOT_FOUND}; what appeared in destination {dest.id} reaches {above:.3f} m above its rim "

@@ -46,21 +46,31 @@ def appeared_points(depth_before: np.ndarray, depth_after: np.ndarray, K: np.nda
     return pts
 
 
-@dataclass(frozen=True)
 class DepthChange:
-    """The depth evidence of one motion, base frame, metres: ``appeared`` (N, 3), the surface that came nearer
-    (``appeared_points``), and ``before`` (M, 3), every valid pixel of the image before the motion (what already lay
-    where the target was put)."""
+    """The depth evidence of one motion, from two depth images of one camera pose (base frame, metres), each part
+    computed when first asked for: ``appeared`` (N, 3), the surface that came nearer (``appeared_points``), and
+    ``before`` (M, 3), every valid pixel of the image before the motion (what already lay where the target was put)."""
 
-    appeared: np.ndarray
-    before: np.ndarray
+    def __init__(self, depth_before: np.ndarray, depth_after: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray,
+                 params: ChangeParams = ChangeParams()) -> None:
+        self._b, self._a = np.asarray(depth_before, dtype=float), np.asarray(depth_after, dtype=float)
+        if self._b.shape != self._a.shape:
+            raise ValueError(f"depth images differ in size: {self._b.shape} before, {self._a.shape} after")
+        self._K, self._T, self._params = K, T_base_cam, params
+        self._appeared: np.ndarray | None = None
+        self._before: np.ndarray | None = None
 
+    @property
+    def appeared(self) -> np.ndarray:
+        if self._appeared is None:
+            self._appeared = appeared_points(self._b, self._a, self._K, self._T, self._params)
+        return self._appeared
 
-def depth_change(depth_before: np.ndarray, depth_after: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray,
-                 params: ChangeParams = ChangeParams()) -> DepthChange:
-    """``appeared_points`` and the surface seen before the motion, from two depth images of one camera pose."""
-    before, _ = depth_to_points(np.asarray(depth_before, dtype=float), K, T_base_cam)
-    return DepthChange(appeared=appeared_points(depth_before, depth_after, K, T_base_cam, params), before=before)
+    @property
+    def before(self) -> np.ndarray:
+        if self._before is None:
+            self._before, _ = depth_to_points(self._b, self._K, self._T)
+        return self._before
 
 
 def surface_top(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, percentile: float = 98.0) -> float | None:

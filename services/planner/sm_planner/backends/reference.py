@@ -16,7 +16,7 @@ from supermimic.contracts import (
     VerifyResult,
 )
 from supermimic.contracts.errors import CommonCode, PlannerCode
-from supermimic.geometry.change import DepthChange, depth_change
+from supermimic.geometry.change import DepthChange
 from supermimic.service import ServiceError, check_abandoned
 
 from sm_planner.abstraction import DemoImage, baseline_plan, find_events, plan_coverage
@@ -65,7 +65,7 @@ def change_between(before: Observation, after: Observation, params: VerifyParams
     d_b, d_a = blob_depth(before.depth), blob_depth(after.depth)
     if d_b.shape != d_a.shape:
         return None
-    return depth_change(d_b, d_a, after.K.matrix(), np.asarray(after.T_base_cam.matrix, float), params.change)
+    return DepthChange(d_b, d_a, after.K.matrix(), np.asarray(after.T_base_cam.matrix, float), params.change)
 
 
 class ReferencePlanner:
