@@ -397,11 +397,10 @@ def _top(o: SceneObject) -> float:
     return o.top_z if o.top_z is not None else float(o.centroid[2] + o.extent[2] / 2)
 
 
-def _in_footprint(dest: SceneObject, o: SceneObject, params: VerifyParams) -> bool:
-    """Whether ``o``'s centroid lies over ``dest``'s opening (x/y, within ``params.margin_m``)."""
-    lo, hi = destination_volume(dest, params.flat_band_m)
+def _over(lo: np.ndarray, hi: np.ndarray, o: SceneObject, margin_m: float) -> bool:
+    """Whether ``o``'s centroid lies over the x/y box (``lo``, ``hi``) grown by ``margin_m``."""
     xy = np.asarray(o.centroid[:2], float)
-    return bool(np.all(xy >= lo[:2] - params.margin_m) and np.all(xy <= hi[:2] + params.margin_m))
+    return bool(np.all(xy >= lo[:2] - margin_m) and np.all(xy <= hi[:2] + margin_m))
 
 
 def contents_top(dest: SceneObject, target_id: str, objects_before: list[SceneObject],
@@ -409,9 +408,10 @@ def contents_top(dest: SceneObject, target_id: str, objects_before: list[SceneOb
     """The highest surface a thing put in ``dest`` can rest on: its rim, or the top of the highest thing (the target
     aside) that lay over its opening before the motion, m. A loaf set on the cereal box already in the bin rests that
     much higher and is still in the bin."""
-    rim = dest.top_z if dest.top_z is not None else float(destination_volume(dest, params.flat_band_m)[1][2])
+    lo, hi = destination_volume(dest, params.flat_band_m)
+    rim = dest.top_z if dest.top_z is not None else float(hi[2])
     return max([rim] + [_top(o) for o in objects_before if o.id != target_id
-                        and not (o.is_receptacle or o.opening is not None) and _in_footprint(dest, o, params)])
+                        and not (o.is_receptacle or o.opening is not None) and _over(lo, hi, o, params.margin_m)])
 
 
 def destination_base(dest: SceneObject, target_id: str, objects_before: list[SceneObject],
@@ -431,9 +431,10 @@ def _risen_above_rim(dest: SceneObject, target_id: str, objects_before: list[Sce
                      objects_after: list[SceneObject], params: VerifyParams) -> list[str]:
     """Things in ``dest``'s footprint after the motion that rise above its rim higher than anything there did before
     (by more than ``params.margin_m``)."""
+    lo, hi = destination_volume(dest, params.flat_band_m)
     before_top = contents_top(dest, target_id, objects_before, params)
     return [o.id for o in objects_after if not (o.is_receptacle or o.opening is not None)
-            and _in_footprint(dest, o, params) and _top(o) > before_top + params.margin_m]
+            and _over(lo, hi, o, params.margin_m) and _top(o) > before_top + params.margin_m]
 
 
 def _overhanging(dest: SceneObject, objects_after: list[SceneObject], params: VerifyParams) -> list[str]:

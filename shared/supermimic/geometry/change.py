@@ -9,6 +9,7 @@ one-pixel rims a depth edge leaves when anything shifts by a millimetre.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -57,20 +58,14 @@ class DepthChange:
         if self._b.shape != self._a.shape:
             raise ValueError(f"depth images differ in size: {self._b.shape} before, {self._a.shape} after")
         self._K, self._T, self._params = K, T_base_cam, params
-        self._appeared: np.ndarray | None = None
-        self._before: np.ndarray | None = None
 
-    @property
+    @cached_property
     def appeared(self) -> np.ndarray:
-        if self._appeared is None:
-            self._appeared = appeared_points(self._b, self._a, self._K, self._T, self._params)
-        return self._appeared
+        return appeared_points(self._b, self._a, self._K, self._T, self._params)
 
-    @property
+    @cached_property
     def before(self) -> np.ndarray:
-        if self._before is None:
-            self._before, _ = depth_to_points(self._b, self._K, self._T)
-        return self._before
+        return depth_to_points(self._b, self._K, self._T)[0]
 
 
 def surface_top(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, percentile: float = 98.0) -> float | None:
