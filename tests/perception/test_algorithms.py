@@ -185,3 +185,22 @@ def test_pick_demonstrating_hand_with_one_hand_keeps_all():
     frames = [[_det(10 * t, 10)] if t != 3 else [] for t in range(8)]
     chosen = pick_demonstrating_hand(frames)
     assert [c is None for c in chosen] == [t == 3 for t in range(8)]
+
+
+def test_pick_demonstrating_hand_keeps_the_hand_from_a_stale_spurious_track():
+    """A spurious second hand seen for two frames (a brown loaf taken for a fist) must not take the real hand's
+    detections later because its gate has grown with its age: measured on a meal_prep demo, where it cost the hand for
+    three seconds, the two keyframes there and the hand mask of the end scene."""
+    frames: list[list[Detection]] = []
+    for t in range(60):
+        hand = _det(100 + 8 * t, 200)
+        if t in (38, 39):  # the detector misses the hand, then finds it again past the loaf
+            frames.append([])
+        else:
+            frames.append([hand, _det(400, 260)] if t in (10, 11) else [hand])
+    chosen = pick_demonstrating_hand(frames)
+    for t, c in enumerate(chosen):
+        if t in (38, 39):
+            assert c is None
+        else:
+            assert c is not None and abs(c.landmarks[0, 0] - (100 + 8 * t)) < 1e-9, t

@@ -1,8 +1,9 @@
 """The demonstrator's wrist through a video, from MediaPipe Hands in video (tracking) mode (HIT's input, Sec. "Watch").
 
 Two hands rule: MediaPipe may see both hands. Detections are linked into tracks frame to frame by nearest wrist (a
-detection joins the track whose last wrist is closest, within ``link_px``), and the demonstrating hand is the track
-whose wrist travels the longest path in pixels: the hand that moves the objects moves most. Ties go to the track seen
+detection joins the track whose last wrist is closest, within ``link_px`` times the square root of the frames since
+that track was last seen; pairs are taken nearest first, one detection per track), and the demonstrating hand is the
+track whose wrist travels the longest path in pixels: the hand that moves the objects moves most. Ties go to the track seen
 in more frames; tracks seen in fewer than a quarter of the frames with any hand are spurious and never chosen. Frames
 where only the other hand is seen count as "no hand". Tracks never seen together with the chosen one are fragments of
 it (a fist opening moves the wrist landmark far in one frame) and are merged into it.
@@ -107,22 +108,26 @@ def pick_demonstrating_hand(detections: list[list[Detection]], link_px: float = 
         return [d[0] if d else None for d in detections]
     tracks: list[_Track] = []
     for t, dets in enumerate(detections):
-        free = list(range(len(tracks)))
-        for det in sorted(dets, key=lambda d: -d.score):
-            wrist = det.landmarks[0]
-            best, best_d = None, link_px
-            for k in free:
-                d = float(np.linalg.norm(tracks[k].last - wrist))
-                if d < best_d * max(1, t - tracks[k].last_t) ** 0.5:
-                    best, best_d = k, d
-            if best is None:
-                tracks.append(_Track(wrist, t, {t: det}))
+        # every (track, detection) pair inside the track's gate, nearest first: a detection joins the nearest track
+        # that will have it, so a stale track (a spurious hand seen once, long ago) whose gate has grown with its
+        # age never takes a detection from the track that followed the hand up to the frame before
+        pairs = sorted((float(np.linalg.norm(tr.last - det.landmarks[0])), k, j)
+                       for k, tr in enumerate(tracks) for j, det in enumerate(dets))
+        pairs = [(d, k, j) for d, k, j in pairs if d < link_px * max(1, t - tracks[k].last_t) ** 0.5]
+        taken_tracks: set[int] = set()
+        taken_dets: set[int] = set()
+        for d, k, j in pairs:
+            if k in taken_tracks or j in taken_dets:
                 continue
-            free.remove(best)
-            tr = tracks[best]
-            tr.path += best_d
-            tr.last, tr.last_t = wrist, t
-            tr.frames[t] = det
+            taken_tracks.add(k)
+            taken_dets.add(j)
+            tr = tracks[k]
+            tr.path += d
+            tr.last, tr.last_t = dets[j].landmarks[0], t
+            tr.frames[t] = dets[j]
+        for j, det in enumerate(dets):
+            if j not in taken_dets:
+                tracks.append(_Track(det.landmarks[0], t, {t: det}))
     if not tracks:
         return [None] * len(detections)
     seen = sum(1 for d in detections if d)
