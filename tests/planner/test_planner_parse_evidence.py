@@ -5,7 +5,15 @@ last step. Fast unit tests on hand-made masks and scenes; the rendered new-task 
 from __future__ import annotations
 
 import numpy as np
-from sm_planner.abstraction import AbstractionParams, PickPlaceEvent, _reseen, _source_at, _support, _without_reseen
+from sm_planner.abstraction import (
+    AbstractionParams,
+    PickPlaceEvent,
+    _reseen,
+    _source_at,
+    _support,
+    _without_reseen,
+    baseline_plan,
+)
 from sm_planner.planning import plan_subtasks
 from supermimic.appearance import describe_region
 from supermimic.codec import mask_to_rle
@@ -26,6 +34,15 @@ def test_a_landing_whose_contact_rows_rest_on_an_earlier_object_is_stacked_on_it
     assert _support(on_top, [("o2", base)], P) == "o2"
 
 
+def test_a_cube_as_wide_as_the_block_it_sits_on_is_stacked_on_it():
+    """Only the top outline is an occlusion edge: the block's sides are not (tower_and_basket, every demo: a cube as
+    wide as the block lost its band's ends to an inset from the sides, 0.99 -> 0.75 of the band, and was taken as set
+    on the spot under the block)."""
+    base = box(480, 640, 200, 260, 300, 360)
+    on_top = box(480, 640, 170, 230, 300, 360)
+    assert _support(on_top, [("o2", base)], P) == "o2"
+
+
 def test_a_landing_beside_or_behind_an_object_is_not_stacked():
     base = box(480, 640, 200, 260, 300, 360)
     beside = box(480, 640, 200, 260, 370, 420)  # on the floor next to it
@@ -33,6 +50,39 @@ def test_a_landing_beside_or_behind_an_object_is_not_stacked():
     in_front = box(480, 640, 230, 300, 300, 360)  # in front: it covers the block's front, stands on the floor
     for landing in (beside, behind, in_front):
         assert _support(landing, [("o2", base)], P) is None
+
+
+def test_a_thing_set_where_a_picked_object_stood_does_not_rest_on_the_landing_that_took_its_pixels():
+    """A cup set beside a look-alike cup the hand hid: both were seen as the one landing. When the look-alike is
+    picked up, the pixels it left are no longer that landing's, so a carton then set where it stood, behind the
+    first cup, is on the plate, not on the cup (stack_and_sort, 3 of 10 demos)."""
+    h, w = 240, 320
+    img = np.full((h, w, 3), 150, np.uint8)
+    plate, bowl = box(h, w, 100, 200, 60, 200), box(h, w, 100, 200, 230, 310)
+    img[plate], img[bowl] = (240, 130, 30), (240, 240, 240)
+    cup = box(h, w, 130, 170, 120, 150)  # the cup set down
+    hidden = box(h, w, 100, 131, 100, 140)  # the look-alike behind it, seen with it as one landing
+    carton = box(h, w, 95, 128, 105, 135)  # set later where the look-alike stood
+
+    def event(k: int, source: np.ndarray, landing: np.ndarray, region: np.ndarray, colour) -> PickPlaceEvent:
+        vs, us = np.nonzero(landing)
+        seen = img.copy()
+        seen[landing] = colour
+        su = np.nonzero(source)
+        return PickPlaceEvent(grasp=100 * k, release=100 * k + 40, source_mask=source, dest_mask=landing,
+                              source_px=np.array([su[1].mean(), su[0].mean()]) if source.any() else np.array([5.0, 5.0]),
+                              dest_px=np.array([us.mean(), vs.mean()]), object_desc=describe_region(seen, landing),
+                              dest_desc=describe_region(img, region), dest_region=region,
+                              evidence={"source_seen": bool(source.any())})
+
+    far = box(h, w, 10, 30, 10, 30)
+    steps = [event(0, far, hidden, plate, (120, 50, 170)),  # the look-alike set on the plate
+             event(1, box(h, w, 10, 30, 40, 60), cup | hidden, plate, (110, 40, 160)),  # the cup, merged with it
+             event(2, hidden, box(h, w, 140, 170, 250, 280), bowl, (120, 50, 170)),  # the look-alike to the bowl
+             event(3, box(h, w, 10, 40, 280, 300), carton, plate, (230, 230, 250))]
+    plan = baseline_plan(steps)
+    assert plan.steps[2].object.ref == plan.steps[0].object.ref  # the look-alike moved again
+    assert plan.steps[3].destination.is_receptacle and plan.steps[3].destination.ref == plan.steps[0].destination.ref
 
 
 def _picked(source: np.ndarray, look) -> PickPlaceEvent:

@@ -143,7 +143,7 @@ def test_a_demo_is_rendered_once_then_served_from_the_cache(client):
     assert first.status_code == 200 and first.headers["content-type"] == "video/mp4"
     frames, _fps = decode_video(first.content)
     cache = Path(client.app.state.settings.demo_cache)
-    info = DemoInfo.load(next(cache.glob("irregular_traversal_seed5_n1.mp4.json")))
+    info = DemoInfo.load(next(cache.glob("irregular_traversal_seed5_n1_r*.mp4.json")))
     assert len(frames) == info.n_frames and len(info.subtasks) == 1
     t0 = time.monotonic()
     again = client.post("/v1/demos", json=body)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import types
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
@@ -48,10 +49,11 @@ class DrawnWorld:
         self.set_calls += 1
         self.pos[name] = np.asarray(pos, float).copy()
 
-    def place_position(self, obj: str, destination: str, occupied: list[np.ndarray]) -> np.ndarray:
+    def place_position(self, obj: str, destination: str, occupied: dict[str, np.ndarray],
+                       to_come: Sequence[str] = ()) -> np.ndarray:
         c = self.receptacles[destination] + [0.0, 0.0, self.radius]
         slots = [c + [dx, dy, 0] for dx, dy in ((0, 0), (0.04, 0.04), (-0.04, -0.04), (0.04, -0.04), (-0.04, 0.04))]
-        return next(s for s in slots if all(np.linalg.norm(s - o) > 0.03 for o in occupied))
+        return next(s for s in slots if all(np.linalg.norm(s - o) > 0.03 for o in occupied.values()))
 
 
 SEQUENCE = [("a", "bowl"), ("b", "bin"), ("c", "bowl"), ("a", "bin")]

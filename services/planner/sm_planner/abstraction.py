@@ -110,8 +110,10 @@ class AbstractionParams:
     contact_band: float = 0.25  # of a landing's height: its lowest rows, where it touches what it was set on
     stack_contact: float = 0.8  # share of that band on an object an earlier step set down: the landing is on it
     #                             (a cube on a block: 0.95; a loaf set in a bin in front of a cereal box: 0.53)
-    stack_inset: float = 0.01  # diag: the band counts only this far inside that object's outline, where a thing set
-    #                            behind it meets it in the image (an occlusion edge, not a contact)
+    stack_inset: float = 0.01  # diag: the band counts only this far below that object's top outline, where a thing
+    #                            set behind it meets it in the image (an occlusion edge, not a contact); vertically
+    #                            only: a cube as wide as the block it sits on has its band's ends on the block's
+    #                            sides, and an inset from the sides took 25 % of the band (0.99 -> 0.75)
 
     coverage: CoverageParams = field(default_factory=CoverageParams)
 
@@ -780,6 +782,11 @@ def baseline_plan(events: list[PickPlaceEvent], source: str = "reference",
             if at is not None:
                 near.append((at + sim, r))
         oref = max(near)[1] if near else None
+        # The pixels this step's object was picked from show nothing resting there any more: an earlier landing that
+        # took them in (a cup set beside a look-alike cup the hand had hidden, both seen as one landing) loses them,
+        # or a thing later set where the picked one stood would seem to rest on it.
+        if ev.source_mask.any():
+            obj_refs = [(r, m if r == oref else m & ~ev.source_mask, d) for r, m, d in obj_refs]
         # Stacking: the landing's lowest rows, where it touches what it was set on, lie on an object an earlier step
         # set down (and that still rests there): the destination is that object. An object the demo never moved is
         # not known to be one, and is taken as a receptacle.
@@ -838,7 +845,8 @@ def _support(landing: np.ndarray, resting: list[tuple[str, np.ndarray]], p: Abst
     """The ref of the object in ``resting`` (ref, its pixels) that ``landing`` was set on, or None: the one holding at
     least ``p.stack_contact`` of the landing's contact band (its lowest ``p.contact_band`` of rows). An object set
     beside another, in front of it or behind it touches the floor or receptacle there, not the other object; behind
-    it, its lowest visible rows meet the other's outline, so only the band ``p.stack_inset`` inside it counts."""
+    it, its lowest visible rows meet the other's top outline, so only the band ``p.stack_inset`` below that outline
+    counts (the object's pixels with ``p.stack_inset`` of it above them)."""
     import cv2
 
     vs, us = np.nonzero(landing)
@@ -851,10 +859,13 @@ def _support(landing: np.ndarray, resting: list[tuple[str, np.ndarray]], p: Abst
     n = float(band.sum())
     if n == 0:
         return None
-    k = 2 * max(1, int(p.stack_inset * float(np.hypot(*landing.shape)))) + 1
+    inset = max(1, int(p.stack_inset * float(np.hypot(*landing.shape))))
+    # an erosion by a vertical kernel anchored at its bottom: a pixel stays when the ``inset`` pixels above it are the
+    # object too
+    kernel = np.ones((inset + 1, 1), np.uint8)
     best: tuple[float, str | None] = (0.0, None)
     for r, m in resting:
-        inner = cv2.erode(m.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+        inner = cv2.erode(m.astype(np.uint8), kernel, anchor=(0, inset)) > 0
         best = max(best, (float((band & inner).sum()) / n, r), key=lambda x: x[0])
     return best[1] if best[0] >= p.stack_contact else None
 

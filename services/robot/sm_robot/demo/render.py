@@ -15,6 +15,7 @@ import hashlib
 import json
 import os
 import threading
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -55,8 +56,10 @@ class DemoWorld(Protocol):
         """Move an object kinematically (no physics step)."""
         ...
 
-    def place_position(self, obj: str, destination: str, occupied: list[np.ndarray]) -> np.ndarray:
-        """Where `obj`'s centre rests inside `destination`, clear of the `occupied` centres already there."""
+    def place_position(self, obj: str, destination: str, occupied: dict[str, np.ndarray],
+                       to_come: Sequence[str] = ()) -> np.ndarray:
+        """Where `obj`'s centre rests inside `destination`, clear of the objects already there (`occupied`: name ->
+        centre), leaving room for the objects `to_come` to the same destination later."""
         ...
 
 
@@ -178,7 +181,7 @@ def plan_hand(
     track.add(rest, False)
     track.hold(n(T_SETTLE) - 1, False)
     keys: list[SubtaskKeys] = []
-    for obj, dest in sequence:
+    for i, (obj, dest) in enumerate(sequence):
         for holder in contents.values():
             holder.pop(obj, None)
         grip = pos[obj] + [0.0, 0.0, HOVER]
@@ -189,7 +192,9 @@ def plan_hand(
         track.hold(pause // 2, False)
         grasp = len(track)
         track.hold(pause - pause // 2, True)
-        target = world.place_position(obj, dest, list(contents.get(dest, {}).values()))
+        # what will rest there after this move, in order (a later move may take an object out again first)
+        to_come = [o for o, d in sequence[i + 1:] if d == dest]
+        target = world.place_position(obj, dest, dict(contents.get(dest, {})), to_come)
         c0 = len(track)
         for p in arc(grip, target + [0.0, 0.0, HOVER], n(T_CARRY), CARRY_LIFT):
             track.add(p, True, (obj, p - [0.0, 0.0, HOVER]))
@@ -299,6 +304,12 @@ def render_demo(
     return info
 
 
+# Bumped whenever a change to the renderer changes what a demo shows, so cached demos of an older renderer are not
+# reused: 2 = a receptacle's objects keep their own footprints clear and leave room for the ones still to come (the
+# first renderer set a loaf on the cereal box it had no room beside, showing a stack where the task says the bin).
+RENDERER_VERSION = 2
+
+
 def demo_cache_name(task: str) -> str:
     """The cache's name for a task: a bundled task's own name; for a task file, its stem plus a digest of its content,
     so edited or same-named files never share a cache entry (and a path never names a place outside the cache)."""
@@ -316,7 +327,7 @@ def demo_cache_name(task: str) -> str:
 def cached_demo(task: str, seed: int, cache_dir: str | Path, subtasks: int | None = None) -> DemoInfo:
     """The demo of (task, seed), rendered once into `cache_dir` and reused (MP4 + sidecar) on later calls."""
     suffix = f"_n{subtasks}" if subtasks else ""
-    out = Path(cache_dir) / f"{demo_cache_name(task)}_seed{seed}{suffix}.mp4"
+    out = Path(cache_dir) / f"{demo_cache_name(task)}_seed{seed}{suffix}_r{RENDERER_VERSION}.mp4"
     out.parent.mkdir(parents=True, exist_ok=True)
     sidecar = out.with_name(out.name + ".json")
     if out.is_file() and sidecar.is_file():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ import numpy as np
 from sm_robot.tasks.spec import TaskSpec, footprint_radius
 
 PLACE_CLEARANCE = 0.004  # gap kept between objects resting in one receptacle, and above its floor, m
+PLACE_GRID_M = 0.01  # spacing of the candidate resting spots on a receptacle's floor, m
 
 
 class SimDemoWorld:
@@ -34,28 +36,51 @@ class SimDemoWorld:
     def set_object_pose(self, name: str, pos: np.ndarray, quat: np.ndarray) -> None:
         self.sim.set_object_pose(name, pos, quat)
 
-    def place_position(self, obj: str, destination: str, occupied: list[np.ndarray]) -> np.ndarray:
-        """A resting centre for `obj` on the destination's floor, as central as the objects already there allow."""
+    def place_position(self, obj: str, destination: str, occupied: dict[str, np.ndarray],
+                       to_come: Sequence[str] = ()) -> np.ndarray:
+        """A resting centre for `obj` on the destination's floor, clear of the objects resting there (`occupied`, name
+        -> centre; each keeps its own footprint radius clear) and as central as they allow, while leaving room for
+        the objects `to_come` to the same destination later in the demo. Raises ValueError when the floor has no
+        clear spot: setting the object on top of another would show stacking where the task says the receptacle."""
         task = self.sim.task
         if destination not in {r.name for r in task.receptacles}:
             self._planned[obj] = self._on_top_of(obj, destination)
             return self._planned[obj]
+        rest = [(np.asarray(c, float), footprint_radius(task.object(o))) for o, c in occupied.items()]
+        spots = self._clear_spots(obj, destination, rest)
+        if not spots:
+            raise ValueError(f"no room for {obj!r} on {destination!r}'s floor beside {sorted(occupied)}")
+        # the most central spot from which the objects still to come fit too, each at its own most central spot (the
+        # way a person fills a bin: the cereal box to one side, so the loaf fits beside it); else the most central
+        chosen = next((p for p in spots if self._all_fit(to_come, destination,
+                                                         rest + [(p, footprint_radius(task.object(obj)))])), spots[0])
+        self._planned[obj] = chosen
+        return chosen
+
+    def _clear_spots(self, obj: str, destination: str, rest: list[tuple[np.ndarray, float]]) -> list[np.ndarray]:
+        """The centres on `destination`'s floor where `obj` lies inside it, clear of each resting (centre, radius),
+        on a ``PLACE_GRID_M`` grid, most central first."""
+        task = self.sim.task
         rec = task.receptacle(destination)
         centre, _ = self.sim.object_pose(destination)  # the body origin is the floor's top centre
         r = footprint_radius(task.object(obj))
         z = centre[2] + self.sim.object_bottom(obj) + PLACE_CLEARANCE
         hx, hy = max(0.0, rec.size[0] / 2 - r), max(0.0, rec.size[1] / 2 - r)
-        # Candidate spots from the centre outward on a 1 cm grid; the first clear of every resting object wins.
-        gx, gy = np.meshgrid(np.arange(-hx, hx + 1e-9, 0.01), np.arange(-hy, hy + 1e-9, 0.01))
+        gx, gy = np.meshgrid(np.arange(-hx, hx + 1e-9, PLACE_GRID_M), np.arange(-hy, hy + 1e-9, PLACE_GRID_M))
         cand = np.stack([gx.ravel(), gy.ravel()], axis=1)
         cand = cand[np.argsort(np.hypot(cand[:, 0], cand[:, 1]), kind="stable")]
-        for dx, dy in cand:
-            p = np.array([centre[0] + dx, centre[1] + dy, z])
-            if all(np.hypot(*(p[:2] - o[:2])) >= 2 * r + PLACE_CLEARANCE for o in occupied):
-                self._planned[obj] = p
-                return p
-        self._planned[obj] = np.array([centre[0], centre[1], z + max((o[2] for o in occupied), default=z) - z + 2 * r])
-        return self._planned[obj]
+        spots = (np.array([centre[0] + dx, centre[1] + dy, z]) for dx, dy in cand)
+        return [p for p in spots if all(np.hypot(*(p[:2] - c[:2])) >= r + rc + PLACE_CLEARANCE for c, rc in rest)]
+
+    def _all_fit(self, objs: Sequence[str], destination: str, rest: list[tuple[np.ndarray, float]]) -> bool:
+        """Whether `objs`, placed in order each at its most central clear spot, all fit beside `rest`."""
+        rest = list(rest)
+        for o in objs:
+            spots = self._clear_spots(o, destination, rest)
+            if not spots:
+                return False
+            rest.append((spots[0], footprint_radius(self.sim.task.object(o))))
+        return True
 
     def _on_top_of(self, obj: str, base: str) -> np.ndarray:
         """Stacking (the destination is another object): ``obj``'s centre resting on the middle of ``base``'s top.
