@@ -17,7 +17,7 @@ from sm_planner.abstraction import (
 from sm_planner.planning import plan_subtasks
 from supermimic.appearance import describe_region
 from supermimic.codec import mask_to_rle
-from supermimic.contracts import BaselinePlan, ObjectDescriptor, PlanStep, SceneObject
+from supermimic.contracts import BaselinePlan, HandFrame, ObjectDescriptor, PlanStep, SceneObject
 
 P = AbstractionParams()
 
@@ -155,3 +155,38 @@ def test_a_stacking_destination_is_planned_onto_the_scene_object_its_own_steps_m
                _scene(2, black, (0.45, 0.25), True)]
     steps = plan_subtasks(plan, None, objects, [])
     assert [(s.obj, s.loc) for s in steps] == [("obj_1", "obj_2"), ("obj_0", "obj_1")]
+
+
+def _hand(aperture: float) -> HandFrame:
+    """Landmarks whose thumb and index tips lie ``aperture`` hand sizes apart (wrist to middle knuckle: 10 px)."""
+    lm = np.full((21, 2), 100.0)  # the wrist (0) at (100, 100)
+    lm[9] = (100.0, 90.0)
+    lm[4], lm[8] = (100.0 - 5 * aperture, 80.0), (100.0 + 5 * aperture, 80.0)
+    return HandFrame(index=0, detected=True, wrist_px=[100.0, 100.0], landmarks_px=lm.tolist())
+
+
+def test_the_grip_pairs_a_grasp_with_the_release_where_the_hand_opens(monkeypatch):
+    """Keyframes 10 (the hand closes), 30 (a pause mid-carry, still closed), 50 (opens), 70 (closes), 90 (opens).
+    With the images unable to tell (every pair would pass), the hand's grip pairs 10 with 50 and 70 with 90: a
+    release starts no event, and a keyframe after which the hand still holds is not a release (stack_and_sort, a
+    pause mid-carry taken as the release, and the release after it as the next grasp)."""
+    from sm_planner import abstraction
+
+    closed = [(10, 50), (70, 90)]
+    img = np.zeros((8, 8, 3), np.uint8)
+    frames = [abstraction.DemoImage(t, img, _hand(0.4 if any(a < t <= b for a, b in closed) else 1.3))
+              for t in range(101)]
+
+    def any_pair(frames, grasp, release, **_):
+        z = np.zeros((8, 8), bool)
+        look = describe_region(img, ~z)
+        return PickPlaceEvent(grasp=grasp, release=release, source_mask=z, dest_mask=z, source_px=np.zeros(2),
+                              dest_px=np.ones(2), object_desc=look, dest_desc=look)
+
+    monkeypatch.setattr(abstraction, "detect_event", any_pair)
+    events = abstraction.find_events(frames, [10, 30, 50, 70, 90])
+    assert [(e.grasp, e.release) for e in events] == closed
+    # with a wrist track only (no landmarks), nothing tells a pause from a release: the images decide alone
+    bare = [abstraction.DemoImage(f.index, img, HandFrame(index=f.index, detected=True, wrist_px=[100.0, 100.0]))
+            for f in frames]
+    assert [(e.grasp, e.release) for e in abstraction.find_events(bare, [10, 30, 50, 70, 90])] == [(10, 30), (50, 70)]

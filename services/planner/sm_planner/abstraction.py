@@ -86,6 +86,12 @@ class AbstractionParams:
     part_spread_pct: float = 80.0  # percentile of the source's colour distances taken as its spread
     part_area_range: tuple[float, float] = (0.3, 3.0)  # of the source's area: the part cut out must be in this range
     lookahead: int = 2  # keyframes: a grasp pairs with one of the next this many keyframes (skipping mid-carry pauses)
+    grip_span: int = 6  # frames each side of a keyframe over which the hand's grip aperture (thumb to index tip, in
+    #                     hand sizes, from MediaPipe's landmarks) is taken, as a median: inside the pause at a grasp or
+    #                     release (the renderer's pauses last 7 frames each side of the event)
+    grip_change: float = 0.3  # hand sizes: the aperture rises this much where the hand opens (a release), and a
+    #                           hand this much more closed than before the grasp still holds the object (the
+    #                           keyframes' ``GripCue.min_change``: open 1.27, fist 0.37 on the renderer, noise 0.15)
     placed_grow: float = 0.02  # diag: earlier landings are grown by this to cover their rims and shading
 
     # -- the destination under the landing
@@ -696,10 +702,16 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
             out = g if out is None else out | g
         return out
 
+    grip = _grip_levels(frames, p.grip_span)
     while i < len(ks) - 1:
+        if grip.opens(ks[i], p.grip_change):
+            i += 1  # the hand opened there: a release, which starts no pick-and-place
+            continue
         placed = placed_now()
         found = None
         for j in range(i + 1, min(i + 1 + lookahead, len(ks))):
+            if grip.still_holding(ks[i], ks[j], p.grip_change):
+                continue  # the hand is as closed after it as after the grasp: a pause mid-carry, not the release
             lo = ks[i - 1] if i > 0 else first
             hi = ks[j + 1] if j + 1 < len(ks) else last
             ev = detect_event(frames, ks[i], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p)
@@ -710,9 +722,10 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
             i += 1
             continue
         j, ev = found
-        if j > i + 1:
+        if j > i + 1 and grip.closes(ks[j - 1], p.grip_change) is not False:
             # a keyframe skipped between grasp and release may be the real grasp (the earlier one a pause after the
-            # previous release): the latest grasp that still closes an event with the same release wins
+            # previous release): the latest grasp that still closes an event with the same release wins, unless the
+            # landmarks show the hand did not close there (a pause mid-carry)
             lo = ks[j - 2] if j > 1 else first
             hi = ks[j + 1] if j + 1 < len(ks) else last
             tighter = detect_event(frames, ks[j - 1], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p)
@@ -723,6 +736,44 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
         landed.append((ev.dest_mask, ev.object_desc))
         i = j + 1
     return events
+
+
+@dataclass(frozen=True)
+class _GripLevels:
+    """The hand's grip aperture just before and just after any frame: the median over the ``span`` frames on that
+    side with landmarks, None where fewer than half of them have. Evidence beside the images: where the hand opened or
+    closed, and whether it still held what it grasped. A track of wrists only (no landmarks) gives no evidence."""
+
+    aperture: dict[int, float]
+    span: int
+
+    def level(self, k: int, after: bool) -> float | None:
+        rng = range(k + 1, k + 1 + self.span) if after else range(k - self.span, k)
+        vals = [self.aperture[t] for t in rng if t in self.aperture]
+        return float(np.median(vals)) if 2 * len(vals) >= self.span else None
+
+    def opens(self, k: int, change: float) -> bool:
+        before, after = self.level(k, after=False), self.level(k, after=True)
+        return before is not None and after is not None and after - before >= change
+
+    def closes(self, k: int, change: float) -> bool | None:
+        """Whether the hand closed at ``k``; None when the landmarks do not say."""
+        before, after = self.level(k, after=False), self.level(k, after=True)
+        return None if before is None or after is None else before - after >= change
+
+    def still_holding(self, grasp: int, k: int, change: float) -> bool:
+        before, after = self.level(grasp, after=False), self.level(k, after=True)
+        return before is not None and after is not None and after <= before - change
+
+
+def _grip_levels(frames: list[DemoImage], span: int) -> _GripLevels:
+    from sm_planner.keyframes import grip_aperture
+
+    known = [f for f in frames if f.hand is not None and f.hand.detected and f.hand.landmarks_px]
+    if not known:
+        return _GripLevels({}, span)
+    ap = grip_aperture(np.array([f.hand.landmarks_px for f in known], dtype=float))  # type: ignore[union-attr]
+    return _GripLevels({f.index: float(a) for f, a in zip(known, ap, strict=True) if np.isfinite(a)}, span)
 
 
 def _source_at(ev: PickPlaceEvent, m: np.ndarray, diag: float, p: AbstractionParams = DEFAULT) -> float | None:
