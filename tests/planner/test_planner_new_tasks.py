@@ -75,11 +75,6 @@ def test_stack_and_sort_parses_exactly():
     check(*parse("stack_and_sort"))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known limit: the red cube set on the green block (step 2) holds 0.78 of its contact band inside the block's outline "
-    "eroded by stack_inset on every side, under stack_contact 0.8, so the step is parsed as onto the pink spot; "
-    "eroding only the block's upper outline fixed it but took a cube set beside a cylinder for stacked "
-    "(irregular_traversal 0 of 12 exact)"))
 def test_tower_and_basket_parses_exactly():
     check(*parse("tower_and_basket"))
 

@@ -612,6 +612,12 @@ def detect_event(
     rest = [c for c in comps if c is not dest_mask and _stands_out(before, c, known_b, p)
             and similarity(describe_region(before, c), obj_desc) >= p.min_same_object]
     src = _nearest(rest, g_pt, radius=radius)
+    if src is None and carried is None:
+        # A pale thing on a pale ground does not stand out where it stood (a grey carton on a grey table), though
+        # its landing does (on an orange plate): a change near the grasp that looked, before, like the object looks
+        # now at the release is where it came from (the test ``_carried_pair`` makes when neither stands out)
+        rest = [c for c in comps if c is not dest_mask and similarity(describe_region(before, c), obj_desc) >= p.min_same_object]
+        src = _nearest(rest, g_pt, radius=radius)
     if carried is not None:
         rest, src = [carried[0]], 0
     if src is None:
