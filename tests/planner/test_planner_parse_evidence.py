@@ -130,6 +130,27 @@ def test_an_earlier_landing_seen_again_is_cut_out_of_this_steps_landing():
     assert len(_without_reseen([lemon | ball], cut, after, known_a, 20, P)[0].nonzero()[0]) == int((lemon | ball).sum())
 
 
+def test_a_cube_set_on_the_block_the_hand_hid_is_what_differs_from_the_block():
+    """The hand lingered over the green block after its release and hid it from the before state, then set the red
+    cube on it: the block "appears" again, merged with the cube, and the cube covers the block's top, so cutting the
+    block's whole landing out leaves only a sliver of the cube. The cube is the part unlike the block's colour
+    (tower_and_basket, half the demos of a fresh block lost their stacking step)."""
+    h, w = 240, 320
+    before = np.full((h, w, 3), 170, np.uint8)
+    block = box(h, w, 100, 160, 100, 160)  # the block's landing: its top face and its front
+    cube = box(h, w, 93, 128, 110, 150)  # on it, covering the top face, rising a little above the block
+    after = before.copy()
+    after[block] = (40, 150, 50)
+    after[cube] = (200, 30, 30)
+    look = describe_region(after, block)  # the block as it landed
+    known_b = np.ones((h, w), bool)
+    known_b[80:170, 90:170] = False  # the hand, in every frame before the grasp
+    cut = _reseen([(block, look)], before, known_b, float(np.hypot(h, w)), P)
+    assert _without_reseen([block | cube], cut, after, np.ones((h, w), bool), 300, P) == []  # no colours: a sliver
+    out = _without_reseen([block | cube], cut, after, np.ones((h, w), bool), 300, P, [look.mean_rgb])
+    assert len(out) == 1 and (out[0] & cube).sum() > 0.9 * cube.sum() and not (out[0] & block & ~cube).any()
+
+
 def _scene(i: int, colour: tuple[int, int, int], xy: tuple[float, float], receptacle: bool) -> SceneObject:
     img = np.zeros((40, 40, 3), np.uint8)
     img[:] = colour
@@ -190,3 +211,11 @@ def test_the_grip_pairs_a_grasp_with_the_release_where_the_hand_opens(monkeypatc
     bare = [abstraction.DemoImage(f.index, img, HandFrame(index=f.index, detected=True, wrist_px=[100.0, 100.0]))
             for f in frames]
     assert [(e.grasp, e.release) for e in abstraction.find_events(bare, [10, 30, 50, 70, 90])] == [(10, 30), (50, 70)]
+
+
+def test_a_landing_that_swallowed_an_earlier_one_is_not_stacked_on_it():
+    """A change merged with the whole of an earlier landing (the after scene showed that object gone) is no evidence
+    of resting on it: a thing set on another covers the other's top, not all of it."""
+    base = box(480, 640, 200, 260, 300, 340)  # a cylinder: its pixels
+    merged = box(480, 640, 170, 262, 298, 342)  # a cube set behind it, merged with all of its pixels
+    assert _support(merged, [("o2", base)], P) is None

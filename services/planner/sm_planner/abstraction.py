@@ -82,6 +82,9 @@ class AbstractionParams:
     overlap_at_rest: float = 0.5  # of the smaller: a source and a landing sharing this much are one thing at rest
     relanded_iou: float = 0.5  # IoU with an earlier landing above which an "appeared" thing is that earlier object
     reseen_grow: float = 0.005  # diag: an earlier landing seen again is grown by this (its rim) when cut out of a change
+    reseen_colour_dist: float = 120.0  # summed |ΔRGB| from an earlier landing's mean colour beyond which a pixel of a
+    #                                    change is not that object (a green block's lit and shaded faces lie within
+    #                                    about 60 of its mean, a red cube on it some 250 away)
     part_spread_min: float = 30.0  # summed |ΔRGB|: the least colour spread of the source when cutting its part out
     part_spread_pct: float = 80.0  # percentile of the source's colour distances taken as its spread
     part_area_range: tuple[float, float] = (0.3, 3.0)  # of the source's area: the part cut out must be in this range
@@ -120,6 +123,10 @@ class AbstractionParams:
     #                            set behind it meets it in the image (an occlusion edge, not a contact); vertically
     #                            only: a cube as wide as the block it sits on has its band's ends on the block's
     #                            sides, and an inset from the sides took 25 % of the band (0.99 -> 0.75)
+    stack_max_cover: float = 0.8  # of an earlier landing's pixels: a landing covering more of them is not set on it
+    #   (a cube on a block hides the block's top face, 0.29-0.45 of its pixels, and leaves its front seen); it merged
+    #   with it: a cube set beside a cylinder that the hand hid until it took the cylinder away next, so the after
+    #   scene, filled from beyond that grasp, showed the cylinder gone (irregular_traversal, 10 of 10 demos: 0.99)
 
     coverage: CoverageParams = field(default_factory=CoverageParams)
 
@@ -482,20 +489,29 @@ def _reseen(landed: list[tuple[np.ndarray, AppearanceDescriptor]], before: np.nd
     """The earlier landings that the before state does not show (the hand hid them there), grown by
     ``p.reseen_grow``; None when there are none. In the after state they are seen again: a change there is that
     earlier object, not this step's."""
-    hidden = [m for m, look in landed if m.any() and not _shows(before, m & known_b, look, p)]
+    hidden = _hidden(landed, before, known_b, p)
     if not hidden:
         return None
     px = max(1, int(p.reseen_grow * diag))
-    return np.logical_or.reduce([_grown(m, px=px) for m in hidden])
+    return np.logical_or.reduce([_grown(m, px=px) for m, _ in hidden])
+
+
+def _hidden(landed: list[tuple[np.ndarray, AppearanceDescriptor]], before: np.ndarray, known_b: np.ndarray,
+            p: AbstractionParams = DEFAULT) -> list[tuple[np.ndarray, AppearanceDescriptor]]:
+    """The earlier landings (pixels, look) that the before state does not show."""
+    return [(m, look) for m, look in landed if m.any() and not _shows(before, m & known_b, look, p)]
 
 
 def _without_reseen(appeared: list[np.ndarray], cut: np.ndarray | None, after: np.ndarray, known_a: np.ndarray,
-                    min_area: int, p: AbstractionParams = DEFAULT) -> list[np.ndarray]:
+                    min_area: int, p: AbstractionParams = DEFAULT,
+                    colours: list[list[float]] | None = None) -> list[np.ndarray]:
     """``appeared`` less the earlier landings that the hand hid in the before state and that are seen again after:
     a hand that lingers over a receptacle between a release and the next grasp nearby hides what it just put there,
     so that object "appears" again, merged with this step's landing when the two touch. What is left of a component
     once those landings (grown by ``p.reseen_grow``) are cut out is the new thing, when it is still a thing (large
-    enough and standing out); a component that was all an earlier landing is dropped. ``cut`` is ``_reseen``'s."""
+    enough and standing out), or else its part unlike the hidden landings' ``colours`` (their mean RGB: a cube set on
+    the block the hand hid covers the block's pixels); a component that was all an earlier landing is dropped. ``cut``
+    is ``_reseen``'s."""
     if not appeared or cut is None:
         return appeared
     out = []
@@ -504,10 +520,16 @@ def _without_reseen(appeared: list[np.ndarray], cut: np.ndarray | None, after: n
             out.append(c)
             continue
         rest = _components(c & ~cut, min_area=min_area)
-        if rest:
-            part = max(rest, key=lambda r: int(r.sum()))
-            if _stands_out(after, part, known_a, p):
-                out.append(part)
+        part = max(rest, key=lambda r: int(r.sum())) if rest else None
+        if (part is None or not _stands_out(after, part, known_a, p)) and colours:
+            # A thing set on the earlier landing (stacking) covers that landing's pixels, so cutting them out leaves
+            # too little of it: keep instead its part unlike every hidden earlier object's mean colour
+            far = np.min([np.abs(after.astype(np.float32) - np.asarray(rgb, np.float32)).sum(axis=2)
+                          for rgb in colours], axis=0)
+            rest = _components(c & (far > p.reseen_colour_dist), min_area=min_area)
+            part = max(rest, key=lambda r: int(r.sum())) if rest else None
+        if part is not None and _stands_out(after, part, known_a, p):
+            out.append(part)
     return out
 
 
@@ -583,7 +605,8 @@ def detect_event(
     # earlier landings the hand hid in the before state, seen again after (see ``_reseen``)
     reseen = _reseen(landed or [], before, known_b, diag, p)
     appeared = [c for c in comps if _stands_out(after, c, known_a, p)]
-    appeared = _without_reseen(appeared, reseen, after, known_a, min_area, p)
+    appeared = _without_reseen(appeared, reseen, after, known_a, min_area, p,
+                               [look.mean_rgb for _, look in _hidden(landed or [], before, known_b, p)])
     dst = _nearest(appeared, r_pt, radius=radius)
     carried = None
     if dst is None:
@@ -903,7 +926,8 @@ def _support(landing: np.ndarray, resting: list[tuple[str, np.ndarray]], p: Abst
     least ``p.stack_contact`` of the landing's contact band (its lowest ``p.contact_band`` of rows). An object set
     beside another, in front of it or behind it touches the floor or receptacle there, not the other object; behind
     it, its lowest visible rows meet the other's top outline, so only the band ``p.stack_inset`` below that outline
-    counts (the object's pixels with ``p.stack_inset`` of it above them)."""
+    counts (the object's pixels with ``p.stack_inset`` of it above them). A landing that covers nearly all of the
+    other's pixels (``p.stack_max_cover``) is a change merged with it, not a thing resting on it."""
     import cv2
 
     vs, us = np.nonzero(landing)
@@ -922,6 +946,8 @@ def _support(landing: np.ndarray, resting: list[tuple[str, np.ndarray]], p: Abst
     kernel = np.ones((inset + 1, 1), np.uint8)
     best: tuple[float, str | None] = (0.0, None)
     for r, m in resting:
+        if float((landing & m).sum()) > p.stack_max_cover * float(m.sum()):
+            continue  # the landing swallowed that object's pixels: a change merged with it, not a thing set on it
         inner = cv2.erode(m.astype(np.uint8), kernel, anchor=(0, inset)) > 0
         best = max(best, (float((band & inner).sum()) / n, r), key=lambda x: x[0])
     return best[1] if best[0] >= p.stack_contact else None
