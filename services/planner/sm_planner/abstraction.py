@@ -19,6 +19,8 @@ import numpy as np
 from supermimic.appearance import colour_name, describe_region, similarity
 from supermimic.contracts import AppearanceDescriptor, BaselinePlan, HandFrame, ObjectDescriptor, PlanCoverage, PlanStep
 
+from sm_planner.keyframes import grip_aperture, landmark_array
+
 
 @dataclass(frozen=True)
 class CoverageParams:
@@ -489,7 +491,12 @@ def _reseen(landed: list[tuple[np.ndarray, AppearanceDescriptor]], before: np.nd
     """The earlier landings that the before state does not show (the hand hid them there), grown by
     ``p.reseen_grow``; None when there are none. In the after state they are seen again: a change there is that
     earlier object, not this step's."""
-    hidden = _hidden(landed, before, known_b, p)
+    return _grown_union(_hidden(landed, before, known_b, p), diag, p)
+
+
+def _grown_union(hidden: list[tuple[np.ndarray, AppearanceDescriptor]], diag: float,
+                 p: AbstractionParams = DEFAULT) -> np.ndarray | None:
+    """The union of ``hidden`` landings, each grown by ``p.reseen_grow``; None when there are none."""
     if not hidden:
         return None
     px = max(1, int(p.reseen_grow * diag))
@@ -515,6 +522,7 @@ def _without_reseen(appeared: list[np.ndarray], cut: np.ndarray | None, after: n
     if not appeared or cut is None:
         return appeared
     out = []
+    unlike: np.ndarray | None = None  # pixels unlike every hidden landing's colour, computed once when needed
     for c in appeared:
         if not (c & cut).any():
             out.append(c)
@@ -524,9 +532,11 @@ def _without_reseen(appeared: list[np.ndarray], cut: np.ndarray | None, after: n
         if (part is None or not _stands_out(after, part, known_a, p)) and colours:
             # A thing set on the earlier landing (stacking) covers that landing's pixels, so cutting them out leaves
             # too little of it: keep instead its part unlike every hidden earlier object's mean colour
-            far = np.min([np.abs(after.astype(np.float32) - np.asarray(rgb, np.float32)).sum(axis=2)
-                          for rgb in colours], axis=0)
-            rest = _components(c & (far > p.reseen_colour_dist), min_area=min_area)
+            if unlike is None:
+                img = after.astype(np.float32)
+                unlike = np.min([np.abs(img - np.asarray(rgb, np.float32)).sum(axis=2) for rgb in colours],
+                                axis=0) > p.reseen_colour_dist
+            rest = _components(c & unlike, min_area=min_area)
             part = max(rest, key=lambda r: int(r.sum())) if rest else None
         if part is not None and _stands_out(after, part, known_a, p):
             out.append(part)
@@ -603,10 +613,10 @@ def detect_event(
     # hand may hide the object during the whole approach (a hand resting over it at the start).
     radius = p.search_radius * hand_scale
     # earlier landings the hand hid in the before state, seen again after (see ``_reseen``)
-    reseen = _reseen(landed or [], before, known_b, diag, p)
+    hidden = _hidden(landed or [], before, known_b, p)
+    reseen = _grown_union(hidden, diag, p)
     appeared = [c for c in comps if _stands_out(after, c, known_a, p)]
-    appeared = _without_reseen(appeared, reseen, after, known_a, min_area, p,
-                               [look.mean_rgb for _, look in _hidden(landed or [], before, known_b, p)])
+    appeared = _without_reseen(appeared, reseen, after, known_a, min_area, p, [look.mean_rgb for _, look in hidden])
     dst = _nearest(appeared, r_pt, radius=radius)
     carried = None
     if dst is None:
@@ -632,14 +642,15 @@ def detect_event(
     obj_desc = describe_region(after, dest_mask)
     # the source: near the grasp, a thing in the before state that looks like the object (unmasked bits of the arm
     # also "vanish", but do not look like it)
-    rest = [c for c in comps if c is not dest_mask and _stands_out(before, c, known_b, p)
-            and similarity(describe_region(before, c), obj_desc) >= p.min_same_object]
+    alike = [c for c in comps if c is not dest_mask
+             and similarity(describe_region(before, c), obj_desc) >= p.min_same_object]
+    rest = [c for c in alike if _stands_out(before, c, known_b, p)]
     src = _nearest(rest, g_pt, radius=radius)
     if src is None and carried is None:
         # A pale thing on a pale ground does not stand out where it stood (a grey carton on a grey table), though
         # its landing does (on an orange plate): a change near the grasp that looked, before, like the object looks
         # now at the release is where it came from (the test ``_carried_pair`` makes when neither stands out)
-        rest = [c for c in comps if c is not dest_mask and similarity(describe_region(before, c), obj_desc) >= p.min_same_object]
+        rest = alike
         src = _nearest(rest, g_pt, radius=radius)
     if carried is not None:
         rest, src = [carried[0]], 0
@@ -733,7 +744,7 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
 
     grip = _grip_levels(frames, p.grip_span)
     while i < len(ks) - 1:
-        if grip.opens(ks[i], p.grip_change):
+        if (shift := grip.shift(ks[i])) is not None and shift >= p.grip_change:
             i += 1  # the hand opened there: a release, which starts no pick-and-place
             continue
         placed = placed_now()
@@ -751,7 +762,7 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
             i += 1
             continue
         j, ev = found
-        if j > i + 1 and grip.closes(ks[j - 1], p.grip_change) is not False:
+        if j > i + 1 and ((shift := grip.shift(ks[j - 1])) is None or shift <= -p.grip_change):
             # a keyframe skipped between grasp and release may be the real grasp (the earlier one a pause after the
             # previous release): the latest grasp that still closes an event with the same release wins, unless the
             # landmarks show the hand did not close there (a pause mid-carry)
@@ -781,14 +792,10 @@ class _GripLevels:
         vals = [self.aperture[t] for t in rng if t in self.aperture]
         return float(np.median(vals)) if 2 * len(vals) >= self.span else None
 
-    def opens(self, k: int, change: float) -> bool:
+    def shift(self, k: int) -> float | None:
+        """How much the aperture rose across ``k`` (negative: the hand closed); None when the landmarks do not say."""
         before, after = self.level(k, after=False), self.level(k, after=True)
-        return before is not None and after is not None and after - before >= change
-
-    def closes(self, k: int, change: float) -> bool | None:
-        """Whether the hand closed at ``k``; None when the landmarks do not say."""
-        before, after = self.level(k, after=False), self.level(k, after=True)
-        return None if before is None or after is None else before - after >= change
+        return None if before is None or after is None else after - before
 
     def still_holding(self, grasp: int, k: int, change: float) -> bool:
         before, after = self.level(grasp, after=False), self.level(k, after=True)
@@ -796,13 +803,12 @@ class _GripLevels:
 
 
 def _grip_levels(frames: list[DemoImage], span: int) -> _GripLevels:
-    from sm_planner.keyframes import grip_aperture
-
-    known = [f for f in frames if f.hand is not None and f.hand.detected and f.hand.landmarks_px]
-    if not known:
+    seen = [f for f in frames if f.hand is not None]
+    lm = landmark_array([f.hand for f in seen])
+    if lm is None:
         return _GripLevels({}, span)
-    ap = grip_aperture(np.array([f.hand.landmarks_px for f in known], dtype=float))  # type: ignore[union-attr]
-    return _GripLevels({f.index: float(a) for f, a in zip(known, ap, strict=True) if np.isfinite(a)}, span)
+    ap = grip_aperture(lm)
+    return _GripLevels({f.index: float(a) for f, a in zip(seen, ap, strict=True) if np.isfinite(a)}, span)
 
 
 def _source_at(ev: PickPlaceEvent, m: np.ndarray, diag: float, p: AbstractionParams = DEFAULT) -> float | None:

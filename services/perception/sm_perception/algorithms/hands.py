@@ -3,10 +3,10 @@
 Two hands rule: MediaPipe may see both hands. Detections are linked into tracks frame to frame by nearest wrist (a
 detection joins the track whose last wrist is closest, within ``link_px`` times the square root of the frames since
 that track was last seen; pairs are taken nearest first, one detection per track), and the demonstrating hand is the
-track whose wrist travels the longest path in pixels: the hand that moves the objects moves most. Ties go to the track seen
-in more frames; tracks seen in fewer than a quarter of the frames with any hand are spurious and never chosen. Frames
-where only the other hand is seen count as "no hand". Tracks never seen together with the chosen one are fragments of
-it (a fist opening moves the wrist landmark far in one frame) and are merged into it.
+track whose wrist travels the longest path in pixels: the hand that moves the objects moves most. Ties go to the track
+seen in more frames; tracks seen in fewer than a quarter of the frames with any hand are spurious and never chosen.
+Frames where only the other hand is seen count as "no hand". Tracks never seen together with the chosen one are
+fragments of it (a fist opening moves the wrist landmark far in one frame) and are merged into it.
 """
 
 from __future__ import annotations
