@@ -8,6 +8,7 @@ import numpy as np
 from sm_planner.abstraction import (
     AbstractionParams,
     PickPlaceEvent,
+    _grown_into_unseen,
     _reseen,
     _source_at,
     _support,
@@ -213,9 +214,54 @@ def test_the_grip_pairs_a_grasp_with_the_release_where_the_hand_opens(monkeypatc
     assert [(e.grasp, e.release) for e in abstraction.find_events(bare, [10, 30, 50, 70, 90])] == [(10, 30), (50, 70)]
 
 
+def test_a_release_the_grip_does_not_show_still_pairs_when_the_images_show_no_other(monkeypatch):
+    """A real hand let a big cube drop into a plate from a grip it kept (ORION's breakfast demo: the aperture 1.5
+    hand sizes after the release, 2.5 before the wide-open grasp): the grip reads "still holding". With the images
+    showing an event at that pair only, the pair is kept; the grip only orders which pair is tried first."""
+    from sm_planner import abstraction
+
+    img = np.zeros((8, 8, 3), np.uint8)
+    frames = [abstraction.DemoImage(t, img, _hand(2.5 if t <= 10 else 1.5)) for t in range(61)]
+
+    def only(pair):
+        def detect(frames, grasp, release, **_):
+            if (grasp, release) != pair:
+                return None
+            z = np.zeros((8, 8), bool)
+            look = describe_region(img, ~z)
+            return PickPlaceEvent(grasp=grasp, release=release, source_mask=z, dest_mask=z, source_px=np.zeros(2),
+                                  dest_px=np.ones(2), object_desc=look, dest_desc=look)
+        return detect
+
+    monkeypatch.setattr(abstraction, "detect_event", only((10, 40)))
+    assert [(e.grasp, e.release) for e in abstraction.find_events(frames, [10, 40])] == [(10, 40)]
+
+
 def test_a_landing_that_swallowed_an_earlier_one_is_not_stacked_on_it():
     """A change merged with the whole of an earlier landing (the after scene showed that object gone) is no evidence
     of resting on it: a thing set on another covers the other's top, not all of it."""
     base = box(480, 640, 200, 260, 300, 340)  # a cylinder: its pixels
     merged = box(480, 640, 170, 262, 298, 342)  # a cube set behind it, merged with all of its pixels
     assert _support(merged, [("o2", base)], P) is None
+
+
+def test_a_landing_the_before_state_saw_only_a_sliver_of_is_grown_over_the_unseen_place():
+    """The hand rested over the first destination from the start and hid most of it through the carry: only slivers
+    of the block that landed there changed between states both seen. The landing is the block: the pixels touching
+    the sliver, unseen before or changed, that look like it; not the spot beside it, nor a thing that does not touch
+    it (tower_and_basket 8208: a 134 px landing, so the cube set on the block was not stacked on it)."""
+    h, w = 240, 320
+    after = np.full((h, w, 3), 170, np.uint8)
+    spot = box(h, w, 90, 190, 80, 200)
+    after[spot] = (250, 120, 185)
+    block = box(h, w, 110, 160, 110, 160)
+    after[block] = (60, 120, 70)
+    after[box(h, w, 110, 160, 150, 160)] = (65, 65, 57)  # its shaded side: within the colour distance of its mean
+    far = box(h, w, 110, 160, 230, 260)  # a look-alike outside the landing's connected region
+    after[far] = (60, 120, 70)
+    unseen = box(h, w, 60, 240, 115, 270)  # the forearm's strip, never free before the grasp
+    sliver = block & ~unseen
+    change = sliver | box(h, w, 110, 160, 150, 160)
+    grown = _grown_into_unseen(sliver, after, change, unseen, P)
+    assert (grown & block).sum() == block.sum() and not (grown & ~block).any()
+    assert (_grown_into_unseen(sliver, after, change, np.zeros((h, w), bool), P) == sliver).all()

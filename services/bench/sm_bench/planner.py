@@ -65,11 +65,36 @@ def name_of(obj: SceneObject, truth_masks: dict[str, np.ndarray]) -> str:
     return best
 
 
+def mediapipe_detections(video_path: str, frames: np.ndarray) -> list:
+    """MediaPipe's raw detections per frame, kept beside the demo video (``<video>.mediapipe-<version>.json``, keyed
+    by the video's SHA-256): the detector is deterministic and takes most of a parse's time, so a second run over
+    the same demos re-runs only the linker and the parse."""
+    import hashlib
+
+    import mediapipe
+    from sm_perception.algorithms.hands import Detection, MediaPipeHands
+
+    digest = hashlib.sha256(open(video_path, "rb").read()).hexdigest()
+    path = f"{video_path}.mediapipe-{mediapipe.__version__}.json"
+    if os.path.exists(path):
+        saved = json.load(open(path))
+        if saved.get("sha256") == digest:
+            return [[Detection(np.asarray(d["landmarks"], dtype=float), d["handedness"], d["score"]) for d in per]
+                    for per in saved["frames"]]
+    dets = MediaPipeHands().detect(frames)
+    tmp = f"{path}.{os.getpid()}.tmp"
+    with open(tmp, "w") as fh:
+        json.dump({"sha256": digest, "frames": [[{"landmarks": d.landmarks.tolist(), "handedness": d.handedness,
+                                                  "score": float(d.score)} for d in per] for per in dets]}, fh)
+    os.replace(tmp, path)
+    return dets
+
+
 def hands_for(info, frames: np.ndarray, mode: str) -> list[HandFrame]:
     if mode == "mediapipe":
-        from sm_perception.algorithms.hands import MediaPipeHands, pick_demonstrating_hand
+        from sm_perception.algorithms.hands import pick_demonstrating_hand
 
-        picked = pick_demonstrating_hand(MediaPipeHands().detect(frames))
+        picked = pick_demonstrating_hand(mediapipe_detections(info.video_path, frames))
         return [HandFrame(index=i, detected=d is not None, wrist_px=d.landmarks[0].tolist() if d else None,
                           landmarks_px=d.landmarks.tolist() if d else None) for i, d in enumerate(picked)]
     return [HandFrame(index=i, detected=p is not None, wrist_px=p) for i, p in enumerate(info.wrist_px)]

@@ -98,6 +98,9 @@ class AbstractionParams:
     #                           hand this much more closed than before the grasp still holds the object (the
     #                           keyframes' ``GripCue.min_change``: open 1.27, fist 0.37 on the renderer, noise 0.15)
     placed_grow: float = 0.02  # diag: earlier landings are grown by this to cover their rims and shading
+    unseen_colour_dist: float = 120.0  # summed |ΔRGB| from a landing's mean colour within which a pixel the before
+    #                                    state never saw, or that changed too, and touching the landing is the same
+    #                                    thing (a block's lit and shaded faces lie within about 70 of its mean)
 
     # -- the destination under the landing
     table_rows_from: float = 2 / 3  # of the height: the table's colour is the median of the rows below this
@@ -543,6 +546,22 @@ def _without_reseen(appeared: list[np.ndarray], cut: np.ndarray | None, after: n
     return out
 
 
+def _grown_into_unseen(landing: np.ndarray, after: np.ndarray, change: np.ndarray, unseen: np.ndarray,
+                       p: AbstractionParams = DEFAULT) -> np.ndarray:
+    """A landing where the before state saw only part of the place (the hand rested over the first destination from
+    the start and hid it through the carry): the change is a sliver of the thing. The thing is the landing with the
+    pixels connected to it, ``unseen`` before or changed, whose colour after lies within ``p.unseen_colour_dist`` of
+    the landing's mean."""
+    import cv2
+
+    if not unseen.any():
+        return landing
+    mean = after[landing].astype(np.float32).mean(axis=0)
+    like = (unseen | change) & (np.abs(after.astype(np.float32) - mean).sum(axis=2) <= p.unseen_colour_dist)
+    _, labels = cv2.connectedComponents((like | landing).astype(np.uint8), connectivity=8)
+    return np.isin(labels, np.unique(labels[landing]))
+
+
 def _carried_pair(before: np.ndarray, after: np.ndarray, comps: list[np.ndarray], g_pt: np.ndarray, r_pt: np.ndarray,
                   radius: float, p: AbstractionParams = DEFAULT) -> tuple[np.ndarray, np.ndarray] | None:
     """(source, landing): the changes within ``radius`` of the release, nearest first, and of the grasp, such that the
@@ -629,7 +648,7 @@ def detect_event(
             return None
         dest_mask = carried[1]
     else:
-        dest_mask = appeared[dst]
+        dest_mask = _grown_into_unseen(appeared[dst], after, change, known_a & ~known_b, p)
     for m, look in landed or []:
         if (m & dest_mask).sum() > p.relanded_iou * (m | dest_mask).sum() and \
                 similarity(describe_region(after, dest_mask), look) >= p.min_same_object and \
@@ -749,9 +768,12 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
             continue
         placed = placed_now()
         found = None
-        for j in range(i + 1, min(i + 1 + lookahead, len(ks))):
-            if grip.still_holding(ks[i], ks[j], p.grip_change):
-                continue  # the hand is as closed after it as after the grasp: a pause mid-carry, not the release
+        # the hand as closed after a keyframe as before the grasp says a pause mid-carry, not the release: such
+        # keyframes are tried last, once the images show no event at any other (a real hand that lets a big cube
+        # drop from a grip it keeps gives the same reading)
+        ahead = range(i + 1, min(i + 1 + lookahead, len(ks)))
+        holding = {j for j in ahead if grip.still_holding(ks[i], ks[j], p.grip_change)}
+        for j in [j for j in ahead if j not in holding] + [j for j in ahead if j in holding]:
             lo = ks[i - 1] if i > 0 else first
             hi = ks[j + 1] if j + 1 < len(ks) else last
             ev = detect_event(frames, ks[i], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p)
