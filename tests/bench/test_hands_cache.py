@@ -23,12 +23,12 @@ def test_mediapipe_detections_are_kept_per_video_and_refreshed_when_it_changes(t
     video = tmp_path / "demo.mp4"
     video.write_bytes(b"first video")
     frames = np.zeros((3, 4, 4, 3), np.uint8)
-    first = planner.mediapipe_detections(str(video), frames)
-    again = planner.mediapipe_detections(str(video), frames)
+    first = planner.mediapipe_detections(video.read_bytes(), str(video), frames)
+    again = planner.mediapipe_detections(video.read_bytes(), str(video), frames)
     assert calls == [3]  # the second call read the kept detections
     assert [len(d) for d in again] == [1, 0, 1]
     assert np.array_equal(again[2][0].landmarks, first[2][0].landmarks) and again[2][0].handedness == "Right"
     assert again[2][0].landmarks.dtype == float and again[0][0].score == 0.9
     video.write_bytes(b"another video")  # re-rendered under the same name: its detections are not reused
-    planner.mediapipe_detections(str(video), frames)
+    planner.mediapipe_detections(video.read_bytes(), str(video), frames)
     assert calls == [3, 3]

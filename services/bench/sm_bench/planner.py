@@ -65,36 +65,37 @@ def name_of(obj: SceneObject, truth_masks: dict[str, np.ndarray]) -> str:
     return best
 
 
-def mediapipe_detections(video_path: str, frames: np.ndarray) -> list:
-    """MediaPipe's raw detections per frame, kept beside the demo video (``<video>.mediapipe-<version>.json``, keyed
-    by the video's SHA-256): the detector is deterministic and takes most of a parse's time, so a second run over
-    the same demos re-runs only the linker and the parse."""
+def mediapipe_detections(video: bytes, video_path: str, frames: np.ndarray) -> list:
+    """MediaPipe's raw detections per frame of ``video`` (the bytes of ``video_path``, decoded into ``frames``), kept
+    beside it (``<video>.mediapipe-<version>.json``, keyed by the video's SHA-256): the detector is deterministic and
+    takes most of a parse's time, so a second run over the same demos re-runs only the linker and the parse."""
     import hashlib
+    from pathlib import Path
 
     import mediapipe
     from sm_perception.algorithms.hands import Detection, MediaPipeHands
 
-    digest = hashlib.sha256(open(video_path, "rb").read()).hexdigest()
-    path = f"{video_path}.mediapipe-{mediapipe.__version__}.json"
-    if os.path.exists(path):
-        saved = json.load(open(path))
+    digest = hashlib.sha256(video).hexdigest()
+    path = Path(f"{video_path}.mediapipe-{mediapipe.__version__}.json")
+    if path.exists():
+        saved = json.loads(path.read_text())
         if saved.get("sha256") == digest:
             return [[Detection(np.asarray(d["landmarks"], dtype=float), d["handedness"], d["score"]) for d in per]
                     for per in saved["frames"]]
     dets = MediaPipeHands().detect(frames)
-    tmp = f"{path}.{os.getpid()}.tmp"
-    with open(tmp, "w") as fh:
-        json.dump({"sha256": digest, "frames": [[{"landmarks": d.landmarks.tolist(), "handedness": d.handedness,
-                                                  "score": float(d.score)} for d in per] for per in dets]}, fh)
-    os.replace(tmp, path)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({"sha256": digest, "frames": [[{"landmarks": d.landmarks.tolist(),
+                                                              "handedness": d.handedness, "score": float(d.score)}
+                                                             for d in per] for per in dets]}))
+    tmp.replace(path)
     return dets
 
 
-def hands_for(info, frames: np.ndarray, mode: str) -> list[HandFrame]:
+def hands_for(info, video: bytes, frames: np.ndarray, mode: str) -> list[HandFrame]:
     if mode == "mediapipe":
         from sm_perception.algorithms.hands import pick_demonstrating_hand
 
-        picked = pick_demonstrating_hand(mediapipe_detections(info.video_path, frames))
+        picked = pick_demonstrating_hand(mediapipe_detections(video, info.video_path, frames))
         return [HandFrame(index=i, detected=d is not None, wrist_px=d.landmarks[0].tolist() if d else None,
                           landmarks_px=d.landmarks.tolist() if d else None) for i, d in enumerate(picked)]
     return [HandFrame(index=i, detected=p is not None, wrist_px=p) for i, p in enumerate(info.wrist_px)]
@@ -119,8 +120,10 @@ def run_demo(task: str, seed: int, cache_dir: str, hands_mode: str, settings) ->
     from sm_robot.demo.render import cached_demo
 
     info = cached_demo(task, seed, cache_dir)
-    frames, fps = decode_video(open(info.video_path, "rb").read())
-    hands = hands_for(info, frames, hands_mode)
+    with open(info.video_path, "rb") as fh:
+        video = fh.read()
+    frames, fps = decode_video(video)
+    hands = hands_for(info, video, frames, hands_mode)
     t0 = time.perf_counter()
     kf = track_keyframes(hands, fps, info.width, info.height, settings.keyframe_params())  # as the route
     truth = sorted([s.grasp for s in info.subtasks] + [s.release for s in info.subtasks])

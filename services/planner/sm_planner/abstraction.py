@@ -161,6 +161,11 @@ class PickPlaceEvent:
     evidence: dict = field(default_factory=dict)
 
 
+def rgb_distance(pixels: np.ndarray, rgb) -> np.ndarray:
+    """Summed |ΔRGB| (0..765) of each pixel of ``pixels`` (an image or a list of pixels) from the colour ``rgb``."""
+    return np.abs(np.asarray(pixels, np.float32) - np.asarray(rgb, np.float32)).sum(axis=-1)
+
+
 def hand_size_px(hand: HandFrame) -> float:
     lm = np.asarray(hand.landmarks_px, dtype=float)
     return float(np.linalg.norm(lm.max(axis=0) - lm.min(axis=0)))
@@ -251,7 +256,7 @@ def _trim_to_skin(image: np.ndarray, palm: np.ndarray, dist: np.ndarray, mask: n
     inside = mask.astype(bool)
     skin = np.median(image[palm].reshape(-1, 3), axis=0).astype(np.float32)
     like = np.zeros_like(inside)  # only the mask's pixels are read: the trimmed mask lies within it
-    like[inside] = np.abs(image[inside].astype(np.float32) - skin).sum(axis=1) <= p.forearm_skin_diff
+    like[inside] = rgb_distance(image[inside], skin) <= p.forearm_skin_diff
     around = inside & (dist > 0) & (dist <= p.forearm_look_len * size)
     if not around.any() or float(like[around].mean()) < p.forearm_skin_share:
         return mask
@@ -416,8 +421,8 @@ def _part_like(after: np.ndarray, landing: np.ndarray, before: np.ndarray, sourc
 
     ref = before[source].astype(np.float32)
     centre = np.median(ref, axis=0)
-    spread = max(p.part_spread_min, float(np.percentile(np.abs(ref - centre).sum(axis=1), p.part_spread_pct)))
-    close = landing & (np.abs(after.astype(np.float32) - centre).sum(axis=2) <= spread)
+    spread = max(p.part_spread_min, float(np.percentile(rgb_distance(ref, centre), p.part_spread_pct)))
+    close = landing & (rgb_distance(after, centre) <= spread)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(close.astype(np.uint8), connectivity=8)
     if n <= 1:
         return None
@@ -466,7 +471,7 @@ def _region_under(image: np.ndarray, known: np.ndarray, object_mask: np.ndarray,
     table = table_colour(image, known, p)
     if not np.isfinite(table).all():
         return under
-    off_table = np.abs(image.astype(np.float32) - table).sum(axis=2) > p.off_table_rgb
+    off_table = rgb_distance(image, table) > p.off_table_rgb
     cand = (disc > 0) & known & off_table
     # nothing beyond the table's far edge (the room behind it): rows above the first one that is mostly table
     on_table_rows = (~off_table & known).mean(axis=1) > p.table_row_frac
@@ -536,9 +541,7 @@ def _without_reseen(appeared: list[np.ndarray], cut: np.ndarray | None, after: n
             # A thing set on the earlier landing (stacking) covers that landing's pixels, so cutting them out leaves
             # too little of it: keep instead its part unlike every hidden earlier object's mean colour
             if unlike is None:
-                img = after.astype(np.float32)
-                unlike = np.min([np.abs(img - np.asarray(rgb, np.float32)).sum(axis=2) for rgb in colours],
-                                axis=0) > p.reseen_colour_dist
+                unlike = np.min([rgb_distance(after, rgb) for rgb in colours], axis=0) > p.reseen_colour_dist
             rest = _components(c & unlike, min_area=min_area)
             part = max(rest, key=lambda r: int(r.sum())) if rest else None
         if part is not None and _stands_out(after, part, known_a, p):
@@ -556,8 +559,7 @@ def _grown_into_unseen(landing: np.ndarray, after: np.ndarray, change: np.ndarra
 
     if not unseen.any():
         return landing
-    mean = after[landing].astype(np.float32).mean(axis=0)
-    like = (unseen | change) & (np.abs(after.astype(np.float32) - mean).sum(axis=2) <= p.unseen_colour_dist)
+    like = (unseen | change) & (rgb_distance(after, after[landing].mean(axis=0)) <= p.unseen_colour_dist)
     _, labels = cv2.connectedComponents((like | landing).astype(np.uint8), connectivity=8)
     return np.isin(labels, np.unique(labels[landing]))
 
@@ -771,9 +773,9 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
         # the hand as closed after a keyframe as before the grasp says a pause mid-carry, not the release: such
         # keyframes are tried last, once the images show no event at any other (a real hand that lets a big cube
         # drop from a grip it keeps gives the same reading)
-        ahead = range(i + 1, min(i + 1 + lookahead, len(ks)))
-        holding = {j for j in ahead if grip.still_holding(ks[i], ks[j], p.grip_change)}
-        for j in [j for j in ahead if j not in holding] + [j for j in ahead if j in holding]:
+        ahead = sorted(range(i + 1, min(i + 1 + lookahead, len(ks))),
+                       key=lambda j: grip.still_holding(ks[i], ks[j], p.grip_change))  # stable: nearest first
+        for j in ahead:
             lo = ks[i - 1] if i > 0 else first
             hi = ks[j + 1] if j + 1 < len(ks) else last
             ev = detect_event(frames, ks[i], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p)
