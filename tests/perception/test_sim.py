@@ -184,3 +184,57 @@ def test_a_bottle_leaning_in_a_bin_beside_a_can_is_its_own_object_and_the_bin_a_
     bottle = [iou(m, truth["bottle"]) for m in masks]
     assert max(bottle) >= 0.5 and not res.objects[int(np.argmax(bottle))].is_receptacle, max(bottle)
     assert res.objects[int(np.argmax([iou(m, truth["trash_bin"]) for m in masks]))].is_receptacle
+
+
+@pytest.mark.parametrize("what", ["bottle lying on the can in the bin", "carton lying across the bin's wall"])
+def test_a_thing_lying_tilted_in_or_across_a_bin_is_an_object_not_a_receptacle(sim_worlds, settings, what):
+    """A long thing lying tilted is wide and its middle lies below its high end, like a bin's floor below its walls; but
+    a bin's rim stands on every side (``TabletopParams.rim_min_sectors``), a tilted thing is high at one end only. And
+    what lies in a bin is a thing, never a receptacle. tidy_up 1016: the bottle lying diagonally against the can in
+    the bin segmented with it as a 'container'; 1001: the milk carton lying across the bin's wall, as one. No step can
+    pick up a receptacle, so each retry found no object to move."""
+    from sm_perception.backends.reference import TabletopObjects
+
+    world = sim_worlds("tidy_up")
+    world.reset(0)
+    box = world.receptacle_volume("trash_bin")
+    lo, hi = np.asarray(box.min), np.asarray(box.max)
+    c = (lo + hi) / 2
+    if what.startswith("bottle"):  # lying diagonally, its base against the can
+        world.set_object_pose("can", [c[0] - 0.05, c[1] - 0.05, lo[2] + 0.05])
+        thing, pose = "bottle", [c[0] + 0.02, c[1] + 0.01, lo[2] + 0.06]
+        quat = Rotation.from_euler("yz", [80, 45], degrees=True).as_quat()
+    else:  # tilted 60 degrees across the bin's low-y wall, half outside
+        thing, pose = "milk", [c[0], lo[1] - 0.01, lo[2] + 0.1]
+        quat = Rotation.from_euler("yz", [60, 90], degrees=True).as_quat()
+    world.set_object_pose(thing, pose, quat=tuple(quat))
+    world.settle(1.5)
+    rgb, depth, K, T = _observe(world)
+    truth = world.segmentation()
+    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
+    masks = [rle_to_mask(o.mask) for o in res.objects]
+    found = [iou(m, truth[thing]) for m in masks]
+    best = int(np.argmax(found))
+    assert found[best] >= 0.5 and not res.objects[best].is_receptacle, (found[best], res.objects[best].is_receptacle)
+    assert res.objects[int(np.argmax([iou(m, truth["trash_bin"]) for m in masks]))].is_receptacle
+
+
+def test_a_box_standing_at_a_bins_wall_leaves_the_bin_a_receptacle(sim_worlds, settings):
+    """What lies in a bin leaves its segment whole: a few of its points too few to be a thing (slivers of a tall box
+    seen past the wall) would stay on the bin's floor, in its middle, as high as the box, and the bin would not be
+    concave (meal_prep 0, the cereal box standing at the snack bin's far wall, set by a random drop). Before, the bin
+    and the box were one 'container', so no step could find the box."""
+    from sm_perception.backends.reference import TabletopObjects
+
+    world = sim_worlds("meal_prep")
+    world.reset(0)
+    (bx, by, bz), _ = world.object_pose("snack_bin")
+    world.set_object_pose("cereal", [bx - 0.041, by + 0.046, bz + 0.125], quat=(0.0, 0.0, 0.8597, 0.5107))
+    world.settle(1.0)
+    rgb, depth, K, T = _observe(world)
+    truth = world.segmentation()
+    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
+    masks = [rle_to_mask(o.mask) for o in res.objects]
+    box = [iou(m, truth["cereal"]) for m in masks]
+    assert max(box) >= 0.5 and not res.objects[int(np.argmax(box))].is_receptacle, max(box)
+    assert res.objects[int(np.argmax([iou(m, truth["snack_bin"]) for m in masks]))].is_receptacle

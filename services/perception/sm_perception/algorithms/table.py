@@ -10,7 +10,7 @@ Steps (``segment_tabletop``):
    split a cluster wider than any one receptacle (``max_footprint``) at the holes its receptacles leave, or else at the
    cores left by eroding its footprint, since receptacles may touch each other (two plates side by side);
 6. classify receptacles: wide and either flat (a plate) or concave (a bowl, bin or basket: the middle of the footprint is
-   lower than its rim), fill the mask to its convex hull (a bin's floor can sit within ``min_height`` of the table) and give
+   lower than a rim that stands on every side of it, ``rim_around``), fill the mask to its convex hull (a bin's floor can sit within ``min_height`` of the table) and give
    them an opening volume.
 """
 
@@ -37,6 +37,13 @@ class TabletopParams:
     receptacle_width: float = 0.11  # m; a footprint wider than this may be a receptacle
     flat_ratio: float = 0.25  # height / width below this is a plate
     concavity: float = 0.015  # m; the middle this much below the rim is concave
+    # A rim stands around the middle: the footprint's outer part is cut into ``rim_sectors`` equal angles about its
+    # centre, and a concave thing has points higher than its middle by ``concavity`` in at least ``rim_min_sectors``
+    # of them. A bin's walls rise on every side; a bottle or carton lying tilted (across a bin's wall, or beside a can
+    # in it) is high at one end only, though its middle lies below its top (tidy_up 1001, 1016: each then segmented as
+    # a receptacle, which no step can pick up)
+    rim_sectors: int = 8
+    rim_min_sectors: int = 6
     opening_height: float = 0.10  # m above the rim that still counts as "inside"
     max_footprint: float = 0.25  # m; a wider cluster is several touching things
     contents_height: float = 0.012  # m above a receptacle's floor (or rim) that is something placed in it
@@ -155,27 +162,29 @@ def segment_tabletop(
     groups = [part for i, g in enumerate(groups)
               for part in _split_wide(g, pts, p, occluders=[m for j, m in enumerate(groups) if j != i])]
 
-    def describe(members: np.ndarray) -> Segment:
+    def describe(members: np.ndarray, holds: bool = True, held: bool = False) -> Segment:
         mask = np.zeros((h, w), dtype=bool)
         mask[pix[members, 0], pix[members, 1]] = True
         if p.stride > 1:  # close the one-pixel gaps the sensor leaves on steep surfaces
             mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
-        return _describe(mask, pts[members], height[members], table_z, p)
+        return _describe(mask, pts[members], height[members], table_z, p, holds, held)
 
     lab = cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB).astype(np.float32) if rgb is not None else None
     segments: list[Segment] = []
     for members in groups:
-        things = [members]
+        things, inside = [members], False
         container, contents = _split_contents(members, pts, height, p)
         if contents:
-            rest = describe(container)
+            rest = describe(container, held=True)
             if rest.is_receptacle:  # only a receptacle holds things; otherwise keep the cluster whole
                 segments.append(rest)
-                things = contents
+                things, inside = contents, True
         for thing in things:
-            seg = describe(thing)
+            # What lies in a receptacle is a thing, never a receptacle itself (nesting is beyond this segmenter): two
+            # things touching in a bin, a bottle lying against a can, are no concave thing, and are told apart by colour
+            seg = describe(thing, holds=not inside)
             parts = [thing] if seg.is_receptacle or lab is None else _split_by_colour(thing, pts, lab[pix[thing, 0], pix[thing, 1]], p)
-            segments.extend([seg] if len(parts) == 1 else [describe(part) for part in parts])
+            segments.extend([seg] if len(parts) == 1 else [describe(part, holds=not inside) for part in parts])
     _resolve_overlaps(segments)
     return segments, table_z
 
@@ -213,10 +222,9 @@ def _split_contents(
     parts = [idx[labels == k] for k in np.unique(labels[labels >= 0]) if np.sum(labels == k) >= p.min_contents_points]
     if not parts:
         return members, []
-    taken = np.zeros(len(members), dtype=bool)
-    for part in parts:
-        taken[part] = True
-    return members[~taken], [members[part] for part in parts]
+    # every content point leaves the receptacle, those too few to be a thing included: a stray few left on its floor
+    # would lie in its middle, as high as what stood there (meal_prep 0: the cereal box's slivers in the bin)
+    return members[~content], [members[part] for part in parts]
 
 
 def _split_by_colour(members: np.ndarray, pts: np.ndarray, lab: np.ndarray, p: TabletopParams) -> list[np.ndarray]:
@@ -247,7 +255,12 @@ def _split_by_colour(members: np.ndarray, pts: np.ndarray, lab: np.ndarray, p: T
     return [members[g] for g in groups]
 
 
-def _describe(mask: np.ndarray, cp: np.ndarray, hgt: np.ndarray, table_z: float | None, p: TabletopParams) -> Segment:
+def _describe(mask: np.ndarray, cp: np.ndarray, hgt: np.ndarray, table_z: float | None, p: TabletopParams,
+              holds: bool = True, held: bool = False) -> Segment:
+    """The segment of one cluster; a receptacle when ``holds`` and it is wide and flat or concave. ``held``: what is
+    left of a cluster once the things in it were split off (``_split_contents``); those things lay inside its walls,
+    which is the evidence of a rim around them, so its middle below its top makes it concave. (A spot keeps the
+    foot of a cube set on it near its edge: no rim on every side, nor flat any more.)"""
     lo, hi = cp.min(axis=0), cp.max(axis=0)
     base_z = table_z if table_z is not None else lo[2]
     lo = np.array([lo[0], lo[1], min(lo[2], base_z)])
@@ -256,12 +269,14 @@ def _describe(mask: np.ndarray, cp: np.ndarray, hgt: np.ndarray, table_z: float 
     seg = Segment(mask=mask, points=cp, centroid=centroid, extent=extent, top_z=float(hi[2]))
     width = float(min(extent[0], extent[1]))
     top = float(np.percentile(hgt, 95))
-    if width >= p.receptacle_width:
+    if holds and width >= p.receptacle_width:
         # concavity: the height in the middle third of the footprint against the rim's height
         mid = np.all(np.abs(cp[:, :2] - centroid[:2]) < extent[:2] / 6, axis=1)
         middle = float(np.median(hgt[mid])) if mid.any() else 0.0
         flat = top / width < p.flat_ratio
-        concave = not mid.any() or middle < top - p.concavity
+        # nothing in the middle third: its floor lies below ``min_height``, at the table
+        concave = middle < top - p.concavity and (held or rim_around(cp[~mid, :2], hgt[~mid], centroid[:2], extent[:2],
+                                                                     middle + p.concavity, p))
         if flat or concave:
             seg.is_receptacle, seg.kind = True, ("plate" if flat and not concave else "container")
             wall = 0.1 * extent[:2]
@@ -272,6 +287,19 @@ def _describe(mask: np.ndarray, cp: np.ndarray, hgt: np.ndarray, table_z: float 
             )
             seg.mask = _convex_fill(mask)
     return seg
+
+
+def rim_around(xy: np.ndarray, hgt: np.ndarray, centre: np.ndarray, extent: np.ndarray, above: float,
+               p: TabletopParams) -> bool:
+    """Whether points higher than ``above`` (m over the table) stand on every side of ``centre``: in at least
+    ``rim_min_sectors`` of ``rim_sectors`` equal angles, measured on the footprint scaled to a square (a long bin's
+    short walls count as much as its long ones)."""
+    high = hgt > above
+    if not high.any():
+        return False
+    d = (xy[high] - centre) / np.maximum(extent, 1e-6)
+    sector = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * p.rim_sectors).astype(int) % p.rim_sectors
+    return len(np.unique(sector)) >= p.rim_min_sectors
 
 
 def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: float = 0.005,
