@@ -77,3 +77,40 @@ def test_the_destination_segment_grown_over_the_target_outside_does_not_take_it_
     after = [grown(o) if ids_a[o.id] == "white" else o for o in after]
     v = verify_step(st, rgb_b, rgb_a, before, after, holding_after=False, execution=_report(ids_b, before, "white"))
     assert v.success, v.reason
+
+
+def test_a_thing_lying_diagonally_is_weighed_by_its_surface_not_its_box():
+    """tidy_up 1016: a bottle lying diagonally in a bin; its x/y box reached over the walls at the corners, where no
+    bottle is (33 % of the box outside), and the verifier failed a step that was done. Its surface points, under its
+    mask, lie within the walls. Half of its surface beyond a wall still fails."""
+    import numpy as np
+    from sm_planner.planning import footprint
+
+    st, rgb_b, rgb_a, before, after, ids_a, _, dest = _placed_at(-0.03)
+    lo, hi = footprint(dest)
+    red = next(o for o in after if ids_a[o.id] == "red")
+    # its box 30 % beyond the +x wall (a little larger than the block: it is still the block re-found)
+    w = 1.3 * float(max(red.extent[:2]))
+    cx = float(hi[0]) - 0.2 * w
+    long = red.model_copy(update={"centroid": [cx, red.centroid[1], red.centroid[2]],
+                                  "extent": [w, w, red.extent[2]]})
+    after = [long if o.id == red.id else o for o in after]
+    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    assert not ok and "outside the destination's walls" in reason, reason  # by its box
+
+    def along(x0: float, x1: float):
+        x = np.linspace(x0, x1, 200)
+        return np.stack([x, np.full_like(x, red.centroid[1]), np.full_like(x, red.centroid[2])], axis=1)
+
+    inside = along(cx - w / 2, float(hi[0]) - 0.001)  # its surface: a thin diagonal, all within the walls
+    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False,
+                                     surface=lambda o: inside if o.id == red.id else None)
+    assert ok, reason
+    half = along(float(hi[0]) - w / 2, float(hi[0]) + w / 2)
+    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False,
+                                     surface=lambda o: half if o.id == red.id else None)
+    assert not ok and "outside the destination's walls" in reason, reason
+    few = inside[:10]  # too few points to weigh: the box decides
+    ok, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False,
+                                surface=lambda o: few if o.id == red.id else None)
+    assert not ok
