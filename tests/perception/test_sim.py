@@ -26,6 +26,21 @@ def _observe(world):
     return rgb, depth, world.camera.K.matrix(), np.asarray(world.camera.T_base_cam, float)
 
 
+def _assert_found_in(world, settings, thing: str, receptacle: str) -> None:
+    """Segmenting ``world`` now finds ``thing`` as an object of its own (IoU >= 0.5 with its true mask, not a
+    receptacle), and the segment most like ``receptacle`` is a receptacle."""
+    from sm_perception.backends.reference import TabletopObjects
+
+    rgb, depth, K, T = _observe(world)
+    truth = world.segmentation()
+    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
+    masks = [rle_to_mask(o.mask) for o in res.objects]
+    found = [iou(m, truth[thing]) for m in masks]
+    best = int(np.argmax(found))
+    assert found[best] >= 0.5 and not res.objects[best].is_receptacle, (found[best], res.objects[best].is_receptacle)
+    assert res.objects[int(np.argmax([iou(m, truth[receptacle]) for m in masks]))].is_receptacle
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_objects_finds_every_object_once(sim_worlds, settings, task):
     from sm_perception.backends.reference import TabletopObjects
@@ -166,7 +181,6 @@ def test_a_bottle_leaning_in_a_bin_beside_a_can_is_its_own_object_and_the_bin_a_
     are all contents, not a floor at their 10th percentile (tidy_up 1000: the bottle, above that 'floor', stayed with
     the bin, which was then no longer concave, no receptacle at all; the next step found no bin to put the milk in).
     These poses lost the bottle (IoU 0.09-0.18) before ``floor_min_share``."""
-    from sm_perception.backends.reference import TabletopObjects
 
     world = sim_worlds("tidy_up")
     world.reset(0)
@@ -177,13 +191,7 @@ def test_a_bottle_leaning_in_a_bin_beside_a_can_is_its_own_object_and_the_bin_a_
     world.set_object_pose("bottle", [c[0] + dx, c[1] + 0.02, lo[2] + 0.1], quat=tuple(quat))
     world.settle(1.5)
     assert world.placement("bottle") == "trash_bin"
-    rgb, depth, K, T = _observe(world)
-    truth = world.segmentation()
-    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
-    masks = [rle_to_mask(o.mask) for o in res.objects]
-    bottle = [iou(m, truth["bottle"]) for m in masks]
-    assert max(bottle) >= 0.5 and not res.objects[int(np.argmax(bottle))].is_receptacle, max(bottle)
-    assert res.objects[int(np.argmax([iou(m, truth["trash_bin"]) for m in masks]))].is_receptacle
+    _assert_found_in(world, settings, "bottle", "trash_bin")
 
 
 @pytest.mark.parametrize("what", ["bottle lying on the can in the bin", "carton lying across the bin's wall"])
@@ -193,7 +201,6 @@ def test_a_thing_lying_tilted_in_or_across_a_bin_is_an_object_not_a_receptacle(s
     what lies in a bin is a thing, never a receptacle. tidy_up 1016: the bottle lying diagonally against the can in
     the bin segmented with it as a 'container'; 1001: the milk carton lying across the bin's wall, as one. No step can
     pick up a receptacle, so each retry found no object to move."""
-    from sm_perception.backends.reference import TabletopObjects
 
     world = sim_worlds("tidy_up")
     world.reset(0)
@@ -209,14 +216,7 @@ def test_a_thing_lying_tilted_in_or_across_a_bin_is_an_object_not_a_receptacle(s
         quat = Rotation.from_euler("yz", [60, 90], degrees=True).as_quat()
     world.set_object_pose(thing, pose, quat=tuple(quat))
     world.settle(1.5)
-    rgb, depth, K, T = _observe(world)
-    truth = world.segmentation()
-    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
-    masks = [rle_to_mask(o.mask) for o in res.objects]
-    found = [iou(m, truth[thing]) for m in masks]
-    best = int(np.argmax(found))
-    assert found[best] >= 0.5 and not res.objects[best].is_receptacle, (found[best], res.objects[best].is_receptacle)
-    assert res.objects[int(np.argmax([iou(m, truth["trash_bin"]) for m in masks]))].is_receptacle
+    _assert_found_in(world, settings, thing, "trash_bin")
 
 
 def test_a_box_standing_at_a_bins_wall_leaves_the_bin_a_receptacle(sim_worlds, settings):
@@ -224,17 +224,10 @@ def test_a_box_standing_at_a_bins_wall_leaves_the_bin_a_receptacle(sim_worlds, s
     seen past the wall) would stay on the bin's floor, in its middle, as high as the box, and the bin would not be
     concave (meal_prep 0, the cereal box standing at the snack bin's far wall, set by a random drop). Before, the bin
     and the box were one 'container', so no step could find the box."""
-    from sm_perception.backends.reference import TabletopObjects
 
     world = sim_worlds("meal_prep")
     world.reset(0)
     (bx, by, bz), _ = world.object_pose("snack_bin")
     world.set_object_pose("cereal", [bx - 0.041, by + 0.046, bz + 0.125], quat=(0.0, 0.0, 0.8597, 0.5107))
     world.settle(1.0)
-    rgb, depth, K, T = _observe(world)
-    truth = world.segmentation()
-    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
-    masks = [rle_to_mask(o.mask) for o in res.objects]
-    box = [iou(m, truth["cereal"]) for m in masks]
-    assert max(box) >= 0.5 and not res.objects[int(np.argmax(box))].is_receptacle, max(box)
-    assert res.objects[int(np.argmax([iou(m, truth["snack_bin"]) for m in masks]))].is_receptacle
+    _assert_found_in(world, settings, "cereal", "snack_bin")
