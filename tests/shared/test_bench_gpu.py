@@ -17,7 +17,9 @@ pytestmark = pytest.mark.slow
 def test_every_item_runs_at_tiny_size_and_writes_the_results(tmp_path: Path) -> None:
     pytest.importorskip("diffusers")
     pytest.importorskip("xgrammar")
-    assert bench_gpu.main(["--tiny", "--out", str(tmp_path)]) == 0
+    # a budget no loaded CPU runs out of (the tiny default, 150 s, cut the 5B's 50 steps at 22 with a bench beside
+    # it): this checks that every item runs to its end; the budget's own rules are tested below
+    assert bench_gpu.main(["--tiny", "--out", str(tmp_path), "--budget-s", "1200"]) == 0
     doc = json.loads((tmp_path / "bench.json").read_text())
     items = {r["item"]: r for r in doc["items"]}
     assert list(items) == [i.name for i in bench_gpu.ITEMS] and doc["tiny"] is True
