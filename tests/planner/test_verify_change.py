@@ -66,8 +66,6 @@ class _Seen:
     """A test double of ``DepthChange``: fixed points that appeared, and the surface before the motion (none in view
     unless given)."""
 
-    shape: tuple[int, int] = (0, 0)  # no depth image: a segment's mask never matches it, its box is weighed
-
     def __init__(self, appeared: np.ndarray, before: np.ndarray | None = None):
         self.appeared = appeared
         self.before = np.zeros((0, 3)) if before is None else before
@@ -193,25 +191,3 @@ def test_surface_top_is_the_highest_surface_over_the_box():
     assert surface_top(pts, np.array([-0.1, -0.1]), np.array([0.1, 0.1]), percentile=100) == 0.05
     assert surface_top(pts, np.array([1.0, 1.0]), np.array([2.0, 2.0])) is None
     assert surface_top(np.zeros((0, 3)), np.array([0.0, 0.0]), np.array([1.0, 1.0])) is None
-
-
-def test_surface_is_the_after_image_under_a_mask():
-    """``DepthChange.surface``: the base-frame points of the depth image after the motion at a segment's pixels."""
-    from supermimic.geometry.change import DepthChange
-
-    before, after = _table(), _table()
-    _box(after, 0.05, 0.0, 0.02, 0.04)
-    seen = DepthChange(before, after, K, T_DOWN)
-    assert seen.shape == after.shape
-    mask = after < 0.99  # the box's top face
-    pts = seen.surface(mask)
-    assert len(pts) == int(mask.sum())
-    assert np.allclose(pts[:, 2], 0.04, atol=1e-6)
-    assert abs(float(pts[:, 0].mean()) - 0.05) < 0.002 and abs(float(pts[:, 1].mean())) < 0.002
-    assert len(seen.surface(np.zeros_like(mask))) == 0
-    try:
-        seen.surface(mask[:10])
-    except ValueError:
-        pass
-    else:
-        raise AssertionError("a mask of another size must be refused")

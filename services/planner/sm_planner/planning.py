@@ -11,7 +11,6 @@ seen (receptacles stay put; an object is where its last verified step put it) is
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -90,11 +89,7 @@ class VerifyParams:
     footprint_outside_share: float = 0.2  # a re-found target rests in its destination only when at most this share of
     #   its footprint (x/y box) lies outside a walled destination's outer footprint (walls included): a thing in a
     #   walled receptacle lies within its walls, one propped on the wall half outside does not, though its centroid
-    #   can lie within ``margin_m`` of the opening (irregular_traversal 2006, 2008: a cube tilted on a plate's wall).
-    #   The share is of the target's surface points (its mask over the depth image after the motion), not of its x/y
-    #   box, when it shows at least ``footprint_min_points``: the box of a bottle lying diagonally in a bin reaches
-    #   over the walls at its corners, where no bottle is (tidy_up 1016: 33 % of the box outside, the bottle inside)
-    footprint_min_points: int = 50
+    #   can lie within ``margin_m`` of the opening (irregular_traversal 2006, 2008: a cube tilted on a plate's wall)
     change: ChangeParams = ChangeParams()  # what counts as appeared (``supermimic.geometry.change``)
 
 
@@ -510,37 +505,23 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
 
     A target not re-found as a segment of its own, with the robot's evidence all good, is judged by what appeared in
     the depth image (``placed_by_change``; ``change`` returns the depth evidence, or None without usable depth, and
-    is only called then, or to weigh how much of a re-found target lies outside a walled destination, point by point:
-    two depth images decoded on every verification would mostly go unused). What
+    is only called then: two depth images decoded and compared on every verification would mostly go unused). What
     lay in the destination before is the highest of its segments there and of the depth surface over its opening
     (``destination_base``).
     Without depth, by the segments alone:
     not inside when a receptacle's segment over the destination reaches beyond its footprint (it leans on the wall)
     or something there rose above everything before (it rests on that), hidden inside otherwise."""
-    # the looks are computed once, here, and shared by the placement and absence checks; the depth evidence once,
-    # when first asked for
+    # the looks are computed once, here, and shared by the placement and absence checks
     looks_b, looks_a = scene_descriptors(rgb_before, objects_before), scene_descriptors(rgb_after, objects_after)
-    depth_change = functools.cache(change) if change is not None else (lambda: None)
-
-    def surface(o: SceneObject) -> np.ndarray | None:
-        """``o``'s surface: the after image's points under its mask that lie in its own box (give or take
-        ``margin_m``), so a mask's edge over the table behind it does not count."""
-        seen, mask = depth_change(), rle_to_mask(o.mask)
-        if seen is None or mask.shape != seen.shape:
-            return None
-        pts = seen.surface(mask)
-        half = np.asarray(o.extent, float) / 2 + params.margin_m
-        return pts[np.all(np.abs(pts - np.asarray(o.centroid, float)) <= half, axis=1)]
-
     ok, reason, target = verify_placement(subtask, rgb_before, rgb_after, objects_before, objects_after,
                                           holding_after=False, margin_m=params.margin_m, params=params,
-                                          looks=(looks_b, looks_a), surface=surface)
+                                          looks=(looks_b, looks_a))
     before = {o.id: o for o in objects_before}
     checks = motion_checks(execution, before[subtask.loc], holding_after, params)
     checks.append(absence_check(before[subtask.obj], looks_b[subtask.obj], objects_after, looks_a, params))
     if not ok and reason == NOT_FOUND and execution is not None and all(c.passed for c in checks) and \
             {c.name for c in checks} >= {"execution", "grip", "release"}:
-        if (seen := depth_change()) is not None:
+        if (seen := change() if change is not None else None) is not None:
             base = destination_base(before[subtask.loc], subtask.obj, objects_before, seen.before, params)
             ok, reason = placed_by_change(before[subtask.loc], before[subtask.obj], seen.appeared, base, params)
         elif overhang := _overhanging(before[subtask.loc], objects_after, params):
@@ -622,13 +603,8 @@ def outer_footprint(dest_before: SceneObject, dest_after: SceneObject,
     return _both_views(footprint, dest_before, dest_after, target)
 
 
-def outside_share(o: SceneObject, lo: np.ndarray, hi: np.ndarray, surface: np.ndarray | None = None,
-                  min_points: int = 1) -> float:
-    """The share of ``o`` lying outside the x/y box (lo, hi): of its ``surface`` points (N, 3), base frame, when
-    there are at least ``min_points``, else of its footprint box's area."""
-    if surface is not None and len(surface) >= min_points:
-        xy = np.asarray(surface, float)[:, :2]
-        return float(np.mean(~np.all((xy >= lo[:2]) & (xy <= hi[:2]), axis=1)))
+def outside_share(o: SceneObject, lo: np.ndarray, hi: np.ndarray) -> float:
+    """The share of ``o``'s footprint area lying outside the x/y box (lo, hi)."""
     t_lo, t_hi = footprint(o)
     area = float(np.prod(np.maximum(t_hi - t_lo, 1e-9)))
     inter = float(np.prod(np.clip(np.minimum(t_hi, hi[:2]) - np.maximum(t_lo, lo[:2]), 0, None)))
@@ -657,11 +633,8 @@ def verify_placement(
     margin_m: float = 0.02,
     params: VerifyParams = VerifyParams(),
     looks: tuple[dict[str, AppearanceDescriptor], dict[str, AppearanceDescriptor]] | None = None,
-    surface: Callable[[SceneObject], np.ndarray | None] | None = None,
 ) -> tuple[bool, str, str | None]:
-    """Success when the target, re-found after the motion, rests inside the re-found destination's opening volume.
-    ``surface``: an after-object's surface points (base frame), or None without depth; the share of the target outside
-    a walled destination is then taken point by point."""
+    """Success when the target, re-found after the motion, rests inside the re-found destination's opening volume."""
     before = {o.id: o for o in objects_before}
     if subtask.obj not in before or subtask.loc not in before:
         missing = [x for x in (subtask.obj, subtask.loc) if x not in before]
@@ -725,9 +698,7 @@ def verify_placement(
     if inside and before[subtask.loc].opening is not None:
         # walled: what rests in it lies within its walls (a flat destination or a block stacked on may overhang)
         o_lo, o_hi = outer_footprint(before[subtask.loc], dest, target)
-        points = surface(target) if surface is not None else None
-        if (share := outside_share(target, o_lo, o_hi, points, params.footprint_min_points)) > \
-                params.footprint_outside_share:
+        if (share := outside_share(target, o_lo, o_hi)) > params.footprint_outside_share:
             return (False, f"target {target.id}'s centre lies in destination {dest.id}, but {share:.0%} of its footprint "
                     f"lies outside the destination's walls: it is propped on the wall, half outside", target.id)
     if inside:

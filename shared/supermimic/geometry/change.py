@@ -49,9 +49,8 @@ def appeared_points(depth_before: np.ndarray, depth_after: np.ndarray, K: np.nda
 
 class DepthChange:
     """The depth evidence of one motion, from two depth images of one camera pose (base frame, metres), each part
-    computed when first asked for: ``appeared`` (N, 3), the surface that came nearer (``appeared_points``),
-    ``before`` (M, 3), every valid pixel of the image before the motion (what already lay where the target was put),
-    and ``surface(mask)``, the points after the motion under a segment's mask."""
+    computed when first asked for: ``appeared`` (N, 3), the surface that came nearer (``appeared_points``), and
+    ``before`` (M, 3), every valid pixel of the image before the motion (what already lay where the target was put)."""
 
     def __init__(self, depth_before: np.ndarray, depth_after: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray,
                  params: ChangeParams = ChangeParams()) -> None:
@@ -67,25 +66,6 @@ class DepthChange:
     @cached_property
     def before(self) -> np.ndarray:
         return depth_to_points(self._b, self._K, self._T)[0]
-
-    @cached_property
-    def _after(self) -> tuple[np.ndarray, np.ndarray]:
-        return depth_to_points(self._a, self._K, self._T)
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """(H, W) of both depth images."""
-        return self._a.shape
-
-    def surface(self, mask: np.ndarray) -> np.ndarray:
-        """(K, 3) base-frame points of the image after the motion at the pixels of ``mask`` (H, W bool): the surface
-        a segment shows, point by point, where its axis-aligned box would also cover the air around a thing lying
-        diagonally."""
-        pts, flat = self._after
-        m = np.asarray(mask, dtype=bool)
-        if m.shape != self._a.shape:
-            raise ValueError(f"mask is {m.shape}, the depth image {self._a.shape}")
-        return pts[m.ravel()[flat]]
 
 
 def surface_top(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, percentile: float = 98.0) -> float | None:
