@@ -33,6 +33,8 @@ SETTLE_S = 1.0
 
 @dataclass
 class Tally:
+    """One task's counts over its scenes (the module docstring defines each), and every miss in words."""
+
     scenes: int = 0
     objects: int = 0
     found: int = 0
