@@ -23,6 +23,8 @@ import numpy as np
 from supermimic.codec import decode_video, depth_blob, image_blob, rle_to_mask
 from supermimic.contracts import HandFrame, SceneObject
 
+from sm_bench import mask_iou
+
 TASKS = ("meal_prep", "tidy_up", "irregular_traversal")
 TOLERANCE = 5  # frames
 
@@ -59,7 +61,7 @@ def name_of(obj: SceneObject, truth_masks: dict[str, np.ndarray]) -> str:
     for name, t in truth_masks.items():
         if name == "robot":
             continue
-        iou = float((m & t).sum()) / max(float((m | t).sum()), 1.0)
+        iou = mask_iou(m, t)
         if iou > best_iou:
             best, best_iou = name, iou
     return best

@@ -24,6 +24,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from sm_bench import mask_iou
+
 MIN_IOU = 0.4  # a segment this alike a thing's true mask is that thing
 MIN_COVER = 0.3  # share of a receptacle's pixels a receptacle segment must cover
 MIN_PIXELS = 150  # fewer visible pixels: hidden, not counted
@@ -46,6 +48,8 @@ class Tally:
 
 def _drop(world, step, rng: np.random.Generator) -> None:
     """Drop the step's object into (or onto) its destination, as the module docstring says."""
+    from sm_robot.sim.rotations import yaw_quat
+
     if step.destination in world.receptacle_names:
         box = world.receptacle_volume(step.destination)
         lo, hi = np.asarray(box.min), np.asarray(box.max)
@@ -55,8 +59,7 @@ def _drop(world, step, rng: np.random.Generator) -> None:
         lo, hi = corners.min(axis=0), corners.max(axis=0)
         xy = (lo[:2] + hi[:2]) / 2 + rng.uniform(-0.01, 0.01, 2)
     if rng.random() < 0.5:
-        yaw = rng.uniform(0, np.pi)
-        quat = np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
+        quat = yaw_quat(rng.uniform(0, np.pi))
     else:
         quat = rng.normal(size=4)
         quat /= np.linalg.norm(quat)
@@ -79,7 +82,7 @@ def score_scene(world, segments, tally: Tally, label: str) -> None:
                 tally.misses.append(f"{label}: receptacle {name} missed")
             continue
         tally.objects += 1
-        ious = [((s.mask & m).sum() / max(1, (s.mask | m).sum()), s.is_receptacle) for s in segments]
+        ious = [(mask_iou(s.mask, m), s.is_receptacle) for s in segments]
         best = max(ious) if ious else (0.0, False)
         if best[0] >= MIN_IOU and not best[1]:
             tally.found += 1

@@ -10,8 +10,9 @@ Steps (``segment_tabletop``):
    split a cluster wider than any one receptacle (``max_footprint``) at the holes its receptacles leave, or else at the
    cores left by eroding its footprint, since receptacles may touch each other (two plates side by side);
 6. classify receptacles: wide and either flat (a plate) or concave (a bowl, bin or basket: the middle of the footprint is
-   lower than a rim that stands on every side of it, ``rim_around``), fill the mask to its convex hull (a bin's floor can sit within ``min_height`` of the table) and give
-   them an opening volume.
+   lower than a rim that stands on every side of it, ``rim_around``), fill the mask to its convex hull (a bin's floor
+   can sit within ``min_height`` of the table) and give them an opening volume. What lies in a receptacle is never a
+   receptacle itself.
 """
 
 from __future__ import annotations
@@ -272,9 +273,9 @@ def _describe(mask: np.ndarray, cp: np.ndarray, hgt: np.ndarray, table_z: float 
     if holds and width >= p.receptacle_width:
         # concavity: the height in the middle third of the footprint against the rim's height
         mid = np.all(np.abs(cp[:, :2] - centroid[:2]) < extent[:2] / 6, axis=1)
+        # nothing in the middle third: its floor lies below ``min_height``, at the table
         middle = float(np.median(hgt[mid])) if mid.any() else 0.0
         flat = top / width < p.flat_ratio
-        # nothing in the middle third: its floor lies below ``min_height``, at the table
         concave = middle < top - p.concavity and (held or rim_around(cp[~mid, :2], hgt[~mid], centroid[:2], extent[:2],
                                                                      middle + p.concavity, p))
         if flat or concave:
