@@ -78,6 +78,30 @@ def test_track_measures_the_scale_of_a_textureless_object():
     assert np.mean([np.linalg.norm(p.centroid - c) for p, c in zip(poses, centres, strict=True)]) < 2.0
 
 
+def test_track_follows_a_thing_whose_look_changes_as_it_turns():
+    """A cube turned out of the image plane shows other faces: here its face darkens to half its brightness over the
+    carry (turning from the light). Frame 0's look no longer fits it past mid-way (the frames were lost,
+    irregular_traversal 2300); the last frame tracked well does, and the cube is followed to the end."""
+    rng = np.random.default_rng(5)
+    h, w, n = 240, 320, 40
+    table = rng.normal(150, 6, (h, w, 3)).clip(0, 255).astype(np.uint8)
+    t = np.linspace(0, 1, n)
+    centres = np.stack([60 + 180 * t, 170 - 60 * np.sin(np.pi * t)], axis=1)
+    frames, half = [], 14
+    for c, k in zip(centres, 1.0 - 0.5 * t, strict=True):
+        f = table.copy()
+        u, v = int(round(c[0])), int(round(c[1]))
+        cv2.rectangle(f, (u - half, v - half), (u + half, v + half), (int(200 * k), int(30 * k), int(30 * k)), -1)
+        frames.append(f)
+    frames = np.stack(frames)
+    mask0 = np.zeros((h, w), bool)
+    u0, v0 = int(round(centres[0][0])), int(round(centres[0][1]))
+    mask0[v0 - half:v0 + half + 1, u0 - half:u0 + half + 1] = True
+    poses = track_object(frames, mask0)
+    assert not any(p.lost for p in poses), [round(p.confidence, 2) for p in poses]
+    assert max(np.linalg.norm(p.centroid - c) for p, c in zip(poses, centres, strict=True)) < 2.0
+
+
 def test_track_flags_a_vanished_target(motion):
     frames = motion.frames.copy()
     frames[20:] = frames[-1]

@@ -231,3 +231,29 @@ def test_a_box_standing_at_a_bins_wall_leaves_the_bin_a_receptacle(sim_worlds, s
     world.set_object_pose("cereal", [bx - 0.041, by + 0.046, bz + 0.125], quat=(0.0, 0.0, 0.8597, 0.5107))
     world.settle(1.0)
     _assert_found_in(world, settings, "cereal", "snack_bin")
+
+
+def test_trays_a_centimetre_apart_keep_their_own_walls(sim_worlds, settings):
+    """Two trays a centimetre apart cluster as one and are split at their floors; a cube standing in the black tray by
+    its far wall hides the floor behind it, so the white tray's floor lay nearer to part of that wall, and the wall went
+    to the white tray: 5 cm wider than it is, a cube perched on its near wall seemed inside it (irregular_traversal
+    2313, the job ended `succeeded` with that step not done). Each tray's segment now spans that tray alone."""
+    from sm_perception.backends.reference import TabletopObjects
+
+    world = sim_worlds("irregular_traversal")
+    world.reset(2313)
+    z = world.object_pose("white_plate")[0][2] + 0.04
+    for obj, xy in (("green_cylinder", (0.385, 0.300)), ("blue_cube", (0.582, 0.251)),
+                    ("red_cube", (0.376, -0.311)), ("orange_cube", (0.585, -0.224))):
+        world.set_object_pose(obj, [xy[0], xy[1], z])
+        world.settle(0.6)
+    rgb, depth, K, T = _observe(world)
+    truth = world.segmentation()
+    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
+    masks = [rle_to_mask(o.mask) for o in res.objects]
+    for tray in ("white_plate", "black_plate"):
+        seg = res.objects[int(np.argmax([iou(m, truth[tray]) for m in masks]))]
+        assert seg.is_receptacle, tray
+        size = world.task.receptacle(tray).size
+        # the segment's footprint takes a rim of edge pixels (1.6 cm on these trays), never a neighbour's wall
+        assert max(seg.extent[:2]) <= max(size[:2]) + 0.025, (tray, seg.extent)

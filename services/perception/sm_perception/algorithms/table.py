@@ -360,7 +360,7 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
         found = [h for h in (holes_at(occupied, radius_m) for radius_m in radii) if len(h[2]) >= 2]
         if found:
             best = max(found, key=lambda h: h[3])
-            parts = _parts_of(best[1], best[2], members, ij, p)
+            parts = _parts_of(best[1], best[2], members, ij, raw, p)
             if _side_by_side([xy[np.isin(members, part)] for part in parts], p.split_max_overlap):
                 return parts
     if len(big) < 2:
@@ -374,20 +374,52 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
                 break
         if len(big) < 2:
             return [members]
-    return _parts_of(seed_lab, big, members, ij, p)
+    return _parts_of(seed_lab, big, members, ij, raw, p)
 
 
-def _parts_of(seed_lab: np.ndarray, big: list[int], members: np.ndarray, ij: np.ndarray,
+def _parts_of(seed_lab: np.ndarray, big: list[int], members: np.ndarray, ij: np.ndarray, footprint: np.ndarray,
               p: TabletopParams) -> list[np.ndarray]:
-    """Each point of ``members`` (raster cells ``ij``) goes to its nearest seed (the ``big`` labels of ``seed_lab``)."""
+    """Each point of ``members`` (raster cells ``ij``) goes to its nearest seed (the ``big`` labels of ``seed_lab``),
+    and then each part keeps only the cells joined to its seed through its own cells of the ``footprint`` (the
+    occupied cells, unclosed): a piece cut off from it by a gap with no points in it goes to the part it touches
+    (``_reattach``). Two trays a centimetre apart, which the clustering radius bridges, each keep their own walls,
+    though the neighbour's floor may lie nearer where a thing standing in a tray hides its own (irregular_traversal
+    2313: the black tray's far wall, behind a cube in it, went to the white tray beside it and widened it by 5 cm)."""
     seeds = np.isin(seed_lab, big)
     _, nearest = cv2.distanceTransformWithLabels((~seeds).astype(np.uint8), cv2.DIST_L2, 5,
                                                  labelType=cv2.DIST_LABEL_PIXEL)
     seed_of = np.zeros(nearest.max() + 1, int)
     vs, us = np.nonzero(seeds)
     seed_of[nearest[vs, us]] = seed_lab[vs, us]
-    part = seed_of[nearest[ij[:, 1], ij[:, 0]]]
+    cell_part = _reattach(np.where(footprint > 0, seed_of[nearest], 0), seed_lab, big)
+    part = cell_part[ij[:, 1], ij[:, 0]]
     return [members[part == k] for k in big if np.sum(part == k) >= p.min_points]
+
+
+def _reattach(cell_part: np.ndarray, seed_lab: np.ndarray, big: list[int]) -> np.ndarray:
+    """``cell_part`` (each occupied cell's part, 0 elsewhere) with every piece of a part that is not joined to its
+    seed (8-connected, through the part's own cells) given to the part it borders most; an island bordering no other
+    part stays."""
+    out = cell_part.copy()
+    ring = np.ones((3, 3), np.uint8)
+    for k in big:
+        n, comp = cv2.connectedComponents((cell_part == k).astype(np.uint8), connectivity=8)
+        if n <= 2:
+            continue
+        near_seed = cv2.dilate((seed_lab == k).astype(np.uint8), ring, iterations=2).astype(bool)
+        touching = [c for c in range(1, n) if np.any(near_seed & (comp == c))]
+        sizes = [int(np.sum(comp == c)) for c in range(1, n)]
+        keep = set(touching) if touching else {1 + int(np.argmax(sizes))}
+        for c in range(1, n):
+            if c in keep:
+                continue
+            piece = comp == c
+            border = cv2.dilate(piece.astype(np.uint8), ring).astype(bool) & ~piece
+            others = cell_part[border]
+            others = others[(others > 0) & (others != k)]
+            if len(others):
+                out[piece] = np.bincount(others).argmax()
+    return out
 
 
 def _side_by_side(parts_xy: list[np.ndarray], max_overlap: float) -> bool:

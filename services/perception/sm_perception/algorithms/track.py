@@ -13,6 +13,13 @@ Per frame:
    centroid gives s_t = sqrt(area_t / area_0) and its centroid.
 Confidence is the masked colour agreement of the final pose; below ``lost_below`` the frame is lost, below
 ``occluded_below`` it is flagged occluded (still tracked).
+
+A thing that turns out of the image plane changes its look: a cube lifted and yawed shows other faces, and frame 0's
+template stops fitting it (irregular_traversal 2300: lost from frame 6 of 49 on, with the cube in plain view). So the
+last frame tracked at ``reanchor_above`` or more (against frame 0 or the anchor before it) is kept as an anchor, and
+a frame that frame 0 explains less well is matched against the anchor's look too (its centroid and scale; the angle
+stays the anchor's); the better of the two poses stands. The anchor moves only on frames tracked that well, so a
+partly hidden object does not become the template.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ class TrackParams:
     lost_below: float = 0.35
     occluded_below: float = 0.6
     rmse_scale: float = 60.0  # colour RMSE (0-255) at which confidence reaches 0
+    reanchor_above: float = 0.75  # a frame tracked this confidently is the anchor for frames frame 0 explains less well
 
 
 @dataclass
@@ -75,6 +83,7 @@ def track_object(frames: np.ndarray, mask0: np.ndarray, p: TrackParams = TrackPa
 
     blob = _ColourBlob(frames[0], mask0)
     poses = [_pose(0, c0, 1.0, 0.0, 1.0, p, mask0, c0)]
+    anchor: _Anchor | None = None  # the last frame tracked at ``reanchor_above`` (None: frame 0 itself)
     lost = False
     c_prev, s_prev, a_prev = c0.copy(), 1.0, 0.0
     v_c = np.zeros(2)
@@ -95,6 +104,10 @@ def track_object(frames: np.ndarray, mask0: np.ndarray, p: TrackParams = TrackPa
             if measured is not None:
                 c_t, s_t = measured
         conf = 0.0 if score is None else templ.confidence(frames[t], c0, c_t, s_t, a_t, p.rmse_scale)
+        if conf < p.reanchor_above and anchor is not None:
+            alt = anchor.match(frames[t], c_pred, s_pred, margin, p)
+            if alt is not None and alt[3] > conf:
+                c_t, s_t, a_t, conf = alt
         if conf < p.lost_below:
             poses.append(TrackPose(t, None, None, None, conf, True, True, None, None))
             lost = True
@@ -103,6 +116,8 @@ def track_object(frames: np.ndarray, mask0: np.ndarray, p: TrackParams = TrackPa
         M = similarity(c0, c_t, s_t, a_t)
         mask_t = cv2.warpAffine(mask0.astype(np.uint8), M, (w, h), flags=cv2.INTER_NEAREST).astype(bool)
         poses.append(_pose(t, c_t, s_t, a_t, conf, p, mask_t, c0))
+        if conf >= p.reanchor_above and not poses[-1].lost:
+            anchor = _Anchor(frames[t], mask_t, s_t, a_t)
         v_c = c_t - c_prev
         c_prev, s_prev, a_prev = c_t, s_t, a_t
     return poses
@@ -210,6 +225,29 @@ class _Template:
         diff = frame[qi[inside, 1], qi[inside, 0]].astype(np.float32) - self.frame0[vs[inside], us[inside]]
         rmse = float(np.sqrt(np.mean(diff**2)))
         return float(np.clip(1.0 - rmse / rmse_scale, 0.0, 1.0) * min(1.0, inside.mean() / 0.9))
+
+
+class _Anchor:
+    """A frame tracked well (its pixels under the tracked mask, its pose's scale and angle), matched against a later
+    frame that frame 0's look no longer explains."""
+
+    def __init__(self, frame: np.ndarray, mask: np.ndarray, scale: float, angle: float):
+        self.templ, self.blob = _Template(frame, mask), _ColourBlob(frame, mask)
+        vs, us = np.nonzero(mask)
+        self.c = np.array([us.mean(), vs.mean()])
+        self.size = float(max(np.ptp(us), np.ptp(vs)) + 1)
+        self.scale, self.angle = scale, angle
+
+    def match(self, frame: np.ndarray, c_pred: np.ndarray, s_pred: float, margin: float,
+              p: TrackParams) -> tuple[np.ndarray, float, float, float] | None:
+        """(centroid, scale, angle, confidence) in ``frame`` from the anchor's look (scales relative to frame 0's
+        size), or None when nowhere fits. As for frame 0, the colour blob measures a texture-less object's scale."""
+        c, s_rel, score = self.templ.match(frame, c_pred, s_pred / self.scale, margin, p.scales)
+        if score is None:
+            return None
+        c, s_rel = self.blob.measure(frame, c, s_rel, self.size) or (c, s_rel)
+        conf = self.templ.confidence(frame, self.c, c, s_rel, 0.0, p.rmse_scale)
+        return c, s_rel * self.scale, self.angle, conf
 
 
 class _ColourBlob:
