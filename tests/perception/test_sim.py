@@ -26,8 +26,8 @@ def _observe(world):
     return rgb, depth, world.camera.K.matrix(), np.asarray(world.camera.T_base_cam, float)
 
 
-def _assert_found_in(world, settings, thing: str, receptacle: str) -> None:
-    """Segmenting ``world`` now finds ``thing`` as an object of its own (IoU >= 0.5 with its true mask, not a
+def _assert_found_in(world, settings, thing: str, receptacle: str, min_iou: float = 0.5) -> None:
+    """Segmenting ``world`` now finds ``thing`` as an object of its own (IoU >= ``min_iou`` with its true mask, not a
     receptacle), and the segment most like ``receptacle`` is a receptacle."""
     from sm_perception.backends.reference import TabletopObjects
 
@@ -37,7 +37,7 @@ def _assert_found_in(world, settings, thing: str, receptacle: str) -> None:
     masks = [rle_to_mask(o.mask) for o in res.objects]
     found = [iou(m, truth[thing]) for m in masks]
     best = int(np.argmax(found))
-    assert found[best] >= 0.5 and not res.objects[best].is_receptacle, (found[best], res.objects[best].is_receptacle)
+    assert found[best] >= min_iou and not res.objects[best].is_receptacle, (found[best], res.objects[best].is_receptacle)
     assert res.objects[int(np.argmax([iou(m, truth[receptacle]) for m in masks]))].is_receptacle
 
 
@@ -257,3 +257,21 @@ def test_trays_a_centimetre_apart_keep_their_own_walls(sim_worlds, settings):
         size = world.task.receptacle(tray).size
         # the segment's footprint takes a rim of edge pixels (1.6 cm on these trays), never a neighbour's wall
         assert max(seg.extent[:2]) <= max(size[:2]) + 0.025, (tray, seg.extent)
+
+
+def test_a_red_and_an_orange_cube_touching_in_a_tray_are_two_objects(sim_worlds, settings):
+    """Touching in one tray, two cubes cluster as one and are told apart by colour. Their hues are 25 degrees apart,
+    while 2-means on a*b* split the lit faces of both from their shaded ones (irregular_traversal 2400: the orange cube
+    set against the red one was one segment, 30 % outside the tray, and a done step failed; the retry moved the red
+    cube)."""
+    from sm_robot.sim.rotations import yaw_quat
+
+    world = sim_worlds("irregular_traversal")
+    world.reset(2400)
+    (cx, cy, cz), _ = world.object_pose("cyan_plate")
+    world.set_object_pose("red_cube", [cx - 0.01, cy - 0.03, cz + 0.04], quat=yaw_quat(0.2))
+    world.set_object_pose("orange_cube", [cx - 0.01, cy + 0.025, cz + 0.04], quat=yaw_quat(0.5))
+    world.settle(0.8)
+    # as one segment each is about half of it (IoU 0.49)
+    _assert_found_in(world, settings, "red_cube", "cyan_plate", min_iou=0.8)
+    _assert_found_in(world, settings, "orange_cube", "cyan_plate", min_iou=0.8)

@@ -12,7 +12,10 @@ segmented after every drop. A stacking step (the destination is an object) drops
 Per scene, against the simulator's instance masks (ground truth, read only here):
 - an object is **found** when the segment overlapping it best (IoU) reaches ``MIN_IOU`` and is not a receptacle;
 - a **false receptacle** is a receptacle segment whose pixels are mostly an object's;
-- a receptacle is **missed** when no receptacle segment covers ``MIN_COVER`` of its pixels.
+- a receptacle is **missed** when no receptacle segment covers ``MIN_COVER`` of its pixels;
+- a receptacle is **grown** when the receptacle segment covering most of it reaches more than ``GROWN_M`` beyond its
+  true footprint (x/y, its size about its pose in the simulator) on some side: it took in a neighbour's wall or a
+  thing beside it, and a thing set there would seem inside.
 Objects or receptacles showing fewer than ``MIN_PIXELS`` pixels (hidden) are not counted.
 """
 
@@ -29,6 +32,7 @@ from sm_bench import mask_iou
 MIN_IOU = 0.4  # a segment this alike a thing's true mask is that thing
 MIN_COVER = 0.3  # share of a receptacle's pixels a receptacle segment must cover
 MIN_PIXELS = 150  # fewer visible pixels: hidden, not counted
+GROWN_M = 0.025  # a receptacle segment's footprint beyond the true one on a side (edge pixels take ~8 mm per side)
 DROP_HEIGHT_M = 0.12  # above the destination's opening volume
 SETTLE_S = 1.0
 
@@ -43,6 +47,7 @@ class Tally:
     false_receptacles: int = 0
     receptacles: int = 0
     receptacles_missed: int = 0
+    receptacles_grown: int = 0
     misses: list[str] = field(default_factory=list)
 
 
@@ -77,9 +82,20 @@ def score_scene(world, segments, tally: Tally, label: str) -> None:
             continue
         if name in receptacles:
             tally.receptacles += 1
-            if not any(s.is_receptacle and (s.mask & m).sum() >= MIN_COVER * m.sum() for s in segments):
+            cover = [int((s.mask & m).sum()) if s.is_receptacle else 0 for s in segments]
+            if not cover or max(cover) < MIN_COVER * m.sum():
                 tally.receptacles_missed += 1
                 tally.misses.append(f"{label}: receptacle {name} missed")
+                continue
+            seg = segments[int(np.argmax(cover))]
+            box = world.receptacle_volume(name, margin_xy=0.0)
+            t_lo, t_hi = np.asarray(box.min, float)[:2], np.asarray(box.max, float)[:2]
+            s_lo = np.asarray(seg.centroid[:2]) - np.asarray(seg.extent[:2]) / 2
+            s_hi = np.asarray(seg.centroid[:2]) + np.asarray(seg.extent[:2]) / 2
+            beyond = float(np.max(np.concatenate([t_lo - s_lo, s_hi - t_hi])))
+            if beyond > GROWN_M:
+                tally.receptacles_grown += 1
+                tally.misses.append(f"{label}: receptacle {name} grown {beyond * 100:.1f} cm beyond its footprint")
             continue
         tally.objects += 1
         ious = [(mask_iou(s.mask, m), s.is_receptacle) for s in segments]
@@ -125,11 +141,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-v", "--verbose", action="store_true", help="list every miss")
     args = ap.parse_args(argv)
     result = run(args.tasks, range(args.first_seed, args.first_seed + args.seeds))
-    print("| task | scenes | objects found | false receptacles | receptacles missed |")
-    print("| --- | --- | --- | --- | --- |")
+    print("| task | scenes | objects found | false receptacles | receptacles missed | receptacles grown |")
+    print("| --- | --- | --- | --- | --- | --- |")
     for task, t in result.items():
         print(f"| {task} | {t.scenes} | {t.found} / {t.objects} | {t.false_receptacles} | "
-              f"{t.receptacles_missed} / {t.receptacles} |")
+              f"{t.receptacles_missed} / {t.receptacles} | {t.receptacles_grown} / {t.receptacles} |")
         if args.verbose:
             for m in t.misses:
                 print(f"  {task} {m}")

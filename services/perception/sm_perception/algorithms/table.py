@@ -55,8 +55,8 @@ class TabletopParams:
     floor_min_share: float = 0.15
     contents_eps: float = 0.015  # m, DBSCAN radius for the contents of a receptacle
     min_contents_points: int = 80  # full-resolution points; fewer is noise on the walls
-    colour_split_hue: float = 40.0  # degrees of Lab hue between two touching things (shading keeps the hue)
-    colour_split_chroma: float = 15.0  # both must be this colourful for their hue to mean anything
+    colour_split_hue: float = 15.0  # degrees of Lab hue between two touching things (shading keeps the hue: 1-4 on a cube)
+    colour_split_chroma: float = 15.0  # Lab chroma under which a point has no hue to speak of (grey, black, white)
     colour_split_mixing: float = 0.15  # at most this share of points with a neighbour of the other colour
     split_max_overlap: float = 0.25  # of the smaller part's x/y box: touching receptacles split with the help of the
     #                                  things standing in them overlap at most this much (they lie side by side)
@@ -229,26 +229,36 @@ def _split_contents(
 
 
 def _split_by_colour(members: np.ndarray, pts: np.ndarray, lab: np.ndarray, p: TabletopParams) -> list[np.ndarray]:
-    """Two things placed side by side (in one receptacle, say) touch, and cluster as one: split them when the points fall
-    into two colour groups (2-means on Lab a*b*) whose hues differ (a shaded face of one thing keeps its hue and only
-    loses chroma) and which each form a blob of their own (few points have a neighbour of the other group, unlike a
-    textured object)."""
+    """Two things placed side by side (in one receptacle, say) touch, and cluster as one: split them when their points
+    fall into two hue groups (2-means on the direction of Lab a*b*, over the points at least ``colour_split_chroma``
+    colourful; the rest join the group of their nearest such point) whose hues differ by ``colour_split_hue``, and
+    which each form a blob of their own (few points have a neighbour of the other group, unlike a textured object).
+    Hue alone: a shaded face of one thing keeps its hue and loses chroma, so 2-means on a*b* itself splits one cube's
+    lit faces from its shaded ones, and a red and an orange cube touching came out as two mixed groups 14 degrees apart
+    (irregular_traversal 2400; their hues are 25 degrees apart, a single cube's faces 1-4)."""
     if len(members) < 2 * p.min_contents_points:
         return [members]
-    ab = np.ascontiguousarray(lab[:, 1:])
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
-    _, lab2, centres = cv2.kmeans(ab, 2, None, crit, 2, cv2.KMEANS_PP_CENTERS)
-    lab2 = lab2.ravel()
-    ab0 = centres - 128.0
-    chroma = np.linalg.norm(ab0, axis=1)
-    hue = np.degrees(np.arctan2(ab0[:, 1], ab0[:, 0]))
-    dhue = abs((hue[0] - hue[1] + 180.0) % 360.0 - 180.0)
-    if chroma.min() < p.colour_split_chroma or dhue < p.colour_split_hue:
+    ab = lab[:, 1:] - 128.0
+    chroma = np.linalg.norm(ab, axis=1)
+    vivid = chroma >= p.colour_split_chroma
+    if vivid.sum() < 2 * p.min_contents_points:
         return [members]
+    unit = np.ascontiguousarray(ab[vivid] / chroma[vivid, None], dtype=np.float32)
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)
+    _, lab_v, centres = cv2.kmeans(unit, 2, None, crit, 2, cv2.KMEANS_PP_CENTERS)
+    hue = np.degrees(np.arctan2(centres[:, 1], centres[:, 0]))
+    dhue = abs((hue[0] - hue[1] + 180.0) % 360.0 - 180.0)
+    if dhue < p.colour_split_hue:
+        return [members]
+    cp = pts[members]
+    lab2 = np.empty(len(members), int)
+    lab2[vivid] = lab_v.ravel()
+    if (~vivid).any():
+        _, near = cKDTree(cp[vivid]).query(cp[~vivid], k=1)
+        lab2[~vivid] = lab_v.ravel()[near]
     groups = [np.flatnonzero(lab2 == k) for k in (0, 1)]
     if min(len(g) for g in groups) < p.min_contents_points:
         return [members]
-    cp = pts[members]
     _, nn = cKDTree(cp).query(cp, k=9)
     mixing = float(np.mean(np.any(lab2[nn[:, 1:]] != lab2[:, None], axis=1)))
     if mixing > p.colour_split_mixing:
