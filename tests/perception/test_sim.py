@@ -67,6 +67,21 @@ def test_objects_finds_every_object_once(sim_worlds, settings, task):
     assert len(used) == len(names)
 
 
+def test_a_printed_box_is_one_object(sim_worlds, settings):
+    """The cereal box's print (red and yellow regions, each a blob of its own) is no two things touching: the regions
+    lie on the same faces, their x/y boxes overlap almost wholly (meal_prep, robot seed 2401: split in two on hue)."""
+    from sm_perception.backends.reference import TabletopObjects
+
+    world = sim_worlds("meal_prep")
+    world.reset(2401)
+    rgb, depth, K, T = _observe(world)
+    truth = world.segmentation()
+    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
+    on_box = [o for o in res.objects if (rle_to_mask(o.mask) & truth["cereal"]).sum() > 0.5 * rle_to_mask(o.mask).sum()]
+    assert len(on_box) == 1, [(o.centroid, o.extent) for o in on_box]
+    assert len(res.objects) == len(world.object_names + world.receptacle_names)
+
+
 def test_objects_mid_task_splits_touching_trays_and_touching_objects(sim_worlds, settings):
     """Irregular Traversal after six moves (robot seed 1000): a cylinder standing in a tray hides part of its rim (the
     tray's hole leaks and two trays cluster as one), and a cube placed beside it touches it. Every thing is still found

@@ -232,7 +232,8 @@ def _split_by_colour(members: np.ndarray, pts: np.ndarray, lab: np.ndarray, p: T
     """Two things placed side by side (in one receptacle, say) touch, and cluster as one: split them when their points
     fall into two hue groups (2-means on the direction of Lab a*b*, over the points at least ``colour_split_chroma``
     colourful; the rest join the group of their nearest such point) whose hues differ by ``colour_split_hue``, and
-    which each form a blob of their own (few points have a neighbour of the other group, unlike a textured object).
+    which each form a blob of their own (few points have a neighbour of the other group, unlike a textured object) and
+    lie side by side (``_side_by_side``, unlike the printed faces of one box).
     Hue alone: a shaded face of one thing keeps its hue and loses chroma, so 2-means on a*b* itself splits one cube's
     lit faces from its shaded ones, and a red and an orange cube touching came out as two mixed groups 14 degrees apart
     (irregular_traversal 2400; their hues are 25 degrees apart, a single cube's faces 1-4)."""
@@ -262,6 +263,10 @@ def _split_by_colour(members: np.ndarray, pts: np.ndarray, lab: np.ndarray, p: T
     _, nn = cKDTree(cp).query(cp, k=9)
     mixing = float(np.mean(np.any(lab2[nn[:, 1:]] != lab2[:, None], axis=1)))
     if mixing > p.colour_split_mixing:
+        return [members]
+    # Two things touching stand side by side; the colours of one printed thing lie on its same faces (meal_prep's
+    # cereal box, red and yellow, split in two on hue: their x/y boxes overlap almost wholly)
+    if not _side_by_side([cp[g, :2] for g in groups], p.split_max_overlap):
         return [members]
     return [members[g] for g in groups]
 
