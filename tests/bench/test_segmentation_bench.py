@@ -60,3 +60,19 @@ def test_scene_counts_a_receptacle_grown_beyond_its_footprint() -> None:
     assert 0.04 > GROWN_M > 0.01
     assert (t.receptacles, t.receptacles_missed, t.receptacles_grown) == (2, 0, 1)
     assert any("bin grown 4.0 cm" in m for m in t.misses), t.misses
+
+
+def test_scene_counts_an_object_split_in_two() -> None:
+    """A printed box segmented as two things: two segments lie mostly on it. One segment that also takes a little of
+    the box beside it is no split of that box."""
+    from sm_bench.segmentation import Tally, score_scene
+
+    box, can = _mask(0, 20, 0, 10), _mask(0, 20, 12, 18)
+    world = _World({"box": box, "can": can})
+    top, bottom = _mask(0, 10, 0, 10), _mask(10, 20, 0, 10)
+    can_and_a_sliver = can | _mask(0, 20, 9, 10)
+    segs = [SimpleNamespace(mask=m, is_receptacle=False) for m in (top, bottom, can_and_a_sliver)]
+    t = Tally()
+    score_scene(world, segs, t, "s")
+    assert (t.objects, t.split) == (2, 1)
+    assert any("box split into 2 segments" in m for m in t.misses), t.misses

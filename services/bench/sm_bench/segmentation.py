@@ -11,6 +11,8 @@ segmented after every drop. A stacking step (the destination is an object) drops
 
 Per scene, against the simulator's instance masks (ground truth, read only here):
 - an object is **found** when the segment overlapping it best (IoU) reaches ``MIN_IOU`` and is not a receptacle;
+- an object is **split** when two or more segments lie mostly (over half their pixels) on it: one printed box taken
+  for two things;
 - a **false receptacle** is a receptacle segment whose pixels are mostly an object's;
 - a receptacle is **missed** when no receptacle segment covers ``MIN_COVER`` of its pixels;
 - a receptacle is **grown** when the receptacle segment covering most of it reaches more than ``GROWN_M`` beyond its
@@ -44,6 +46,7 @@ class Tally:
     scenes: int = 0
     objects: int = 0
     found: int = 0
+    split: int = 0
     false_receptacles: int = 0
     receptacles: int = 0
     receptacles_missed: int = 0
@@ -98,6 +101,10 @@ def score_scene(world, segments, tally: Tally, label: str) -> None:
                 tally.misses.append(f"{label}: receptacle {name} grown {beyond * 100:.1f} cm beyond its footprint")
             continue
         tally.objects += 1
+        pieces = sum(1 for s in segments if (s.mask & m).sum() > 0.5 * s.mask.sum())
+        if pieces >= 2:
+            tally.split += 1
+            tally.misses.append(f"{label}: {name} split into {pieces} segments")
         ious = [(mask_iou(s.mask, m), s.is_receptacle) for s in segments]
         best = max(ious) if ious else (0.0, False)
         if best[0] >= MIN_IOU and not best[1]:
@@ -141,10 +148,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-v", "--verbose", action="store_true", help="list every miss")
     args = ap.parse_args(argv)
     result = run(args.tasks, range(args.first_seed, args.first_seed + args.seeds))
-    print("| task | scenes | objects found | false receptacles | receptacles missed | receptacles grown |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print("| task | scenes | objects found | objects split | false receptacles | receptacles missed | receptacles grown |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for task, t in result.items():
-        print(f"| {task} | {t.scenes} | {t.found} / {t.objects} | {t.false_receptacles} | "
+        print(f"| {task} | {t.scenes} | {t.found} / {t.objects} | {t.split} | {t.false_receptacles} | "
               f"{t.receptacles_missed} / {t.receptacles} | {t.receptacles_grown} / {t.receptacles} |")
         if args.verbose:
             for m in t.misses:
