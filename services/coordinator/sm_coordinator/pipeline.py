@@ -62,7 +62,6 @@ from supermimic.contracts.errors import (
     Category,
     CommonCode,
     CoordinatorCode,
-    TrajectoryCode,
     TrajectoryError,
     UnmatchedDetails,
     meaning,
@@ -80,9 +79,6 @@ class ImaginedVideo(BaseModel):
     artifact: str
     fps: float
     generation_id: str
-
-
-ALTERNATIVE_HEADING_DEG = 15.0  # an alternative grasp's heading differs this much from every grasp tried before it
 
 
 class TrajectoryOutcome(BaseModel):
@@ -333,13 +329,13 @@ async def _attempt(ctx: JobContext, aid: AttemptId, sub: Subtask, before: Observ
         track = await track_object(ctx, p, video, obj, timings)
         depth_video = await estimate_depth(ctx, p, video, before, track, timings)
         depth, depth_indices = _decode_depth(depth_video)
-    # 3. choose a grasp (the planner's choice, then the next feasible ones: the hand must also fit at the release)
-    grasps = await choose_grasp(ctx, p, before, obj, sub, timings, limits.max_gripper_width)
-    if not grasps:
+    # 3. choose a grasp
+    grasp = await choose_grasp(ctx, p, before, obj, sub, timings)
+    if grasp is None:
         return Attempt(success=False, reason="execution failure: no grasp candidate"), None
     # 4. the 3D path: RDP -> lift -> base frame -> refine
     first = _first_frame(ctx, video) if video is not None else None
-    plan = await trajectory(ctx, p, track, depth, depth_indices, before, objects, sub, grasps, limits,
+    plan = await trajectory(ctx, p, track, depth, depth_indices, before, objects, sub, grasp, limits,
                             aid.command_id(ctx.id), ablation, timings, first, room_for=room_for)
     if plan.command is None:
         return Attempt(success=False, reason=f"prediction failure: {plan.error_code}: {plan.message}"), None
@@ -550,14 +546,12 @@ async def estimate_depth(ctx: JobContext, p: str, video: ImaginedVideo, obs: Obs
 
 
 async def choose_grasp(ctx: JobContext, p: str, obs: Observation, obj: SceneObject, sub: Subtask,
-                       timings: dict[str, float], max_width: float) -> list[GraspCandidate]:
-    """The planner's choice of grasp, then up to ``grasp_alternatives`` other feasible candidates (``alternatives``);
-    none without a candidate."""
+                       timings: dict[str, float]) -> GraspCandidate | None:
     grasps = await ctx.stage(f"{p}-grasps", "grasp", GraspsResponse, lambda: ctx.call(
         "perception", "POST", "/v1/grasps", GraspsRequest(observation=obs, mask=obj.mask), GraspsResponse,
         key=f"{p}-grasps"), timings)
     if not grasps.candidates:
-        return []
+        return None
     choice = await ctx.stage(f"{p}-select", "grasp", SelectGraspResponse, lambda: ctx.call(
         "planner", "POST", "/v1/select-grasp",
         SelectGraspRequest(observation=obs, candidates=grasps.candidates, subtask=sub), SelectGraspResponse,
@@ -565,64 +559,30 @@ async def choose_grasp(ctx: JobContext, p: str, obs: Observation, obj: SceneObje
     if not 0 <= choice.index < len(grasps.candidates):
         raise JobFailed(JobError(code=CoordinatorCode.BAD_GRASP_CHOICE, message=f"planner chose grasp {choice.index} of "
                                  f"{len(grasps.candidates)}", stage="grasp", service="planner"))
-    chosen = grasps.candidates[choice.index]
-    return [chosen] + alternatives(grasps.candidates, choice.index, max_width, ctx.settings.grasp_alternatives)
-
-
-def alternatives(candidates: Sequence[GraspCandidate], chosen: int, max_width: float, n: int) -> list[GraspCandidate]:
-    """Up to ``n`` candidates other than ``chosen`` that the robot can take (collision-free, within the gripper's
-    opening), best quality first, each at a heading (yaw, modulo the gripper's half turn) at least 15 degrees from
-    the chosen one's and from each other's: the same grasp turned a little fits no better at the release."""
-    def heading(c: GraspCandidate) -> float:
-        from scipy.spatial.transform import Rotation
-
-        x = Rotation.from_quat(np.asarray(c.quat, float)).apply([0.0, 1.0, 0.0])  # the closing direction
-        return float(np.degrees(np.arctan2(x[1], x[0])) % 180.0)
-
-    taken = [heading(candidates[chosen])]
-    out: list[GraspCandidate] = []
-    for i in sorted(range(len(candidates)), key=lambda i: -candidates[i].quality):
-        c = candidates[i]
-        if len(out) >= n or i == chosen or not c.collision_free or not 0 <= c.width <= max_width:
-            continue
-        h = heading(c)
-        if all(min(abs(h - t), 180.0 - abs(h - t)) >= ALTERNATIVE_HEADING_DEG for t in taken):
-            out.append(c)
-            taken.append(h)
-    return out
+    return grasps.candidates[choice.index]
 
 
 async def trajectory(ctx: JobContext, p: str, track: Track2D | None, depth: np.ndarray | None,
                      depth_indices: list[int] | None, obs: Observation, objects: list[SceneObject], sub: Subtask,
-                     grasps: Sequence[GraspCandidate], limits: SafetyLimits, command_id: str, ablation: str | None,
+                     grasp: GraspCandidate, limits: SafetyLimits, command_id: str, ablation: str | None,
                      timings: dict[str, float], video_first_frame: np.ndarray | None = None, *,
                      room_for: Sequence[str] = ()) -> TrajectoryOutcome:
-    """RDP -> lift to 3D -> base frame -> refine, behind the geometry module's one function. ``grasps``: the chosen
-    grasp, then the alternatives tried in turn while the carry is ``path_infeasible`` (the hand or the arm would meet
-    an obstacle: at the release, the knuckles of one heading reach a tall box standing in the bin, those of another
-    do not; held-out meal_prep 2408, 2409)."""
+    """RDP -> lift to 3D -> base frame -> refine, behind the geometry module's one function."""
 
     async def run() -> TrajectoryOutcome:
         # The first import pulls in scipy and OpenCV: off the event loop, which keeps renewing the lease.
         trajectory_from_imagination, overlay_png = await asyncio.to_thread(_geometry, ctx.settings.trajectory_fn)
-        refusals: list[str] = []
-        for k, grasp in enumerate(grasps):
-            try:
-                plan = await asyncio.to_thread(
-                    trajectory_from_imagination, track, depth, depth_indices, obs, objects, sub, grasp,
-                    command_id=command_id, limits=limits, ablation=ablation, room_for=list(room_for),
-                )
-                break
-            except TrajectoryError as exc:
-                if meaning(exc.code).category is not Category.ATTEMPT:
-                    # bad_input: the geometry was called wrongly, a defect, not a property of the scene
-                    raise JobFailed(JobError(code=exc.code, message=str(exc), stage="trajectory")) from exc
-                refusals.append(str(exc))
-                if exc.code != TrajectoryCode.PATH_INFEASIBLE or k == len(grasps) - 1:
-                    # track_lost, depth_invalid (no grasp changes them), or no grasp left: this attempt failed; a
-                    # new one imagines again
-                    tried = f" ({len(refusals)} grasps tried; the first: {refusals[0]})" if len(refusals) > 1 else ""
-                    return TrajectoryOutcome(error_code=exc.code, message=f"{exc}{tried}")
+        try:
+            plan = await asyncio.to_thread(
+                trajectory_from_imagination, track, depth, depth_indices, obs, objects, sub, grasp,
+                command_id=command_id, limits=limits, ablation=ablation, room_for=list(room_for),
+            )
+        except TrajectoryError as exc:
+            if meaning(exc.code).category is not Category.ATTEMPT:
+                # bad_input: the geometry was called wrongly, a defect, not a property of the scene
+                raise JobFailed(JobError(code=exc.code, message=str(exc), stage="trajectory")) from exc
+            # track_lost, depth_invalid, path_infeasible: this attempt failed; a new one imagines again
+            return TrajectoryOutcome(error_code=exc.code, message=str(exc))
         files = {f"{p}-trajectory.json": _artifact_bytes(plan.artifacts),
                  f"{p}-command.json": plan.command.model_dump_json().encode()}
         if overlay_png is not None:

@@ -92,8 +92,6 @@ class Settings(ServiceSettings):
                               "allocator's free pages to the system (glibc malloc_trim(0); no-op elsewhere), so its "
                               "idle RSS falls back instead of holding the biggest job's peak")
 
-    grasp_alternatives: int = Field(default=3, ge=0, description="feasible grasps (at other headings) tried in turn "
-                                    "when the chosen one's carry is path_infeasible, before the attempt fails")
     trajectory_fn: str = Field(
         default="supermimic.geometry:trajectory_from_imagination", description="the one trajectory boundary, module:function"
     )
