@@ -55,10 +55,8 @@ class TabletopParams:
     floor_min_share: float = 0.15
     contents_eps: float = 0.015  # m, DBSCAN radius for the contents of a receptacle
     min_contents_points: int = 80  # full-resolution points; fewer is noise on the walls
-    colour_split_hue: float = 40.0  # degrees of Lab hue between the 2-means a*b* groups of two touching things
-    hue_split_hue: float = 15.0  # degrees between the hue-only groups of two touching things side by side (a single
-    #                              cube's faces differ by 1-4, a red and an orange cube by 25)
-    colour_split_chroma: float = 15.0  # Lab chroma under which a colour has no hue to speak of (grey, black, white)
+    colour_split_hue: float = 40.0  # degrees of Lab hue between two touching things (shading keeps the hue)
+    colour_split_chroma: float = 15.0  # both must be this colourful for their hue to mean anything
     colour_split_mixing: float = 0.15  # at most this share of points with a neighbour of the other colour
     split_max_overlap: float = 0.25  # of the smaller part's x/y box: touching receptacles split with the help of the
     #                                  things standing in them overlap at most this much (they lie side by side)
@@ -232,73 +230,30 @@ def _split_contents(
 
 def _split_by_colour(members: np.ndarray, pts: np.ndarray, lab: np.ndarray, p: TabletopParams) -> list[np.ndarray]:
     """Two things placed side by side (in one receptacle, say) touch, and cluster as one: split them when the points fall
-    into two colour groups (2-means on Lab a*b*) whose hues differ by ``colour_split_hue`` (a shaded face of one thing
-    keeps its hue and only loses chroma) and which each form a blob of their own (few points have a neighbour of the
-    other group, unlike a textured object); else when they fall into two hue groups (``_hue_groups``) that lie side by
-    side.
-
-    2-means on a*b* splits a cube's lit faces from its shaded ones: a red and an orange cube touching (25 degrees of hue
-    apart; a single cube's faces, 1-4) came out as two mixed groups 14 degrees apart, one segment (held-out
-    irregular_traversal 2400, a done step failed). Their hues alone tell them apart. Hue alone also splits a printed box
-    (meal_prep's cereal box, red and yellow, robot seed 2401), whose colours lie on the same faces: hence side by side
-    (``_side_by_side``), which a bottle lying over a can in a bin is not, so the a*b* split comes first."""
+    into two colour groups (2-means on Lab a*b*) whose hues differ (a shaded face of one thing keeps its hue and only
+    loses chroma) and which each form a blob of their own (few points have a neighbour of the other group, unlike a
+    textured object)."""
     if len(members) < 2 * p.min_contents_points:
         return [members]
-    cp = pts[members]
     ab = np.ascontiguousarray(lab[:, 1:])
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
     _, lab2, centres = cv2.kmeans(ab, 2, None, crit, 2, cv2.KMEANS_PP_CENTERS)
+    lab2 = lab2.ravel()
     ab0 = centres - 128.0
     chroma = np.linalg.norm(ab0, axis=1)
-    if chroma.min() >= p.colour_split_chroma and _hue_gap(ab0) >= p.colour_split_hue:
-        groups = _blobs(lab2.ravel(), cp, p)
-        if groups is not None:
-            return [members[g] for g in groups]
-    labels = _hue_groups(lab, cp, p)
-    if labels is not None:
-        groups = _blobs(labels, cp, p)
-        if groups is not None and _side_by_side([cp[g, :2] for g in groups], p.split_max_overlap):
-            return [members[g] for g in groups]
-    return [members]
-
-
-def _hue_gap(ab: np.ndarray) -> float:
-    """Degrees of hue between two a*b* vectors (rows of ``ab``)."""
-    hue = np.degrees(np.arctan2(ab[:, 1], ab[:, 0]))
-    return float(abs((hue[0] - hue[1] + 180.0) % 360.0 - 180.0))
-
-
-def _hue_groups(lab: np.ndarray, cp: np.ndarray, p: TabletopParams) -> np.ndarray | None:
-    """Two groups by hue alone (2-means on the direction of a*b* over the points at least ``colour_split_chroma``
-    colourful; the rest join the group of their nearest such point), or None when their hues lie closer than
-    ``hue_split_hue``."""
-    ab = lab[:, 1:] - 128.0
-    chroma = np.linalg.norm(ab, axis=1)
-    vivid = chroma >= p.colour_split_chroma
-    if vivid.sum() < 2 * p.min_contents_points:
-        return None
-    unit = np.ascontiguousarray(ab[vivid] / chroma[vivid, None], dtype=np.float32)
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)
-    _, lab_v, centres = cv2.kmeans(unit, 2, None, crit, 2, cv2.KMEANS_PP_CENTERS)
-    if _hue_gap(centres) < p.hue_split_hue:
-        return None
-    labels = np.empty(len(cp), int)
-    labels[vivid] = lab_v.ravel()
-    if (~vivid).any():
-        _, near = cKDTree(cp[vivid]).query(cp[~vivid], k=1)
-        labels[~vivid] = lab_v.ravel()[near]
-    return labels
-
-
-def _blobs(labels: np.ndarray, cp: np.ndarray, p: TabletopParams) -> list[np.ndarray] | None:
-    """The two groups of ``labels`` when each is at least ``min_contents_points`` and at most ``colour_split_mixing``
-    of the points have a neighbour of the other group (each a blob of its own); else None."""
-    groups = [np.flatnonzero(labels == k) for k in (0, 1)]
+    hue = np.degrees(np.arctan2(ab0[:, 1], ab0[:, 0]))
+    dhue = abs((hue[0] - hue[1] + 180.0) % 360.0 - 180.0)
+    if chroma.min() < p.colour_split_chroma or dhue < p.colour_split_hue:
+        return [members]
+    groups = [np.flatnonzero(lab2 == k) for k in (0, 1)]
     if min(len(g) for g in groups) < p.min_contents_points:
-        return None
+        return [members]
+    cp = pts[members]
     _, nn = cKDTree(cp).query(cp, k=9)
-    mixing = float(np.mean(np.any(labels[nn[:, 1:]] != labels[:, None], axis=1)))
-    return None if mixing > p.colour_split_mixing else groups
+    mixing = float(np.mean(np.any(lab2[nn[:, 1:]] != lab2[:, None], axis=1)))
+    if mixing > p.colour_split_mixing:
+        return [members]
+    return [members[g] for g in groups]
 
 
 def _describe(mask: np.ndarray, cp: np.ndarray, hgt: np.ndarray, table_z: float | None, p: TabletopParams,
