@@ -26,8 +26,8 @@ def _observe(world):
     return rgb, depth, world.camera.K.matrix(), np.asarray(world.camera.T_base_cam, float)
 
 
-def _assert_found_in(world, settings, thing: str, receptacle: str, min_iou: float = 0.5) -> None:
-    """Segmenting ``world`` now finds ``thing`` as an object of its own (IoU >= ``min_iou`` with its true mask, not a
+def _assert_found_in(world, settings, thing: str, receptacle: str) -> None:
+    """Segmenting ``world`` now finds ``thing`` as an object of its own (IoU >= 0.5 with its true mask, not a
     receptacle), and the segment most like ``receptacle`` is a receptacle."""
     from sm_perception.backends.reference import TabletopObjects
 
@@ -37,7 +37,7 @@ def _assert_found_in(world, settings, thing: str, receptacle: str, min_iou: floa
     masks = [rle_to_mask(o.mask) for o in res.objects]
     found = [iou(m, truth[thing]) for m in masks]
     best = int(np.argmax(found))
-    assert found[best] >= min_iou and not res.objects[best].is_receptacle, (found[best], res.objects[best].is_receptacle)
+    assert found[best] >= 0.5 and not res.objects[best].is_receptacle, (found[best], res.objects[best].is_receptacle)
     assert res.objects[int(np.argmax([iou(m, truth[receptacle]) for m in masks]))].is_receptacle
 
 

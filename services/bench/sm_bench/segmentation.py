@@ -77,6 +77,7 @@ def _drop(world, step, rng: np.random.Generator) -> None:
 
 def score_scene(world, segments, tally: Tally, label: str) -> None:
     """Add one observed scene's counts (see the module docstring) to ``tally``."""
+    from sm_planner.planning import footprint  # the verifier's x/y box of a segment, walls included
     truth = world.segmentation()
     receptacles = set(world.receptacle_names)
     tally.scenes += 1
@@ -93,8 +94,7 @@ def score_scene(world, segments, tally: Tally, label: str) -> None:
             seg = segments[int(np.argmax(cover))]
             box = world.receptacle_volume(name, margin_xy=0.0)
             t_lo, t_hi = np.asarray(box.min, float)[:2], np.asarray(box.max, float)[:2]
-            s_lo = np.asarray(seg.centroid[:2]) - np.asarray(seg.extent[:2]) / 2
-            s_hi = np.asarray(seg.centroid[:2]) + np.asarray(seg.extent[:2]) / 2
+            s_lo, s_hi = footprint(seg)
             beyond = float(np.max(np.concatenate([t_lo - s_lo, s_hi - t_hi])))
             if beyond > GROWN_M:
                 tally.receptacles_grown += 1

@@ -403,13 +403,11 @@ def _reattach(cell_part: np.ndarray, seed_lab: np.ndarray, big: list[int]) -> np
     out = cell_part.copy()
     ring = np.ones((3, 3), np.uint8)
     for k in big:
-        n, comp = cv2.connectedComponents((cell_part == k).astype(np.uint8), connectivity=8)
+        n, comp, stats, _ = cv2.connectedComponentsWithStats((cell_part == k).astype(np.uint8), connectivity=8)
         if n <= 2:
             continue
         near_seed = cv2.dilate((seed_lab == k).astype(np.uint8), ring, iterations=2).astype(bool)
-        touching = [c for c in range(1, n) if np.any(near_seed & (comp == c))]
-        sizes = [int(np.sum(comp == c)) for c in range(1, n)]
-        keep = set(touching) if touching else {1 + int(np.argmax(sizes))}
+        keep = set(np.unique(comp[near_seed]).tolist()) - {0} or {1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))}
         for c in range(1, n):
             if c in keep:
                 continue

@@ -25,6 +25,7 @@ partly hidden object does not become the template.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -229,14 +230,30 @@ class _Template:
 
 class _Anchor:
     """A frame tracked well (its pixels under the tracked mask, its pose's scale and angle), matched against a later
-    frame that frame 0's look no longer explains."""
+    frame that frame 0's look no longer explains. Most anchors are replaced before any frame needs them, so their
+    template and colour blob are built on first use."""
 
     def __init__(self, frame: np.ndarray, mask: np.ndarray, scale: float, angle: float):
-        self.templ, self.blob = _Template(frame, mask), _ColourBlob(frame, mask)
-        vs, us = np.nonzero(mask)
-        self.c = np.array([us.mean(), vs.mean()])
-        self.size = float(max(np.ptp(us), np.ptp(vs)) + 1)
+        self.frame, self.mask = frame, mask
         self.scale, self.angle = scale, angle
+
+    @cached_property
+    def templ(self) -> _Template:
+        return _Template(self.frame, self.mask)
+
+    @cached_property
+    def blob(self) -> _ColourBlob:
+        return _ColourBlob(self.frame, self.mask)
+
+    @cached_property
+    def c(self) -> np.ndarray:
+        vs, us = np.nonzero(self.mask)
+        return np.array([us.mean(), vs.mean()])
+
+    @cached_property
+    def size(self) -> float:
+        vs, us = np.nonzero(self.mask)
+        return float(max(np.ptp(us), np.ptp(vs)) + 1)
 
     def match(self, frame: np.ndarray, c_pred: np.ndarray, s_pred: float, margin: float,
               p: TrackParams) -> tuple[np.ndarray, float, float, float] | None:
