@@ -159,6 +159,24 @@ def test_attempt_level_refusal_fails_the_attempt_not_the_job(coordinator, demo_m
     assert world.calls["grasps"] == record["attempts"] == 2  # each attempt asked once, none retried
 
 
+def test_a_refused_path_keeps_its_intermediates(make_coordinator, demo_mp4, world):
+    """A carry the geometry refuses still leaves its trajectory artifact (the paths, the refused command, the
+    contact), and the attempt's record shows its paths: which part hit what is read from the job, not guessed."""
+    world.M = 1
+    coordinator = make_coordinator(trajectory_fn="doubles:refusing_trajectory")
+    job = coordinator.submit(demo_mp4).json()
+    done = coordinator.wait(job["id"])
+    assert done["status"] == "failed" and done["error"]["code"] == "subtasks_failed"
+    assert "path_infeasible" in done["subtasks"][0]["reason"]
+    get = lambda name: coordinator.http.get(f"/v1/jobs/{job['id']}/artifacts/{name}")  # noqa: E731
+    trajectory = get("s0a1-trajectory.json").json()
+    assert trajectory["refusal"] == "the palm would reach an obstacle"
+    assert len(trajectory["refined_path"]["points"]) >= 2
+    attempt = get("s0a1-attempt.json").json()
+    assert attempt["executed"] is False and attempt["paths"] is not None
+    assert world.executions == []  # nothing refused reaches the robot
+
+
 def test_fifty_jobs_at_once(make_coordinator, demo_mp4, world):
     world.M = 1
     coordinator = make_coordinator(workers="8")

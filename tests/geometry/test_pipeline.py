@@ -103,6 +103,10 @@ def test_path_infeasible_when_the_wall_is_taller_than_the_workspace(scene: dict)
     with pytest.raises(TrajectoryError) as e:
         run(scene, limits=limits(top=0.13))
     assert e.value.code == "path_infeasible"
+    # the refusal keeps what was computed before it, to be looked at like a plan
+    art = e.value.artifacts
+    assert art is not None and art["refusal"] == e.value.message
+    assert len(art["refined_path"]["points"]) >= 2 and "refine" in art
 
 
 def test_bad_input(scene: dict) -> None:

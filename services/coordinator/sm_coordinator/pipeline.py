@@ -581,7 +581,10 @@ async def trajectory(ctx: JobContext, p: str, track: Track2D | None, depth: np.n
             if meaning(exc.code).category is not Category.ATTEMPT:
                 # bad_input: the geometry was called wrongly, a defect, not a property of the scene
                 raise JobFailed(JobError(code=exc.code, message=str(exc), stage="trajectory")) from exc
-            # track_lost, depth_invalid, path_infeasible: this attempt failed; a new one imagines again
+            # track_lost, depth_invalid, path_infeasible: this attempt failed; a new one imagines again. A refused
+            # path keeps its intermediates, the contact that refused it included, as a planned one does.
+            if exc.artifacts is not None:
+                await ctx.put_artifacts({f"{p}-trajectory.json": _artifact_bytes(exc.artifacts)})
             return TrajectoryOutcome(error_code=exc.code, message=str(exc))
         files = {f"{p}-trajectory.json": _artifact_bytes(plan.artifacts),
                  f"{p}-command.json": plan.command.model_dump_json().encode()}

@@ -196,13 +196,17 @@ class TrajectoryError(Exception):
     ``code``: ``track_lost`` (too few valid frames of the track: imagine again), ``depth_invalid`` (invalid depth at
     every waypoint), ``path_infeasible`` (the refined path still collides or leaves the workspace; never sent to the
     robot), ``bad_input`` (inconsistent arguments: a caller bug, not a property of the scene).
+    ``artifacts``: the intermediates computed before the refusal (the same keys as a plan's), where there are any,
+    so a refused path can be looked at like a planned one.
     """
 
-    def __init__(self, code: TrajectoryCode, message: str, details: dict[str, Any] | None = None) -> None:
+    def __init__(self, code: TrajectoryCode, message: str, details: dict[str, Any] | None = None, *,
+                 artifacts: dict[str, Any] | None = None) -> None:
         super().__init__(f"{code}: {message}")
         self.code = TrajectoryCode(code)
         self.message = message
         self.details: dict[str, Any] = details or {}
+        self.artifacts = artifacts
 
 
 class UnmatchedDetails(Contract):

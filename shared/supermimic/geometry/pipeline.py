@@ -331,11 +331,15 @@ def trajectory_from_imagination(
                      "in_workspace": result.in_workspace, "obstacle_points": int(len(cloud)), "table_z": table_z,
                      "phi": p.phi, "weights": asdict(p.weights)}
     interior = result.path[1:-1]
+    def refused(message: str, details: dict[str, Any]) -> TrajectoryError:
+        art["refusal"] = message
+        return TrajectoryError(TrajectoryCode.PATH_INFEASIBLE, message, details, artifacts=art)
+
     if not (np.all(interior >= lo - 1e-6) and np.all(interior <= hi + 1e-6)):
-        raise TrajectoryError(TrajectoryCode.PATH_INFEASIBLE, "refined path leaves the workspace", art["refine"])
+        raise refused("refined path leaves the workspace", art["refine"])
     if result.min_clearance < p.collision_margin:
-        raise TrajectoryError(TrajectoryCode.PATH_INFEASIBLE, f"refined path passes {result.min_clearance:.3f} m from an obstacle "
-                              f"(< {p.collision_margin} m)", art["refine"])
+        raise refused(f"refined path passes {result.min_clearance:.3f} m from an obstacle (< {p.collision_margin} m)",
+                      art["refine"])
 
     # 7: the gripper's command, its carry raised until the hand and the arm's links clear the obstacles
     def command_for(path: np.ndarray) -> ExecuteCommand:
@@ -351,13 +355,15 @@ def trajectory_from_imagination(
         art["refined_path"] = {"frame": "base", "points": _json_points(carried)}
     refusal = carry_refusal(hand)
     if refusal is not None:
-        raise TrajectoryError(TrajectoryCode.PATH_INFEASIBLE, refusal, hand)
+        art["command"] = command.model_dump()  # the refused command: the poses ``hand["contact"]["pose"]`` counts
+        raise refused(refusal, hand)
     if limits is not None:
         wl, wh = np.asarray(limits.workspace.min), np.asarray(limits.workspace.max)
         wps = np.asarray(command.waypoints)
         if not (np.all(wps >= wl) and np.all(wps <= wh)):
-            raise TrajectoryError(TrajectoryCode.PATH_INFEASIBLE, "a gripper waypoint is outside the robot's workspace",
-                                  {"workspace": limits.workspace.model_dump()})
+            art["command"] = command.model_dump()
+            raise refused("a gripper waypoint is outside the robot's workspace",
+                          {"workspace": limits.workspace.model_dump()})
     art["command"] = command.model_dump()
     return TrajectoryPlan(command=command, artifacts=art)
 

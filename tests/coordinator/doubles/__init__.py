@@ -54,7 +54,7 @@ from supermimic.contracts import (
     WristTrack,
 )
 from supermimic.contracts.common import Box3D
-from supermimic.contracts.errors import CommonCode, ErrorCode, PlannerCode, RobotCode, UnmatchedDetails
+from supermimic.contracts.errors import CommonCode, ErrorCode, PlannerCode, RobotCode, TrajectoryCode, TrajectoryError, UnmatchedDetails
 from supermimic.service import LEASE_TOKEN_HEADER
 
 W, H = 64, 48
@@ -384,12 +384,6 @@ def robot_app(world: World) -> FastAPI:
 # ---------------------------------------------------------------- trajectory stand-in
 
 
-class TrajectoryError(Exception):
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
-
-
 class _Plan:
     def __init__(self, command, artifacts):
         self.command, self.artifacts = command, artifacts
@@ -402,12 +396,22 @@ def trajectory_double(track, depth, depth_indices, observation, objects, subtask
     from supermimic.contracts import ExecuteCommand, GraspPose
 
     if track is not None and all(f.centroid_px is None for f in track.frames):
-        raise TrajectoryError("track_lost", "no frame of the track has the object")
+        raise TrajectoryError(TrajectoryCode.TRACK_LOST, "no frame of the track has the object")
     end = _base_point(44.0, 24.0, float(depth[-1, 24, 44]) if depth is not None else 0.98)
     end[2] += 0.08
     cmd = ExecuteCommand(command_id=command_id, grasp=GraspPose(position=grasp.position, quat=grasp.quat,
                                                                 width=grasp.width), waypoints=[end])
     return _Plan(cmd, {"trajectory.json": {"points": [end], "frame": "base"}})
+
+
+def refusing_trajectory(*args, **kwargs):
+    """The real geometry, whose every path is then refused as a carry that would hit something (what the geometry
+    raises when its hand check fails), with the plan's intermediates kept on the error."""
+    from supermimic.geometry import trajectory_from_imagination
+
+    plan = trajectory_from_imagination(*args, **kwargs)
+    artifacts = {**plan.artifacts, "refusal": "the palm would reach an obstacle"}
+    raise TrajectoryError(TrajectoryCode.PATH_INFEASIBLE, "the palm would reach an obstacle", artifacts=artifacts)
 
 
 def trajectory_fn_path() -> str:
