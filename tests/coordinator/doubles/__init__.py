@@ -54,7 +54,15 @@ from supermimic.contracts import (
     WristTrack,
 )
 from supermimic.contracts.common import Box3D
-from supermimic.contracts.errors import CommonCode, ErrorCode, PlannerCode, RobotCode, TrajectoryCode, TrajectoryError, UnmatchedDetails
+from supermimic.contracts.errors import (
+    CommonCode,
+    ErrorCode,
+    PlannerCode,
+    RobotCode,
+    TrajectoryCode,
+    TrajectoryError,
+    UnmatchedDetails,
+)
 from supermimic.service import LEASE_TOKEN_HEADER
 
 W, H = 64, 48
