@@ -135,3 +135,38 @@ def test_a_carry_inside_the_margin_runs_and_one_that_reaches_an_obstacle_is_refu
     assert carry_refusal(r) is None and r["within_margin"] is True
     why = carry_refusal(record(-0.015))
     assert why is not None and "knuckles would reach an obstacle 10 mm deep" in why
+
+
+def test_the_release_rises_when_the_hand_meets_a_tall_thing_beside_it() -> None:
+    """A box standing beside the only spot in a small bin: the fingers clear it, the knuckles and palm above them do
+    not (held-out meal_prep 2408 and 2409: the palm 14-15 mm into the cereal box standing in the bin, refused after
+    raising the carry 25 times). The carry's interior rising does not help there; the release itself rises, by at
+    most ``release_rise_max``, until the hand clears the box's top. Without that budget the carry is refused."""
+    from supermimic.contracts import GraspCandidate
+    from supermimic.geometry import TrajectoryParams
+    from supermimic.geometry.pick_place import plan_pick_and_place
+    from supermimic.geometry.pipeline import carry_refusal, clear_the_hand
+
+    grasp = GraspCandidate(position=[0.3, 0.0, 0.0], quat=[1.0, 0.0, 0.0, 0.0], width=0.05, quality=1.0,
+                           approach=[0.0, 0.0, -1.0], collision_free=True)
+    path = np.array([[0.3, 0.0, 0.0], [0.4, 0.0, 0.12], [0.5, 0.0, 0.0]])  # the object's centre; the grip is there
+    # the box: its near face 6 cm from the release along the closing line, its top 7 cm above the release
+    xs, ys, zs = np.meshgrid(np.arange(0.47, 0.531, 0.01), np.arange(0.06, 0.101, 0.01), np.arange(-0.10, 0.071, 0.01))
+    cloud = np.stack([xs.ravel(), ys.ravel(), zs.ravel()], axis=1)
+
+    def command_for(p: np.ndarray):  # as the pipeline makes it: the path ends at the release
+        return plan_pick_and_place(grasp, p, p[-1], 0.10, 0.12, command_id="c", object_point=path[0])
+
+    def carry(params: TrajectoryParams):
+        command, carried, record = clear_the_hand(command_for, path, cloud, grasp, 0.4, params)
+        return command, carried, record, carry_refusal(record)
+
+    _, _, record, refused = carry(TrajectoryParams(release_rise_max=0.0))
+    assert refused is not None and record["release_raised_m"] == 0.0
+    assert record["contact"]["part"] in ("knuckles", "palm")
+    command, carried, record, refused = carry(TrajectoryParams())
+    assert refused is None, refused
+    assert 0.0 < record["release_raised_m"] <= TrajectoryParams().release_rise_max + 1e-9, record
+    np.testing.assert_allclose(carried[-1], path[-1] + [0.0, 0.0, record["release_raised_m"]])
+    np.testing.assert_allclose(command.waypoints[-1], carried[-1])  # the robot releases there
+    np.testing.assert_allclose(carried[0], path[0])  # the object's rest does not move

@@ -94,25 +94,26 @@ def test_release_goes_beside_what_already_lies_in_the_receptacle() -> None:
 
 def test_release_keeps_the_closed_fingers_off_what_lies_in_the_receptacle() -> None:
     """The fingers reach past the carried object along the closing line: a spot where the object clears the box
-    standing in the bin may still close a finger on the box. With the hand's footprint (``hand_half_xy``), the
+    standing in the bin may still close a finger on the box. With the hand's footprint (``hand_parts``), the
     release keeps the fingers clear of it too (tuning-block meal_prep 1006 and 1010: a finger 3-6 mm into the cereal
     box at the loaf's release, refused as path_infeasible)."""
     from supermimic.geometry.collision import GripperModel
-    from supermimic.geometry.pick_place import hand_half_xy
+    from supermimic.geometry.pick_place import hand_parts
 
     tray, cube, box, centre, _ = _box_in_tray()
     c = np.asarray(cube.centroid)
     # closing along the base frame's y (the grip frame's y; quat (1, 0, 0, 0) turns it about x: y stays the line)
     grasp = GRASP.model_copy(update={"position": c.tolist(), "width": float(cube.extent[1]) + 0.016})
     fingers = GripperModel().finger_boxes(grasp.width)
-    hand = hand_half_xy(grasp, c, fingers)
+    [(hand, below)] = hand_parts(grasp, c, [fingers])
     assert hand[1] > cube.extent[1] / 2 + 0.01  # the fingers stand out along the closing line
+    assert below > 0  # and reach below the object's centre
     def fingers_clear(r: np.ndarray) -> bool:
         gap = np.abs(r[:2] - centre[:2]) - np.asarray(box.extent[:2]) / 2
         return bool(gap[0] >= hand[0] - 1e-9 or gap[1] >= hand[1] - 1e-9)
 
     assert not fingers_clear(release_point(tray, cube, 0.03, occupants=[box]))  # the object's footprint alone
-    assert fingers_clear(release_point(tray, cube, 0.03, occupants=[box], hand_half=hand))
+    assert fingers_clear(release_point(tray, cube, 0.03, occupants=[box], hand=[(hand, below)]))
 
 
 def test_release_leaves_room_for_what_the_plan_brings_to_the_same_receptacle_later() -> None:

@@ -151,3 +151,22 @@ def test_obstacles_exclude_table_target_destination_and_robot(scene: dict) -> No
     cloud2, _ = obstacle_cloud(robot_over_wall, objects, objects[0], objects[1], release, 0.0,
                                TrajectoryParams(ee_exclusion_radius=0.1))
     assert not np.any(np.all((cloud2 >= WALL.lo - 0.005) & (cloud2 <= WALL.hi + 0.005), axis=1)[cloud2[:, 2] > 0.1])
+
+
+def test_a_thing_stacked_on_another_is_let_go_lower_than_into_a_receptacle(scene: dict) -> None:
+    """Onto a thing (no receptacle: a block to stack on) the object is let go ``stack_release_clearance`` above its
+    top, not ``release_clearance``: a small top has no wall to keep what drops on it (tower_and_basket 3103: a cube
+    let go 4 cm above a 5.6 cm block came to rest beside it)."""
+    p = TrajectoryParams()
+    assert p.stack_release_clearance < p.release_clearance
+    tray = next(o for o in scene["objects"] if o.id == "tray")
+    block = tray.model_copy(update={"is_receptacle": False, "opening": None})
+    objects = [block if o.id == "tray" else o for o in scene["objects"]]
+    plain = run(scene)
+    stacked = trajectory_from_imagination(scene["track"], scene["depth"], None, scene["obs"], objects, subtask(),
+                                          grasp_for(scene["sc"].target), command_id="cmd-1", limits=limits())
+    half = scene["sc"].target.hi[2] - scene["sc"].target.centre[2]
+    top = block.top_z if block.top_z is not None else block.centroid[2] + block.extent[2] / 2
+    np.testing.assert_allclose(stacked.artifacts["release_object_point"][2], top + half + p.stack_release_clearance,
+                               atol=1e-9)
+    assert stacked.artifacts["release_object_point"][2] < plain.artifacts["release_object_point"][2]

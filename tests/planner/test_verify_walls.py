@@ -77,3 +77,36 @@ def test_the_destination_segment_grown_over_the_target_outside_does_not_take_it_
     after = [grown(o) if ids_a[o.id] == "white" else o for o in after]
     v = verify_step(st, rgb_b, rgb_a, before, after, holding_after=False, execution=_report(ids_b, before, "white"))
     assert v.success, v.reason
+
+
+def _stacked(top_above: float):
+    """The red block put on the blue one (a destination that is no receptacle: stacking), its top ``top_above`` m
+    above the blue block's top after the motion, its centre over the blue block's."""
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "blue")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3)
+    base = next(o for o in before if o.id == st.loc)
+    base_top = base.centroid[2] + base.extent[2] / 2
+    height = next(o for o in before if o.id == st.obj).extent[2]
+    # the segment's box reaches down to the table whatever the thing stands on, as perception's does
+    top = base_top + top_above
+    after = [o.model_copy(update={"centroid": [base.centroid[0] + 0.004, base.centroid[1], top / 2],
+                                  "extent": [o.extent[0], o.extent[1], top], "top_z": top})
+             if ids_a[o.id] == "red" else o for o in after]
+    return st, rgb_b, rgb_a, before, after, height
+
+
+def test_a_thing_stacked_on_another_passes_and_one_set_down_beside_it_does_not():
+    """tower_and_basket 3103 (own task file, robot seed 3103): the cube set down beside the block, on the spot under
+    it, lay within ``margin_m`` of the block's footprint and passed as stacked. On the block, its centre (its top less
+    half its height) lies above the block's top; beside it, below."""
+    p = VerifyParams()
+    for on in (0.024, 0.016):  # its whole height above the block's top; a little sunk in, as a tilted one
+        st, rgb_b, rgb_a, before, after, height = _stacked(on)
+        ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False, params=p)
+        assert ok, (on, reason)
+    assert height == 0.024
+    for beside in (0.0, -0.006):  # its top level with the block's, or lower: its centre 12-18 mm below that top
+        st, rgb_b, rgb_a, before, after, _ = _stacked(beside)
+        ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False, params=p)
+        assert not ok and "not on it" in reason, (beside, reason)

@@ -152,13 +152,19 @@ def test_the_scorer_records_each_motion_what_it_achieved_and_what_it_knocked_abo
 
 def test_a_step_onto_another_object_is_scored_as_stacking():
     """A task whose destination is an object (stacking): the scorer judges the space on top of it, not a
-    receptacle; an object set down beside the support is not on it."""
+    receptacle, even when the support stands in a receptacle whose volume reaches over it; an object set down
+    beside the support is not on it."""
     from pathlib import Path
 
     from sm_robot.sim.world import SimWorld
 
     task = Path(__file__).resolve().parents[1] / "tasks" / "stack_and_sort.yaml"
     world = SimWorld(task, seed=3, width=320, height=240)
+    spot, _ = world.object_pose("black_spot")
+    z = world.object_pose("blue_base")[0][2] + float(world.task.receptacle("black_spot").size[2])
+    world.set_object_pose("blue_base", [spot[0], spot[1], z + 0.002])  # the support on the spot, as the task has it
+    world.settle(0.6)
+    assert world.placement("blue_base") == "black_spot"
     base, _ = world.object_pose("blue_base")
     top = float(world.collision_corners("blue_base")[:, 2].max())
     assert not world.in_destination("yellow_cube", "blue_base")[0]

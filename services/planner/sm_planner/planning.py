@@ -30,6 +30,7 @@ from supermimic.contracts import (
 )
 from supermimic.contracts.errors import PlannerCode, UnmatchedDetails
 from supermimic.geometry.change import ChangeParams, DepthChange, surface_top
+from supermimic.geometry.pick_place import is_stack_destination
 
 GUIDE_TEMPLATE = "a robot arm picks up the {obj} and places it in the {loc}"
 
@@ -90,6 +91,10 @@ class VerifyParams:
     #   its footprint (x/y box) lies outside a walled destination's outer footprint (walls included): a thing in a
     #   walled receptacle lies within its walls, one propped on the wall half outside does not, though its centroid
     #   can lie within ``margin_m`` of the opening (irregular_traversal 2006, 2008: a cube tilted on a plate's wall)
+    stack_below_top_m: float = 0.01  # a thing put on another thing (a destination that is no receptacle: stacking)
+    #   rests on its top, so its centre lies above that top; one whose centre lies more than this below it stands
+    #   beside it or leans on it, m (tower_and_basket 3103: a cube set down beside the block, on the spot under it,
+    #   passed as on it: within ``margin_m`` of the block's footprint)
     change: ChangeParams = ChangeParams()  # what counts as appeared (``supermimic.geometry.change``)
 
 
@@ -481,6 +486,8 @@ def placed_by_change(dest: SceneObject, target: SceneObject, appeared: np.ndarra
                       f"but held through the carry, released over the opening, and gone from where it was")
     m = params.margin_m
     inside = np.all((pts[:, :2] >= lo[:2] - m) & (pts[:, :2] <= hi[:2] + m), axis=1)
+    if is_stack_destination(dest):
+        inside &= pts[:, 2] >= _top(dest) - params.stack_below_top_m  # below its top is beside it
     outside = 1.0 - float(inside.mean())
     if outside > params.change_outside_share:
         return False, (f"{NOT_FOUND}; {outside:.0%} of what appeared after the motion lies outside destination "
@@ -701,6 +708,17 @@ def verify_placement(
         if (share := outside_share(target, o_lo, o_hi)) > params.footprint_outside_share:
             return (False, f"target {target.id}'s centre lies in destination {dest.id}, but {share:.0%} of its footprint "
                     f"lies outside the destination's walls: it is propped on the wall, half outside", target.id)
+    if inside and is_stack_destination(before[subtask.loc]):
+        # Stacked: its centre above the thing's top, as that was seen before (the after view may merge the two).
+        # A segment's box reaches down to the table, so its centre is no centre of a stacked thing: the centre is
+        # its top less half its height, as it was seen before the motion (standing on the table, in the usual case;
+        # seen on something else, the height is overstated, and the check errs towards a retry).
+        top = _top(before[subtask.loc])
+        centre_z = _top(target) - float(before[subtask.obj].extent[2]) / 2
+        if centre_z < top - params.stack_below_top_m:
+            return (False, f"target {target.id} lies at destination {dest.id} but its centre is "
+                    f"{top - centre_z:.3f} m below that one's top: it stands beside it or leans on it, not on it",
+                    target.id)
     if inside:
         return True, f"target {target.id} rests inside destination {dest.id} (moved {moved:.3f} m)", target.id
     off = np.maximum(lo - margin_m - c, 0) + np.maximum(c - hi - margin_m, 0)

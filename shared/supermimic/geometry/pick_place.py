@@ -22,17 +22,23 @@ def opening_box(destination: SceneObject) -> tuple[np.ndarray, np.ndarray]:
     return c - e / 2, c + e / 2
 
 
+def is_stack_destination(destination: SceneObject) -> bool:
+    """A destination that is a thing, not a receptacle: what is put there is stacked on its top."""
+    return not (destination.is_receptacle or destination.opening is not None)
+
+
 def _half_xy(o: SceneObject | None) -> np.ndarray:
     """Half the footprint (x, y) of an object, base frame; zero without one. A carried object keeps its orientation,
     so its axis-aligned footprint holds at release too."""
     return np.asarray(o.extent[:2], float) / 2 if o is not None else np.zeros(2)
 
 
-def _room(cand: np.ndarray, half: np.ndarray, boxes: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-    """For footprints of half size ``half`` centred at each of ``cand`` (N, 2): the gap (m) to the nearest of the
-    axis-aligned ``boxes`` (lo, hi); negative by the overlap's depth when it overlaps one; inf with no boxes."""
+def _room(cand: np.ndarray, boxes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
+    """For footprints centred at each of ``cand`` (N, 2): the gap (m) to the nearest of the axis-aligned ``boxes``
+    (lo, hi, half: the half size of the footprint that must keep off that box); negative by the overlap's depth when
+    it overlaps one; inf with no boxes."""
     room = np.full(len(cand), np.inf)
-    for blo, bhi in boxes:
+    for blo, bhi, half in boxes:
         lo, hi = blo - half, bhi + half  # grown by the footprint: the footprint overlaps iff its centre is inside
         gap = np.max(np.maximum(lo - cand, cand - hi), axis=1)  # apart when apart along one axis
         room = np.minimum(room, gap)
@@ -44,25 +50,34 @@ def _grid(centre: np.ndarray, half: np.ndarray, n: int = 9) -> np.ndarray:
     return np.stack([gu.ravel(), gv.ravel()], axis=1)
 
 
-def hand_half_xy(grasp: GraspCandidate | GraspPose, object_point: np.ndarray, fingers: Sequence[tuple[np.ndarray,
-                 np.ndarray]], margin: float = 0.0) -> np.ndarray:
-    """Half the footprint (x, y, base frame) of the closed fingers around ``object_point`` (the carried object's
-    centroid), grown by ``margin``: ``fingers`` are the finger boxes (lo, hi) in the grip frame at the grasp's width.
-    The fingers reach past the object along the closing line, so the spot a released object needs is the larger of
-    its own footprint and this one."""
+HandPart = tuple[np.ndarray, float]
+"""One part of the closed hand around a carried object: the half size (x, y, base frame, m) of its footprint about
+the object's centroid, and how far (m) its lowest point lies below that centroid (negative: above it), each grown by
+the margin the hand keeps."""
+
+
+def hand_parts(grasp: GraspCandidate | GraspPose, object_point: np.ndarray,
+               parts: Sequence[Sequence[tuple[np.ndarray, np.ndarray]]], margin: float = 0.0) -> list[HandPart]:
+    """The footprint and height of each of ``parts`` (each a list of boxes (lo, hi) in the grip frame: the closed
+    fingers, the knuckles, the palm) held at ``grasp`` around ``object_point`` (the carried object's centroid),
+    grown by ``margin``. The fingers reach past the object along the closing line, and the knuckles and palm above it
+    are wider still: a spot a released object fits may still put the palm on a tall thing beside it."""
     from scipy.spatial.transform import Rotation
 
     R = Rotation.from_quat(np.asarray(grasp.quat, float)).as_matrix()
-    corners = np.array([[x, y, z] for lo, hi in fingers for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                        for z in (lo[2], hi[2])])
-    xy = (corners @ R.T + np.asarray(grasp.position, float))[:, :2] - np.asarray(object_point, float)[:2]
-    return np.max(np.abs(xy), axis=0) + margin
+    out: list[HandPart] = []
+    for boxes in parts:
+        corners = np.array([[x, y, z] for lo, hi in boxes for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                            for z in (lo[2], hi[2])])
+        rel = corners @ R.T + np.asarray(grasp.position, float) - np.asarray(object_point, float)
+        out.append((np.max(np.abs(rel[:, :2]), axis=0) + margin, float(-np.min(rel[:, 2])) + margin))
+    return out
 
 
 def release_point(destination: SceneObject, obj: SceneObject | None, clearance: float,
                   aim: np.ndarray | None = None, margin: float = 0.02,
                   occupants: Sequence[SceneObject] = (), room_for: Sequence[SceneObject] = (),
-                  hand_half: np.ndarray | None = None) -> np.ndarray:
+                  hand: Sequence[HandPart] = ()) -> np.ndarray:
     """Where the carried object's centroid is released (base frame, m): above the destination's opening.
 
     xy: ``aim`` (the imagined final point) clamped into the opening shrunk by ``margin`` plus the object's half
@@ -70,8 +85,9 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
     guarantees it is inside (where occupants leave no room so, the margin gives way before a spot on top of an
     occupant is taken). With ``occupants`` (things already lying in the destination) or ``room_for`` (things the
     plan brings to it later) the spot is moved, within the same bounds, to where the carried object's footprint keeps
-    the most room from the occupants' (up to ``FREE_ROOM_M``; with ``hand_half``, the closed fingers' footprint
-    counts there too, so they do not close on an occupant: ``hand_half_xy``) and, after it, leaves the most room for the largest
+    the most room from the occupants' (up to ``FREE_ROOM_M``; with ``hand``, the footprint of each part of the hand
+    that comes down below an occupant's top at the release counts against that occupant too, so the fingers do not
+    close on it and the palm does not come down on it: ``hand_parts``) and, after it, leaves the most room for the largest
     thing still to come; among spots as good, the one nearer the preferred point. A box set in the middle of a small
     bin leaves no room for the loaf that follows it; one pushed to a wall does. z: the destination's rim (``top_z``;
     the opening box's top, or the box's, when it is unknown), or the top of an occupant still under the object's
@@ -87,18 +103,25 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
     xy = centre[:2] if aim is None or not np.all(np.isfinite(aim)) else np.clip(aim[:2], centre[:2] - half,
                                                                               centre[:2] + half)
     floor_z = hi[2]
+    half_height = float(obj.extent[2]) / 2 if obj is not None else 0.0
     boxes = [(np.asarray(o.centroid[:2], float) - _half_xy(o), np.asarray(o.centroid[:2], float) + _half_xy(o),
               o.top_z if o.top_z is not None else o.centroid[2] + o.extent[2] / 2) for o in occupants]
     if boxes or room_for:
-        rects = [(b[0], b[1]) for b in boxes]
-        need = own if hand_half is None else np.maximum(own, hand_half)
+        at = floor_z + half_height + clearance  # the object's centroid at a release beside the occupants
+
+        def need(top: float) -> np.ndarray:
+            """The footprint that keeps off an occupant whose top is ``top``: the object's, and each hand part's
+            that comes down below that top."""
+            return np.max([own, *(half for half, below in hand if at - below < top)], axis=0)
+
+        rects = [(blo, bhi, need(top)) for blo, bhi, top in boxes]
         # Spots keep ``margin`` from the walls; where every such spot overlaps an occupant, the margin gives way
         # before the occupant does: an object against the wall beats one set on top of another (irregular_traversal
         # 1006: an orange cube stacked on the red one in a small plate). The footprint stays inside the opening: a
         # centre let out to the plate's edge left the cube on its rim (1005, in a check run), a false success.
         for bound in (half, np.maximum((hi[:2] - lo[:2]) / 2 - own, 0.0)):
             cand = _grid(centre[:2], bound)
-            room = _room(cand, need, rects)
+            room = _room(cand, rects)
             if np.max(room) >= -1e-9:  # touching is room enough
                 break
         score = np.minimum(room, FREE_ROOM_M)
@@ -107,15 +130,14 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
             big = max(room_for, key=lambda o: float(np.prod(o.extent[:2])))
             bhalf = _half_xy(big)
             later = _grid(centre[:2], np.maximum((hi[:2] - lo[:2]) / 2 - margin - bhalf, 0.0))
-            left = np.array([np.max(_room(later, bhalf, rects + [(c - own, c + own)]))
-                             for c in cand])
+            taken = [(blo, bhi, bhalf) for blo, bhi, _ in rects]
+            left = np.array([np.max(_room(later, taken + [(c - own, c + own, bhalf)])) for c in cand])
             score = score + np.minimum(left, FREE_ROOM_M)
         score = score - 0.1 * np.linalg.norm(cand - xy, axis=1)
         xy = cand[int(np.argmax(score))]
         for blo, bhi, top in boxes:
             if np.all(xy + own > blo + 1e-9) and np.all(xy - own < bhi - 1e-9):
                 floor_z = max(floor_z, float(top))
-    half_height = float(obj.extent[2]) / 2 if obj is not None else 0.0
     return np.array([xy[0], xy[1], floor_z + half_height + clearance])
 
 

@@ -35,7 +35,7 @@ from .ablations import static_waypoints, straight_carry
 from .collision import CollisionChecker, CollisionModel, Contact, collides, segment_points
 from .errors import TrajectoryError
 from .lift import depth_to_points, lift_to_3d, scale_intrinsics
-from .pick_place import hand_half_xy, occupants_of, plan_pick_and_place, release_point
+from .pick_place import hand_parts, is_stack_destination, occupants_of, plan_pick_and_place, release_point
 from .rdp import rdp
 from .refine import RefineWeights, refine_path
 
@@ -67,6 +67,10 @@ class TrajectoryParams:
     retreat_height: float = 0.10
     release_width: float = 0.08
     release_clearance: float = 0.04  # object bottom above the destination's opening at release
+    # the same onto a thing (stacking: a destination that is no receptacle), whose top is small and has no wall to
+    # keep what drops on it: lower, so it lands where it is let go (tower_and_basket 3103: a cube let go 4 cm above a
+    # 5.6 cm block came to rest beside it)
+    stack_release_clearance: float = 0.015
     carry_clearance: float = 0.015  # object bottom above the table while carried
     grid_cells: int = 8  # no_fdp: candidate grid per side
     carry_height: float = 0.15  # no_fdp / no_path_guidance: carry height above the surface
@@ -79,6 +83,9 @@ class TrajectoryParams:
     hand_lift_step: float = 0.01  # m a carry point near a contact is raised per round
     hand_lift_radius: float = 0.06  # m; carry points this close (horizontally) to a contact's pose are raised
     hand_lift_rounds: int = 25  # raising rounds before the carry is declared infeasible
+    # m the release may then rise, by ``hand_lift_step``, when the hand still meets something at the release itself
+    # (the palm on a box standing beside the spot in a small bin): the object drops that much further
+    release_rise_max: float = 0.06
 
 
 @dataclass
@@ -286,10 +293,12 @@ def trajectory_from_imagination(
 
     occupants = occupants_of(dest, objects, exclude=[obj.id]) if dest is not None else []
     to_come = [o for o in objects if o.id in set(room_for or ()) and o.id != obj.id]
-    fingers = p.collision.gripper.finger_boxes(float(grasp.width))
-    hand_half = hand_half_xy(grasp, centroid, fingers, p.collision.margin)
-    release = (release_point(dest, obj, p.release_clearance, aim, occupants=occupants, room_for=to_come,
-                             hand_half=hand_half)
+    gripper = p.collision.gripper
+    knuckles, palm = gripper.body_boxes()
+    hand = hand_parts(grasp, centroid, [gripper.finger_boxes(float(grasp.width)), [knuckles], [palm]],
+                      p.collision.margin)
+    clearance = p.stack_release_clearance if dest is not None and is_stack_destination(dest) else p.release_clearance
+    release = (release_point(dest, obj, clearance, aim, occupants=occupants, room_for=to_come, hand=hand)
                if dest is not None else
                np.array([aim[0], aim[1], max(aim[2], centroid[2]) + p.release_clearance]) if aim is not None else None)
     if release is None:
@@ -343,8 +352,8 @@ def trajectory_from_imagination(
 
     # 7: the gripper's command, its carry raised until the hand and the arm's links clear the obstacles
     def command_for(path: np.ndarray) -> ExecuteCommand:
-        return plan_pick_and_place(
-            grasp, path, release + offset, p.approach_height, p.lift_height, command_id=command_id,
+        return plan_pick_and_place(  # the path ends at the release (raised by clear_the_hand when it must be)
+            grasp, path, path[-1] + offset, p.approach_height, p.lift_height, command_id=command_id,
             object_point=centroid, retreat_height=p.retreat_height, release_width=p.release_width,
             max_gripper_width=None if limits is None else limits.max_gripper_width, simplify_m=p.simplify_m,
         )
@@ -353,6 +362,7 @@ def trajectory_from_imagination(
     art["hand_collision"] = hand
     if carried is not result.path:
         art["refined_path"] = {"frame": "base", "points": _json_points(carried)}
+        art["release_object_point"] = carried[-1].tolist()
     refusal = carry_refusal(hand)
     if refusal is not None:
         art["command"] = command.model_dump()  # the refused command: the poses ``hand["contact"]["pose"]`` counts
@@ -382,7 +392,8 @@ def carry_refusal(hand: dict[str, Any]) -> str | None:
         hand["within_margin"] = True
         return None
     return (f"the {contact['part']} would reach an obstacle {(-contact['clearance'] - hand['margin']) * 1000:.0f} mm "
-            f"deep on the carry, after raising it {hand['rounds']} times")
+            f"deep on the carry, after raising it {hand['rounds']} times"
+            + (f" and the release {hand['release_raised_m'] * 1000:.0f} mm" if hand.get("release_raised_m") else ""))
 
 
 def carry_poses(command: ExecuteCommand, step: float) -> np.ndarray:
@@ -397,8 +408,11 @@ def clear_the_hand(command_for: Any, path: np.ndarray, cloud: np.ndarray, grasp:
     carry against ``cloud`` (the observation's obstacles: neither the target, carried with the hand, nor the
     destination's interior under the release), and raise the object path's interior points within
     ``hand_lift_radius`` of a contact by ``hand_lift_step`` (up to ``top``) until the carry is clear, at most
-    ``hand_lift_rounds`` times. The obstacles are voxel centres, so half a voxel is added to the model's margin.
-    Returns the command, the object path it was made from and a record (the worst contact, the rounds)."""
+    ``hand_lift_rounds`` times. Where the carry's interior can rise no more and the hand still meets something near
+    the release (the path's last point), the release itself rises by the same step, up to ``release_rise_max``: the
+    object drops further, and the palm is not driven into a box standing beside the spot. The obstacles are voxel
+    centres, so half a voxel is added to the model's margin. Returns the command, the object path it was made from
+    and a record (the worst contact, the rounds, how far the release rose)."""
     from scipy.spatial.transform import Rotation
 
     model = p.collision
@@ -408,7 +422,8 @@ def clear_the_hand(command_for: Any, path: np.ndarray, cloud: np.ndarray, grasp:
     width = float(grasp.width)
     path = np.asarray(path, float)
     offset = np.asarray(grasp.position, float) - path[0]
-    rounds = 0
+    rounds = rises = 0
+    max_rises = int(round(p.release_rise_max / p.hand_lift_step))
     while True:
         command = command_for(path)
         poses = carry_poses(command, p.hand_check_step)
@@ -417,21 +432,26 @@ def clear_the_hand(command_for: Any, path: np.ndarray, cloud: np.ndarray, grasp:
         worst: Contact | None = min((c for c in contacts if c is not None), key=lambda c: c.clearance, default=None)
         if worst is not None:
             worst.pose = contacts.index(worst)
-        if not bad or rounds >= p.hand_lift_rounds:
+        if not bad:
             break
         grip = path + offset
         near = np.zeros(len(path), dtype=bool)
         for i in bad:
             near |= np.linalg.norm(grip[:, :2] - poses[i, :2], axis=1) < p.hand_lift_radius
-        near[0] = near[-1] = False  # the object's rest and its release stay where they are
+        at_release = bool(near[-1])
+        near[0] = near[-1] = False  # the object's rest and its release stay where they are, at first
         near &= path[:, 2] < top - 1e-9
-        if not near.any():
-            break
         path = path.copy()
-        path[near, 2] = np.minimum(path[near, 2] + p.hand_lift_step, top)
-        rounds += 1
-    record = {"rounds": rounds, "poses": int(len(poses)), "colliding_poses": len(bad), "margin": model.margin,
-              "contact": None if worst is None else asdict(worst)}
+        if near.any() and rounds < p.hand_lift_rounds:
+            path[near, 2] = np.minimum(path[near, 2] + p.hand_lift_step, top)
+            rounds += 1
+        elif at_release and rises < max_rises and path[-1, 2] + p.hand_lift_step <= top + 1e-9:
+            path[-1, 2] += p.hand_lift_step
+            rises += 1
+        else:
+            break
+    record = {"rounds": rounds, "release_raised_m": round(rises * p.hand_lift_step, 6), "poses": int(len(poses)),
+              "colliding_poses": len(bad), "margin": model.margin, "contact": None if worst is None else asdict(worst)}
     return command, path, record
 
 

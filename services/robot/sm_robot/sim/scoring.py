@@ -68,11 +68,13 @@ class Scorer:
         return inside and at_rest, detail
 
     def placement(self, obj: str) -> str | None:
-        """The receptacle ``obj`` rests inside, else the object it rests on among the sequence's object
-        destinations, if any."""
+        """The object ``obj`` rests on among the sequence's object destinations, else the receptacle it rests
+        inside, if any. The object first: a cube stacked on a block that stands on a spot lies in the spot's
+        volume too (which reaches ``volume_margin_z`` above it), and the step asked for the block (tower_and_basket
+        3104: a cube on the block was scored as on the spot, the stacking step as never done)."""
         stack_on = [d for d in dict.fromkeys(step.destination for step in self.task.sequence)
                     if d in self.scene.object_names and d != obj]
-        return next((r for r in [*self.scene.receptacle_names, *stack_on] if self.in_destination(obj, r)[0]), None)
+        return next((r for r in [*stack_on, *self.scene.receptacle_names] if self.in_destination(obj, r)[0]), None)
 
     def record_placements(self) -> None:
         """Scorer's record, taken after every motion: where each object came to rest."""
