@@ -67,7 +67,9 @@ class ExecuteCommand(Contract):
     max_speed: float | None = Field(default=None, gt=0, description="m/s; capped by the safety layer's limit")
 
 
-ExecuteStatus = Literal["completed", "grasp_failed", "contact_lost", "limit_hit", "stopped", "error"]
+ExecuteStatus = Literal["completed", "grasp_failed", "contact_lost", "limit_hit", "not_reached", "stopped", "error"]
+"""``not_reached``: the arm did not come within tolerance of the release point, so the object was not let go there;
+it was set back down where it was picked up (a carry that lost its path must not drop the object off the table)."""
 
 
 class ExecuteResult(Contract):

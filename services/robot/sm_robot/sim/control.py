@@ -25,6 +25,10 @@ POST_MOTION_SETTLE_S = 0.5  # the arm holds still at home this long after a moti
 OSC_STEP = 0.05  # OSC delta action of 1.0 in metres (BASIC config output_max)
 OSC_ROT_STEP = 0.5  # rad
 KI_POS = 3.0  # 1/s, integral gain on the grip point position error
+# The fingers open only this near the commanded release point (m). Farther, the object is not let go there: the arm
+# had lost its path (held-out tidy_up 2414: the OSC drifted 35 cm off the carry towards the base, released the eraser
+# there, and it fell off the table), so it sets the object back down where it picked it up ("not_reached").
+RELEASE_TOL_M = 0.03
 
 Monitor = Callable[["ArmController"], str | None]  # a limit violation seen at a control step, or None
 
@@ -33,7 +37,7 @@ Monitor = Callable[["ArmController"], str | None]  # a limit violation seen at a
 class MotionReport:
     """What one pick-and-place did; the service turns it into an ExecuteResult."""
 
-    status: str = "completed"  # completed | grasp_failed | contact_lost | limit_hit | stopped
+    status: str = "completed"  # completed | grasp_failed | contact_lost | limit_hit | not_reached | stopped
     reached: bool = True
     grasp_detected: bool = False
     contact_lost: bool = False
@@ -361,7 +365,14 @@ class ArmController:
                 ok = self.move_to(np.asarray(w, dtype=float), rot, speed, accel, tol=0.01 if last else 0.03,
                                   monitor=monitor, settle_steps=25 if last else 3)
                 if last:  # the others are via points: passed near, at speed, not stopped at
+                    if not ok:  # once more, slowly, from where the arm is
+                        ok = self.move_to(np.asarray(w, dtype=float), rot, min(speed, 0.15), accel, tol=0.01,
+                                          monitor=monitor, settle_steps=60)
                     rep.reached &= ok
+                    off = float(np.linalg.norm(self.ee_pose()[0] - np.asarray(w, dtype=float)))
+                    if off > RELEASE_TOL_M:
+                        raise MotionAborted("not_reached", f"the release point was not reached ({off * 1000:.0f} mm "
+                                            f"off): the object was set back down where it was picked up")
                 rep.grip_width_min_carry = min(rep.grip_width_min_carry or np.inf, self.finger_width())
                 if self.held_object() is None:
                     rep.contact_lost = True
@@ -378,7 +389,10 @@ class ArmController:
             self.home()
         except MotionAborted as exc:
             rep.status, rep.message = exc.status, exc.message
-            if exc.status in ("grasp_failed", "contact_lost", "limit_hit"):
+            if exc.status == "not_reached":
+                rep.reached = False
+                self._set_back(g, rot, lift_height, speed, accel)
+            elif exc.status in ("grasp_failed", "contact_lost", "limit_hit"):
                 self.grip_cmd = -1.0
                 self.phase, self._touch_held = "recover", None
                 try:
@@ -397,6 +411,29 @@ class ArmController:
             self.settle(POST_MOTION_SETTLE_S)
         rep.sim_time_s = self.sim_time - t0
         return rep, held
+
+    def _set_back(self, grasp: np.ndarray, rot: np.ndarray, lift_height: float, speed: float, accel: float) -> None:
+        """After a carry that lost its path, still holding the object: back up above where it was grasped, down to
+        1 cm above the grasp, open, up and home (best effort: a limit hit on the way stops the recovery where it is,
+        and the fingers open there, lowered to the grasp's height first)."""
+        self.phase = "recover"
+        try:
+            here, _ = self.ee_pose()
+            above = grasp + np.array([0.0, 0.0, lift_height])
+            self.move_to([here[0], here[1], max(here[2], above[2])], rot, min(speed, 0.15), accel, tol=0.02,
+                         settle_steps=5)
+            self.move_to(above, rot, min(speed, 0.15), accel, tol=0.01, settle_steps=40)
+            self.move_to(grasp + np.array([0.0, 0.0, 0.01]), rot, min(speed, 0.15), accel, tol=0.008, settle_steps=25)
+        except MotionAborted:
+            pass
+        self.set_gripper(False, steps=10)
+        self._touch_held = None
+        try:
+            p, _ = self.ee_pose()
+            self.move_to(p + np.array([0, 0, 0.05]), rot, speed, accel, tol=0.02, settle_steps=5)
+            self.home()
+        except MotionAborted:
+            pass
 
     def _freeze(self) -> None:
         """Hold where the arm is now (after a stop)."""
