@@ -26,7 +26,7 @@ def canonical(names: list[str]) -> list[int]:
     return [seen.setdefault(n, len(seen)) for n in names]
 
 
-def parse(task: str):
+def parse(task: str, seed: int = SEED):
     pytest.importorskip("sm_robot.demo.render")
     from sm_planner.abstraction import DemoImage, baseline_plan, find_events, plan_coverage
     from sm_planner.keyframes import select_keyframes, wrist_array
@@ -35,7 +35,7 @@ def parse(task: str):
     from supermimic.codec import decode_video
     from supermimic.contracts import HandFrame
 
-    info = cached_demo(str(TASKS / f"{task}.yaml"), SEED, CACHE)
+    info = cached_demo(str(TASKS / f"{task}.yaml"), seed, CACHE)
     frames, fps = decode_video(Path(info.video_path).read_bytes())
     hands = [HandFrame(index=i, detected=p is not None, wrist_px=p) for i, p in enumerate(info.wrist_px)]
     s = Settings()
@@ -77,6 +77,15 @@ def test_stack_and_sort_parses_exactly():
 
 def test_tower_and_basket_parses_exactly():
     check(*parse("tower_and_basket"))
+
+
+def test_a_block_set_on_a_spot_is_named_by_itself_not_by_a_sliver_nearer_the_hand():
+    """tower_and_basket demo 7101 (the trial bench's robot seed 3101): the open hand lets the green block go on the
+    pink spot, and a 91 px sliver of changed shading beside it lay nearer the palm than the block's 2066 px. The
+    landing was the sliver, the block was named "red object" after it, and the stacking step went to the spot. The
+    landing is now the nearest of the things that appeared near the release that are at least ``landing_min_share``
+    of the largest of them."""
+    check(*parse("tower_and_basket", 7101))
 
 
 def test_the_new_task_files_validate_and_lay_out_within_reach():

@@ -78,6 +78,10 @@ class AbstractionParams:
     min_hand_travel: float = 0.03  # diag: a hand that moved less between two keyframes paused, it did not carry
     hand_scale_min: float = 0.08  # diag: the hand's size used for search radii is at least this (wrist-only hands)
     search_radius: float = 1.5  # hand sizes: the source is found this near the grasp, the landing near the release
+    # of the largest thing that appeared within ``search_radius`` of the release: a smaller one is no landing, however
+    # near the hand (a sliver of shading beside the block set on a spot, nearer the palm than the block itself:
+    # tower_and_basket demo 7101, where the block was then named by the sliver's colour)
+    landing_min_share: float = 0.2
     source_seen_radius: float = 0.5  # hand sizes: around the grasp point, the area whose visibility is measured
     min_source_seen: float = 0.6  # seen fraction of that area above which the source must be found for an event
     min_carry: float = 0.05  # diag: a source and a landing closer than this are one thing at rest
@@ -434,14 +438,14 @@ def _part_like(after: np.ndarray, landing: np.ndarray, before: np.ndarray, sourc
     return part
 
 
-def _nearest(components: list[np.ndarray], point: np.ndarray, radius: float) -> int | None:
-    best, best_d = None, radius
-    for i, comp in enumerate(components):
-        vs, us = np.nonzero(comp)
-        d = float(np.min(np.hypot(us + 0.5 - point[0], vs + 0.5 - point[1])))
-        if d < best_d:
-            best, best_d = i, d
-    return best
+def _nearest(components: list[np.ndarray], point: np.ndarray, radius: float, min_share: float = 0.0) -> int | None:
+    """Index of the component nearest ``point`` (by its nearest pixel) within ``radius``, among those whose area is
+    at least ``min_share`` of the largest one within ``radius``; None when none is that near."""
+    near = _by_distance(components, point, radius)
+    if not near:
+        return None
+    largest = max(int(components[i].sum()) for i in near)
+    return next(i for i in near if components[i].sum() >= min_share * largest)
 
 
 def table_colour(image: np.ndarray, known: np.ndarray, p: AbstractionParams = DEFAULT) -> np.ndarray:
@@ -638,7 +642,7 @@ def detect_event(
     reseen = _grown_union(hidden, diag, p)
     appeared = [c for c in comps if _stands_out(after, c, known_a, p)]
     appeared = _without_reseen(appeared, reseen, after, known_a, min_area, p, [look.mean_rgb for _, look in hidden])
-    dst = _nearest(appeared, r_pt, radius=radius)
+    dst = _nearest(appeared, r_pt, radius=radius, min_share=p.landing_min_share)
     carried = None
     if dst is None:
         # A pale thing on a pale ground (a white carton against the wall behind it) stands out neither where it
