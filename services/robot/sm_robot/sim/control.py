@@ -394,13 +394,8 @@ class ArmController:
                 self._set_back(g, rot, lift_height, speed, accel)
             elif exc.status in ("grasp_failed", "contact_lost", "limit_hit"):
                 self.grip_cmd = -1.0
-                self.phase, self._touch_held = "recover", None
-                try:
-                    p, _ = self.ee_pose()
-                    self.move_to(p + np.array([0, 0, 0.05]), rot, speed, accel, tol=0.02, settle_steps=5)
-                    self.home()
-                except MotionAborted:
-                    pass
+                self.phase = "recover"
+                self._leave(rot, speed, accel)
             elif exc.status == "stopped":
                 self.stop_event.clear()
                 self._freeze()
@@ -413,9 +408,9 @@ class ArmController:
         return rep, held
 
     def _set_back(self, grasp: np.ndarray, rot: np.ndarray, lift_height: float, speed: float, accel: float) -> None:
-        """After a carry that lost its path, still holding the object: back up above where it was grasped, down to
-        1 cm above the grasp, open, up and home (best effort: a limit hit on the way stops the recovery where it is,
-        and the fingers open there, lowered to the grasp's height first)."""
+        """After a carry that lost its path, still holding the object: up to the lift's height, back above where it
+        was grasped, down to 1 cm above the grasp, open, then up and home (``_leave``). Best effort: a limit hit on
+        the way ends the moves there, and the fingers open where the arm stopped."""
         self.phase = "recover"
         try:
             here, _ = self.ee_pose()
@@ -427,6 +422,10 @@ class ArmController:
         except MotionAborted:
             pass
         self.set_gripper(False, steps=10)
+        self._leave(rot, speed, accel)
+
+    def _leave(self, rot: np.ndarray, speed: float, accel: float) -> None:
+        """After a recovery's release: 5 cm up and home, best effort (a limit hit ends it where the arm is)."""
         self._touch_held = None
         try:
             p, _ = self.ee_pose()
