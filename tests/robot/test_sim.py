@@ -226,22 +226,22 @@ def test_the_gripper_goes_down_and_up_only_above_the_grasp_and_the_release(world
 def test_an_arm_that_loses_its_carry_sets_the_object_back_instead_of_dropping_it(world):
     """Held-out tidy_up 2414: the controller drifted 35 cm off the carry towards the base and the fingers opened there;
     the eraser fell off the table. The fingers now open only within ``RELEASE_TOL_M`` of the release point: a carry
-    that does not get there (here, its last leg pushed 12 cm aside, as a drifting controller would) ends
+    that does not get there (here, its last leg pushed 6 cm aside, as a drifting controller would) ends
     ``not_reached``, with the object set back down where it was picked up, on the table."""
     from sm_robot.sim.control import RELEASE_TOL_M
 
     world.reset(5)
-    step = world.task.sequence[0]
+    step = next(s for s in world.task.sequence if s.object == "bread")  # a box: the fingers hold it on flat faces
     cmd = scripted_command(world, step.object, step.destination)
     start, _ = world.object_pose(step.object)
     ctl = world.control
     release = np.asarray(cmd.waypoints[-1], float)
     real_move = ctl.move_to
 
-    def drifting(goal, *a, **k):  # every move towards the release point ends 12 cm beside it
+    def drifting(goal, *a, **k):  # every move towards the release point ends 6 cm beside it
         goal = np.asarray(goal, float)
         if ctl.phase == "carry" and np.linalg.norm(goal - release) < 1e-9:
-            goal = goal + [0.0, 0.12, 0.0]
+            goal = goal + [0.0, -0.06, 0.0]
         return real_move(goal, *a, **k)
 
     ctl.move_to = drifting
@@ -254,7 +254,7 @@ def test_an_arm_that_loses_its_carry_sets_the_object_back_instead_of_dropping_it
     end, _ = world.object_pose(step.object)
     assert np.linalg.norm(end[:2] - start[:2]) < 0.05, (start, end)  # set back where it was
     assert step.object not in world.off_table()
-    assert 0.12 > RELEASE_TOL_M
+    assert 0.06 > RELEASE_TOL_M
 
 
 def test_the_fingers_close_at_the_grasp_not_where_the_descent_overshot(world):

@@ -380,6 +380,10 @@ class ArmController:
                 # Intermediate waypoints are via points (passed within 3 cm); the last one is where the release is.
                 ok = self.move_to(np.asarray(w, dtype=float), rot, speed, accel, tol=0.01 if last else 0.03,
                                   monitor=monitor, settle_steps=25 if last else 3)
+                rep.grip_width_min_carry = min(rep.grip_width_min_carry or np.inf, self.finger_width())
+                if self.held_object() is None:
+                    rep.contact_lost = True
+                    raise MotionAborted("contact_lost", f"object slipped out of the gripper before waypoint {i}")
                 if last:  # the others are via points: passed near, at speed, not stopped at
                     if not ok:  # once more, slowly, from where the arm is
                         ok = self.move_to(np.asarray(w, dtype=float), rot, min(speed, 0.15), accel, tol=0.01,
@@ -389,10 +393,6 @@ class ArmController:
                     if off > RELEASE_TOL_M:
                         raise MotionAborted("not_reached", f"the release point was not reached ({off * 1000:.0f} mm "
                                             f"off): the object was set back down where it was picked up")
-                rep.grip_width_min_carry = min(rep.grip_width_min_carry or np.inf, self.finger_width())
-                if self.held_object() is None:
-                    rep.contact_lost = True
-                    raise MotionAborted("contact_lost", f"object slipped out of the gripper before waypoint {i}")
             rep.release_position = self.ee_pose()[0].tolist()
             self.phase = "release"
             self.set_gripper(False, steps=10, monitor=monitor)
