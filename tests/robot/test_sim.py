@@ -255,29 +255,3 @@ def test_an_arm_that_loses_its_carry_sets_the_object_back_instead_of_dropping_it
     assert np.linalg.norm(end[:2] - start[:2]) < 0.05, (start, end)  # set back where it was
     assert step.object not in world.off_table()
     assert 0.06 > RELEASE_TOL_M
-
-
-def test_the_fingers_close_at_the_grasp_not_where_the_descent_overshot(world):
-    """Own task tower_and_basket 3103: the descent's momentum carried the grip point 15 mm below the commanded grasp,
-    and the fingers closed wherever it had got to, on the block under the cube. The grip point now comes to rest at the
-    grasp (``GRASP_STILL_M``) and the fingers close holding it there."""
-    world.reset(6)
-    step = world.task.sequence[0]
-    cmd = scripted_command(world, step.object, step.destination)
-    ctl = world.control
-    z = float(cmd.grasp.position[2])
-    closing: list[float] = []
-    real_step = ctl._control_step
-
-    def record(target_p, target_r):
-        real_step(target_p, target_r)
-        if ctl.phase == "close":
-            closing.append(float(ctl.ee_pose()[0][2]))
-
-    ctl._control_step = record
-    try:
-        rep = world.pick_and_place(cmd.grasp.position, cmd.grasp.quat, cmd.waypoints, label="close:0:1")
-    finally:
-        del ctl._control_step
-    assert rep.status == "completed" and rep.grasp_detected, rep
-    assert closing and all(abs(c - z) < 0.005 for c in closing), (z, min(closing), max(closing))

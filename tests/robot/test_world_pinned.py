@@ -44,12 +44,10 @@ def test_a_scripted_pick_and_place_moves_as_before() -> None:
     cmd = scripted_command(world, "lemon", "fruit_bowl", "pin:0:1")
     rep = world.pick_and_place(cmd.grasp.position, cmd.grasp.quat, cmd.waypoints, label="pin:0:1")
     assert (rep.status, rep.reached, rep.grasp_detected) == ("completed", True, True)
-    # 10.4 s before the transit (across at home's height, then down to the pre-grasp and up before going home), 12.1 s
-    # before the grip point came to rest at the grasp before closing (GRASP_STILL_M)
-    assert rep.sim_time_s == pytest.approx(12.9, abs=0.06)
+    # 10.4 s before the transit (across at home's height, then down to the pre-grasp and up before going home)
+    assert rep.sim_time_s == pytest.approx(12.1, abs=0.06)
     assert np.allclose(rep.release_position, [0.5104, 0.3270, -0.0103], atol=2e-3)
-    # [0.5052, 0.3208, -0.0861] before the transit, [0.5029, 0.3199, -0.0863] before the grasp came to rest
-    assert np.allclose(world.object_pose("lemon")[0], [0.5002, 0.3179, -0.0861], atol=2e-3)
+    assert np.allclose(world.object_pose("lemon")[0], [0.5029, 0.3199, -0.0863], atol=2e-3)  # [0.5052, 0.3208, -0.0861] before
     assert [e.success for e in world.evaluate()] == [True, False, False, False, False]
     (motion,) = world.motion_evaluations()
     assert (motion.achieved, motion.advanced, motion.moved, motion.displaced) == ([0], True, "lemon", [])

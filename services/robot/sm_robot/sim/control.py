@@ -29,8 +29,6 @@ KI_POS = 3.0  # 1/s, integral gain on the grip point position error
 # had lost its path (held-out tidy_up 2414: the OSC drifted 35 cm off the carry towards the base, released the eraser
 # there, and it fell off the table), so it sets the object back down where it picked it up ("not_reached").
 RELEASE_TOL_M = 0.03
-GRASP_STILL_M = 0.001  # m per control step: the grip point is at rest at the grasp before the fingers close
-GRASP_SETTLE_STEPS = 30  # control steps it may take to come to rest there
 
 Monitor = Callable[["ArmController"], str | None]  # a limit violation seen at a control step, or None
 
@@ -237,11 +235,9 @@ class ArmController:
             self._control_step(tp, tr)
 
     def move_to(self, goal, rot: np.ndarray, speed: float, accel: float, tol: float = 0.004,
-                monitor: Monitor | None = None, settle_steps: int = 40, rot_tol: float | None = None,
-                still: float | None = None) -> bool:
+                monitor: Monitor | None = None, settle_steps: int = 40, rot_tol: float | None = None) -> bool:
         """Move the grip point on a straight line with a trapezoidal speed profile; True when within ``tol`` (and,
-        with ``rot_tol``, the orientation within ``rot_tol`` rad; with ``still``, moving less than that many m per
-        control step: come to rest there, not passing through on its way further)."""
+        with ``rot_tol``, the orientation within ``rot_tol`` rad)."""
         goal = np.asarray(goal, dtype=float)
         start, r0 = self.ee_pose()
         dist = float(np.linalg.norm(goal - start))
@@ -253,14 +249,9 @@ class ArmController:
             frac = s / dist if dist > 0 else 1.0
             self._check(monitor)
             self._control_step(start + direction * s, slerp_mat(r0, rot, frac))
-        last: np.ndarray | None = None  # where the last check saw it: at rest means little motion since then
-
         def arrived() -> bool:
-            nonlocal last
             p, r = self.ee_pose()
-            step = np.inf if last is None else float(np.linalg.norm(p - last))
-            last = p
-            if np.linalg.norm(p - goal) >= tol or (still is not None and step >= still):
+            if np.linalg.norm(p - goal) >= tol:
                 return False
             return rot_tol is None or float(np.linalg.norm(rotation_error(rot, r))) < rot_tol
 
@@ -271,12 +262,9 @@ class ArmController:
             self._control_step(goal, rot)
         return arrived()
 
-    def set_gripper(self, close: bool, steps: int = 12, monitor: Monitor | None = None, target_p=None,
-                    target_r=None) -> None:
-        """Open or close the fingers over ``steps`` control steps, holding the grip point at ``target_p`` (where it
-        is now when None)."""
+    def set_gripper(self, close: bool, steps: int = 12, monitor: Monitor | None = None) -> None:
         self.grip_cmd = 1.0 if close else -1.0
-        self.hold(steps, target_p, target_r, monitor=monitor)
+        self.hold(steps, monitor=monitor)
 
     def home(self, settle_only: bool = False, joints: bool = True) -> None:
         """Drive the grip point to the home pose (out of the camera's view of the workspace), then (``joints``) the
@@ -359,13 +347,9 @@ class ArmController:
                 self.move_to([pre[0], pre[1], here[2]], rot, speed, accel, tol=0.02, monitor=monitor, settle_steps=5)
             self.move_to(pre, rot, speed, accel, tol=0.006, monitor=monitor, settle_steps=40, rot_tol=0.05)
             self.phase = "descend"
-            # Come to rest at the grasp, then close holding it: the descent's momentum carried the grip point 15 mm
-            # below the commanded grasp, and closing held wherever it had got to (own task tower_and_basket 3103: the
-            # fingertips, meant to stay 1.4 cm above the block under the cube, closed on the block).
-            rep.reached &= self.move_to(g, rot, min(speed, 0.15), accel, tol=0.008, monitor=monitor,
-                                        settle_steps=GRASP_SETTLE_STEPS, still=GRASP_STILL_M)
+            rep.reached &= self.move_to(g, rot, min(speed, 0.15), accel, tol=0.008, monitor=monitor, settle_steps=15)
             self.phase = "close"
-            self.set_gripper(True, steps=14, monitor=monitor, target_p=g, target_r=rot)
+            self.set_gripper(True, steps=14, monitor=monitor)
             held = self._touch_held = self.held_object()
             rep.grasp_detected = held is not None
             rep.grip_width_closed = rep.grip_width_min_carry = self.finger_width()
