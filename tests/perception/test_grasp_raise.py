@@ -56,28 +56,3 @@ def test_a_grip_blocked_low_on_every_side_is_raised_above_the_obstacle():
     # where the nominal height is clear, it is kept (no raise is tried)
     open_table = sample_antipodal_grasps(obj, wall[:0], 0.0, view, p=top_down)
     assert open_table[0].collision_free and abs(open_table[0].position[2] - nominal) < 1e-9
-
-
-def test_a_cube_on_a_block_is_gripped_above_the_block_not_by_it():
-    """Own task tower_and_basket (robot seeds 3104, 3107, 3110, 3111): the red cube to take off the green block was
-    gripped 3 cm below its top as if it stood on the table, the fingertips 1 cm into the block under it (the block's
-    sides there hidden from the camera, so no point met the fingers), and the fingers closed on the block. The grip
-    height is now measured from what the cube stands on, and the fingertips stay above it."""
-    from supermimic.geometry.collision import GripperModel
-
-    block_top = 0.044
-    block = _box_points([-0.028, -0.028, 0.0], [0.028, 0.028, block_top])
-    cube = _box_points([-0.02, -0.02, block_top], [0.02, 0.02, block_top + 0.04])
-    at = np.array([0.45, 0.1, 0.0])
-    view = np.array([-0.2, 0.1, 0.6])
-    seen = ((cube[:, :2] @ (view - at)[:2]) > 0) | (cube[:, 2] > block_top + 0.039)
-    obj = cube[seen] + at
-    # the block's faces the camera sees: its sides towards the camera (its top is under the cube)
-    bseen = ((block[:, :2] @ (view - at)[:2]) > 0) & (block[:, 2] < block_top - 1e-9)
-    scene = block[bseen] + at
-    grasps = [g for g in sample_antipodal_grasps(obj, scene, 0.0, view) if g.collision_free]
-    assert grasps
-    tip = GripperModel().fingertip_below
-    for g in grasps:
-        lowest = g.position[2] - tip * abs(g.approach[2])  # the fingertips, along the approach
-        assert lowest > block_top, (g.position, g.approach)

@@ -85,14 +85,6 @@ class GraspParams:
     max_raises: int = 2
     min_below_top_m: float = 0.012
     raise_penalty: float = 0.15
-    # A thing whose lowest seen point lies more than ``support_min_m`` above the table stands on something (a cube on
-    # a block), when at least ``support_grip_min_m`` of it shows above that point: its grip height is measured from
-    # there, and the fingertips stay above it. Measured from the table, the fingertips went below the cube's bottom and
-    # the fingers closed on the block under it, which was carried off (own task tower_and_basket, robot seeds 3104,
-    # 3107, 3110, 3111). With less of it showing (a thing deep in a bin, its lower part behind the wall), the table is
-    # the floor as before.
-    support_min_m: float = 0.015
-    support_grip_min_m: float = 0.025
 
 
 @dataclass
@@ -131,8 +123,7 @@ def sample_antipodal_grasps(
 ) -> list[Grasp]:
     """Grasp candidates for the object points ``obj`` (N, 3, base frame), best first; see the module docstring.
 
-    ``scene`` holds the other points (base frame) the gripper must not hit; the table is the plane z = ``table_z``
-    (the fingertips stay above it, or above what the object stands on: ``GraspParams.support_min_m``).
+    ``scene`` holds the other points (base frame) the gripper must not hit; the table is the plane z = ``table_z``.
     ``current_closing`` is the gripper's closing direction now (its y axis, base frame), when known.
     """
     from scipy.spatial import ConvexHull, QhullError
@@ -154,9 +145,7 @@ def sample_antipodal_grasps(
     if cap.sum() < 5:
         cap = obj[:, 2] > top - max(0.004, 0.05 * height)
     centre = np.median(obj[cap], axis=0)
-    bottom = float(np.percentile(obj[:, 2], 1.0))
-    floor = bottom if bottom - table_z > p.support_min_m and top - bottom >= p.support_grip_min_m else table_z
-    grip_z = max(top - 0.03, floor + 0.5 * (top - floor), floor + g.min_grip_height)
+    grip_z = max(top - 0.03, table_z + 0.5 * (top - table_z), table_z + g.min_grip_height)
     grip_z = min(grip_z, top - 0.005)
     near = scene[np.linalg.norm(scene[:, :2] - centre[:2], axis=1) < 0.2] if len(scene) else scene
     # the robot's mount is not an obstacle (the arm's model would meet it near the base); the sampler is not told
@@ -168,7 +157,7 @@ def sample_antipodal_grasps(
         z = grip_z + k * p.raise_step_m
         if k and (z > top - p.min_below_top_m or any(q.collision_free for q in out)):
             break
-        out += _grasps_at(obj, normals, hull_xy, near, floor, np.array([centre[0], centre[1], z]), g, p,
+        out += _grasps_at(obj, normals, hull_xy, near, table_z, np.array([centre[0], centre[1], z]), g, p,
                           cos_cone, current_closing, (1.0 - p.raise_penalty) ** k)
     out.sort(key=lambda q: (not q.collision_free, -q.quality))
     return out[:max_candidates]
