@@ -444,8 +444,9 @@ def _nearest(components: list[np.ndarray], point: np.ndarray, radius: float, min
     near = _by_distance(components, point, radius)
     if not near:
         return None
-    largest = max(int(components[i].sum()) for i in near)
-    return next(i for i in near if components[i].sum() >= min_share * largest)
+    areas = {i: int(components[i].sum()) for i in near}
+    largest = max(areas.values())
+    return next(i for i in near if areas[i] >= min_share * largest)
 
 
 def table_colour(image: np.ndarray, known: np.ndarray, p: AbstractionParams = DEFAULT) -> np.ndarray:

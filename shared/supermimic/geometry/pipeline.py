@@ -339,11 +339,12 @@ def trajectory_from_imagination(
                      "min_clearance": result.min_clearance, "iterations": result.iterations,
                      "in_workspace": result.in_workspace, "obstacle_points": int(len(cloud)), "table_z": table_z,
                      "phi": p.phi, "weights": asdict(p.weights)}
-    interior = result.path[1:-1]
     def refused(message: str, details: dict[str, Any]) -> TrajectoryError:
+        """A refusal that keeps what was computed before it (``art``), to be looked at like a plan."""
         art["refusal"] = message
         return TrajectoryError(TrajectoryCode.PATH_INFEASIBLE, message, details, artifacts=art)
 
+    interior = result.path[1:-1]
     if not (np.all(interior >= lo - 1e-6) and np.all(interior <= hi + 1e-6)):
         raise refused("refined path leaves the workspace", art["refine"])
     if result.min_clearance < p.collision_margin:
@@ -360,21 +361,19 @@ def trajectory_from_imagination(
 
     command, carried, hand = clear_the_hand(command_for, result.path, cloud, grasp, hi[2], p)
     art["hand_collision"] = hand
+    art["command"] = command.model_dump()  # refused or not: a refusal's contact pose indexes this command's carry
     if carried is not result.path:
         art["refined_path"] = {"frame": "base", "points": _json_points(carried)}
         art["release_object_point"] = carried[-1].tolist()
     refusal = carry_refusal(hand)
     if refusal is not None:
-        art["command"] = command.model_dump()  # the refused command: the poses ``hand["contact"]["pose"]`` counts
         raise refused(refusal, hand)
     if limits is not None:
         wl, wh = np.asarray(limits.workspace.min), np.asarray(limits.workspace.max)
         wps = np.asarray(command.waypoints)
         if not (np.all(wps >= wl) and np.all(wps <= wh)):
-            art["command"] = command.model_dump()
             raise refused("a gripper waypoint is outside the robot's workspace",
                           {"workspace": limits.workspace.model_dump()})
-    art["command"] = command.model_dump()
     return TrajectoryPlan(command=command, artifacts=art)
 
 
@@ -441,11 +440,12 @@ def clear_the_hand(command_for: Any, path: np.ndarray, cloud: np.ndarray, grasp:
         at_release = bool(near[-1])
         near[0] = near[-1] = False  # the object's rest and its release stay where they are, at first
         near &= path[:, 2] < top - 1e-9
-        path = path.copy()
         if near.any() and rounds < p.hand_lift_rounds:
+            path = path.copy()  # the command just made holds the old one
             path[near, 2] = np.minimum(path[near, 2] + p.hand_lift_step, top)
             rounds += 1
         elif at_release and rises < max_rises and path[-1, 2] + p.hand_lift_step <= top + 1e-9:
+            path = path.copy()
             path[-1, 2] += p.hand_lift_step
             rises += 1
         else:

@@ -246,13 +246,17 @@ class _Anchor:
         return _ColourBlob(self.frame, self.mask)
 
     @cached_property
+    def _pixels(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.nonzero(self.mask)
+
+    @cached_property
     def c(self) -> np.ndarray:
-        vs, us = np.nonzero(self.mask)
+        vs, us = self._pixels
         return np.array([us.mean(), vs.mean()])
 
     @cached_property
     def size(self) -> float:
-        vs, us = np.nonzero(self.mask)
+        vs, us = self._pixels
         return float(max(np.ptp(us), np.ptp(vs)) + 1)
 
     def match(self, frame: np.ndarray, c_pred: np.ndarray, s_pred: float, margin: float,

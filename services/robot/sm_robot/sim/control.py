@@ -412,13 +412,13 @@ class ArmController:
         was grasped, down to 1 cm above the grasp, open, then up and home (``_leave``). Best effort: a limit hit on
         the way ends the moves there, and the fingers open where the arm stopped."""
         self.phase = "recover"
+        slow = min(speed, 0.15)  # the descent's speed: it carries the object, and may have lost its path once
         try:
             here, _ = self.ee_pose()
             above = grasp + np.array([0.0, 0.0, lift_height])
-            self.move_to([here[0], here[1], max(here[2], above[2])], rot, min(speed, 0.15), accel, tol=0.02,
-                         settle_steps=5)
-            self.move_to(above, rot, min(speed, 0.15), accel, tol=0.01, settle_steps=40)
-            self.move_to(grasp + np.array([0.0, 0.0, 0.01]), rot, min(speed, 0.15), accel, tol=0.008, settle_steps=25)
+            self.move_to([here[0], here[1], max(here[2], above[2])], rot, slow, accel, tol=0.02, settle_steps=5)
+            self.move_to(above, rot, slow, accel, tol=0.01, settle_steps=40)
+            self.move_to(grasp + np.array([0.0, 0.0, 0.01]), rot, slow, accel, tol=0.008, settle_steps=25)
         except MotionAborted:
             pass
         self.set_gripper(False, steps=10)
