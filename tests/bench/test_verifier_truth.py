@@ -39,3 +39,12 @@ def test_a_stored_trial_is_judged_again_only_when_its_pairs_align_with_the_motio
     motions = [_m(0, 1, [0], True), _m(0, 2, [0], False)]
     assert rejudge_verdicts("j", [(False, True), (True, False)], motions) == [(False, True), (True, True)]
     assert rejudge_verdicts("j", [(True, False)], motions) == [(True, False)]  # counts differ: the log's own pairs
+
+
+def test_a_step_reopened_by_a_later_motion_keeps_its_attempts_verdict():
+    # step 1's motion carried off step 0's block: the step goes back to pending with its attempt count unchanged,
+    # which is no verdict on attempt (0, 1); its redo (0, 2) has its own
+    motions = [_m(0, 1, [0], True), _m(1, 1, [1], True), _m(0, 2, [0, 1], True)]
+    reopened = {"event": "subtask", "data": {"step": 0, "attempts": 1, "status": "pending", "reopened": True}}
+    events = [_closed(0, 1, True), _closed(1, 1, True), reopened, _closed(0, 2, True)]
+    assert verifier_verdicts("j", events, motions) == [(True, True), (True, True), (True, True)]

@@ -134,3 +134,42 @@ def test_attempts_run_out_counts_partial_success(coordinator, demo_mp4, world):
     (step,) = done["error"]["details"]["steps"]
     assert step["step"] == 0 and step["status"] == "failed" and step["attempts"] == 1
     assert [s["status"] for s in done["subtasks"]] == ["failed", "succeeded"]
+
+
+def test_a_step_a_later_motion_undid_is_planned_again(coordinator, demo_mp4, world):
+    # step 1's motion carries off what step 0 left: the planner's still-done check finds it gone
+    world.undo_checks = 1
+    job = coordinator.submit(demo_mp4, options=json.dumps({"max_attempts_per_subtask": 2})).json()
+    done = coordinator.wait(job["id"])
+    assert world.watched == [[0], [1]]  # after step 1's motion, step 0; after step 0's second, step 1
+    assert world.executions == [f"{job['id']}:0:1", f"{job['id']}:1:1", f"{job['id']}:0:2"]
+    assert done["status"] == "succeeded", done["error"]
+    assert [(s["status"], s["attempts"]) for s in done["subtasks"]] == [("succeeded", 2), ("succeeded", 1)]
+    undone = [e["data"] for e in coordinator.events(job["id"]) if e["event"] == "subtask"
+              and e["data"]["step"] == 0 and e["data"]["status"] == "pending" and e["data"]["attempts"] == 1
+              and "undone" in (e["data"]["reason"] or "")]
+    assert len(undone) == 1 and undone[0]["checks"][0]["name"] == "kept" and undone[0]["reopened"]
+    assert "step 1, attempt 1" in undone[0]["reason"]
+
+
+def test_a_step_undone_with_its_attempts_spent_fails_the_job(coordinator, demo_mp4, world):
+    world.undo_checks = 1
+    job = coordinator.submit(demo_mp4, options=json.dumps({"max_attempts_per_subtask": 1})).json()
+    done = coordinator.wait(job["id"])
+    assert world.executions == [f"{job['id']}:0:1", f"{job['id']}:1:1"]
+    assert done["status"] == "failed" and done["error"]["code"] == "subtasks_failed"
+    assert done["result"]["not_done"] == [0] and done["result"]["subtasks_succeeded"] == 1
+    (step,) = done["error"]["details"]["steps"]
+    assert step["step"] == 0 and step["status"] == "failed" and step["failed_check"] == "kept"
+    assert "undone by the motion of step 1" in step["reason"]
+
+
+def test_a_step_moved_within_its_destination_stays_verified(coordinator, demo_mp4, world):
+    # the depth where step 0's thing lay fell away, but verified again on the scene now it is still in the bowl
+    world.undo_checks, world.moved_within = 1, True
+    job = coordinator.submit(demo_mp4, options=json.dumps({"max_attempts_per_subtask": 2})).json()
+    done = coordinator.wait(job["id"])
+    assert done["status"] == "succeeded", done["error"]
+    assert world.executions == [f"{job['id']}:0:1", f"{job['id']}:1:1"]
+    assert [(s["status"], s["attempts"]) for s in done["subtasks"]] == [("succeeded", 1), ("succeeded", 1)]
+    assert world.calls["verify"] == 3  # two steps, and step 0 once more

@@ -36,8 +36,12 @@ from supermimic.contracts import (
     JobError,
     JobPublic,
     JobResult,
+    KeptRequest,
+    KeptResult,
+    KeptStep,
     Keyframes,
     KeyframesRequest,
+    MaskRLE,
     ObjectsRequest,
     ObjectsResponse,
     Observation,
@@ -94,6 +98,7 @@ class Attempt(BaseModel):
     reason: str
     executed: bool = False
     object_after: SceneObject | None = None  # the target as re-found after the motion, when verified
+    execution: ExecuteResult | None = None  # the robot's report of the motion, when it moved
     checks: list[VerifyCheck] = []  # the verifier's evidence
 
 
@@ -133,6 +138,19 @@ class AttemptId:
         return SceneKeys(observation=f"{self.key}-after", objects=f"{self.key}-after-obj")
 
 
+class StepResult(BaseModel):
+    """What a verified step left, for ``recheck_done``: the observation it shows in (``shown_in``, a checkpoint key)
+    and the region of it where it lies (the target's segment, or its destination's when the target was not segmented
+    on its own); and how it was verified: the observation before its attempt, the subtask on that observation's
+    segmentation, and the robot's report of its motion."""
+
+    shown_in: str
+    region: MaskRLE
+    before: SceneKeys
+    subtask: Subtask
+    execution: ExecuteResult | None = None
+
+
 def first_scene(iteration: int) -> SceneKeys:
     """The keys of a fresh observation at ``iteration`` (the first one, before anything moved)."""
     return SceneKeys(observation=f"it{iteration}-obs", objects=f"it{iteration}-obj")
@@ -154,6 +172,7 @@ class LoopState(BaseModel):
     replans: int = 0  # failed attempts so far
     M: int | None = None  # steps in the plan, once planned
     memory: dict[str, list[float]] = {}  # baseline ref -> where it was last seen: receptacles stay, objects move
+    results: dict[int, StepResult] = {}  # verified step -> where its result showed, checked by ``recheck_done``
     scene: SceneKeys | None = None  # the observation the next plan starts from (None: observe anew)
 
     @property
@@ -212,6 +231,10 @@ async def run_job(ctx: JobContext) -> JobResult:
         # 5. Decide: the next subtask, another attempt at this one, or give it up.
         if outcome.success:
             state.verified.append(step)
+            shown = outcome.object_after or _find(objects, sub.loc)
+            if shown is not None:
+                state.results[step] = StepResult(shown_in=aid.after.observation, region=shown.mask, before=scene,
+                                                 subtask=sub, execution=outcome.execution)
             if baseline is not None and outcome.object_after is not None and sub.step is not None:
                 state.memory[baseline.refs(sub.step)[0]] = list(outcome.object_after.centroid)
         elif aid.attempt >= opts.max_attempts_per_subtask:
@@ -219,6 +242,9 @@ async def run_job(ctx: JobContext) -> JobResult:
         status = "succeeded" if outcome.success else ("failed" if step in state.abandoned else "pending")
         await _record_subtask(ctx, step, sub, status=status, attempts=aid.attempt, timings=timings,
                               reason=outcome.reason, checks=outcome.checks)
+        # 5b. The motion may have undone an earlier step (the block carried off with the cube gripped on it).
+        if after is not None:
+            await recheck_done(ctx, aid, state, baseline, opts.max_attempts_per_subtask, queries)
         await ctx.progress(DEMO_SHARE + (100 - DEMO_SHARE) * len(state.finished) / max(state.M, 1), 100.0,
                            f"subtask {step}: {outcome.reason}")
         state.iteration += 1
@@ -232,6 +258,63 @@ async def run_job(ctx: JobContext) -> JobResult:
     await _close_records(ctx)
     # 6. The honest outcome: succeeded only when every step was verified and the plan covers the demo.
     return judge_outcome(ctx.job, baseline, state.verified, state.M or 0)
+
+
+def watched_steps(state: LoopState, baseline: BaselinePlan | None, step: int) -> list[int]:
+    """The verified steps whose results must still hold after an attempt at ``step``: all but that one, and but those
+    whose object a later plan step has been attempted on since (an object moved twice leaves its first place by
+    design). Without a baseline plan the steps' objects have no identity across segmentations: none is watched."""
+    if baseline is None:
+        return []
+    obj = {k: baseline.refs(k)[0] for k in range(len(baseline.steps))}
+    return [s for s in state.verified if s != step and s in state.results and s in obj
+            and not any(t > s and obj.get(t) == obj[s] for t in state.attempts)]
+
+
+async def recheck_done(ctx: JobContext, aid: AttemptId, state: LoopState, baseline: BaselinePlan | None,
+                       max_attempts: int, queries: list[str] | None) -> None:
+    """Each watched step (``watched_steps``) is checked still done on this attempt's after-observation. The
+    planner's ``still-done`` compares the depth where its result lay, in the observation it showed in, with now; where
+    that fell away, the step is verified again on now (its own before-observation, subtask and motion report), since a
+    thing knocked over in its bin is still in its bin. One the verifier no longer passes goes back to pending, to be
+    planned again, or is given up when its attempts are spent; its record says which motion undid it."""
+    watched = watched_steps(state, baseline, aid.step)
+    if not watched:
+        return
+    now = await observe(ctx, aid.after.observation)  # each observation replays from its checkpoint
+    steps = [KeptStep(step=s, since=await observe(ctx, state.results[s].shown_in), region=state.results[s].region)
+             for s in watched]
+    verdicts = await ctx.stage(f"{aid.key}-kept", "verify", KeptResult, lambda: ctx.call(
+        "planner", "POST", "/v1/still-done", KeptRequest(now=now, steps=steps), KeptResult, key=f"{aid.key}-kept"))
+    objects_now = await segment(ctx, aid.after.objects, now, queries=queries)
+    for v in verdicts.steps:
+        if v.kept or v.step not in state.verified:
+            continue
+        done = state.results[v.step]
+        before = await observe(ctx, done.before.observation)
+        again = await verify(ctx, f"{aid.key}-still{v.step}", before, now,
+                             await segment(ctx, done.before.objects, before, queries=queries), objects_now,
+                             done.subtask, done.execution, {})
+        if again.success:
+            found = _find(objects_now, again.object_id_after or "")
+            if found is not None:  # moved within its destination: watched where it lies now
+                state.results[v.step] = done.model_copy(update={"shown_in": aid.after.observation,
+                                                                "region": found.mask})
+            continue
+        state.verified.remove(v.step)
+        state.results.pop(v.step, None)
+        if baseline is not None:
+            state.memory.pop(baseline.refs(v.step)[0], None)  # it is no longer where it was last seen
+        spent = state.attempts.get(v.step, 0) >= max_attempts
+        if spent:
+            state.abandoned.append(v.step)
+        checks = [VerifyCheck(name="kept", passed=False, detail=v.detail)] + again.checks
+        await _record_subtask(ctx, v.step, None, status="failed" if spent else "pending",
+                              attempts=state.attempts.get(v.step, 0), reason=(
+                                  f"undone by the motion of step {aid.step}, attempt {aid.attempt}: {v.detail}; "
+                                  f"verified again: {again.reason}"
+                                  + ("; its attempts are spent" if spent else "; it is planned again")),
+                              checks=checks, append_checks=True, reopened=True)
 
 
 async def give_up_unmatched(ctx: JobContext, state: LoopState, baseline: BaselinePlan | None, exc: JobFailed) -> None:
@@ -347,7 +430,8 @@ async def _attempt(ctx: JobContext, aid: AttemptId, sub: Subtask, before: Observ
     verdict = await verify(ctx, p, before, after, objects, objects_after, sub, result, timings)
     reason = verdict.reason if verdict.success else f"execution failure: {result.status}: {verdict.reason}"
     found = _find(objects_after, verdict.object_id_after) if verdict.object_id_after else None
-    return Attempt(success=verdict.success, reason=reason, executed=True, object_after=found, checks=verdict.checks), after
+    return Attempt(success=verdict.success, reason=reason, executed=True, object_after=found, checks=verdict.checks,
+                   execution=result), after
 
 
 # ================================================================ 1. watch (HIT)
@@ -724,27 +808,37 @@ async def _init_records(ctx: JobContext, subtasks: list[Subtask], M: int) -> Non
     await ctx.update(mutate, ("plan", {"M": M, "subtasks": [s.desc for s in subtasks]}))
 
 
-async def _record_subtask(ctx: JobContext, step: int, sub: Subtask, status: str, attempts: int,
+async def _record_subtask(ctx: JobContext, step: int, sub: Subtask | None, status: str, attempts: int,
                           timings: dict[str, float] | None = None, reason: str | None = None,
-                          checks: list[VerifyCheck] | None = None) -> None:
+                          checks: list[VerifyCheck] | None = None, append_checks: bool = False,
+                          reopened: bool = False) -> None:
+    """Update step ``step``'s record (``sub`` None: keep its subtask; ``append_checks``: add ``checks`` to its own;
+    ``reopened``: a verified step a later motion undid, which closes no attempt of its own)."""
+    desc = sub.desc if sub is not None else next(
+        (r.subtask.desc for r in ctx.job.subtasks if _step_key(r.subtask) == step), None)
+
     def mutate(j: JobPublic) -> None:
         records = {_step_key(r.subtask): r for r in j.subtasks}
         rec = records.get(step)
         if rec is None:
+            if sub is None:
+                return
             rec = SubtaskRecord(subtask=sub)
             j.subtasks.append(rec)
-        rec.subtask, rec.status, rec.attempts = sub, status, attempts
+        rec.status, rec.attempts = status, attempts
+        if sub is not None:
+            rec.subtask = sub
         if timings is not None:
             rec.timings = timings
         if reason is not None:
             rec.reason = reason
         if checks is not None:
-            rec.checks = checks
+            rec.checks = rec.checks + checks if append_checks else checks
         j.attempts = sum(r.attempts for r in j.subtasks)
 
     await ctx.update(mutate, ("subtask", {"step": step, "status": status, "attempts": attempts, "reason": reason,
-                                          "desc": sub.desc, "timings": timings or {},
-                                          "checks": [c.model_dump() for c in checks or []]}))
+                                          "desc": desc, "timings": timings or {},
+                                          "checks": [c.model_dump() for c in checks or []], "reopened": reopened}))
 
 
 async def _close_records(ctx: JobContext) -> None:

@@ -8,6 +8,8 @@ from fastapi import APIRouter, Depends, Request
 from supermimic.contracts import (
     AbstractRequest,
     BaselinePlan,
+    KeptRequest,
+    KeptResult,
     Keyframes,
     KeyframesRequest,
     PlanRequest,
@@ -58,6 +60,12 @@ def plan(req: PlanRequest, request: Request, backend: BackendDep) -> PlanRespons
 @router.post("/verify", response_model=VerifyResult, responses=errors(502))
 def verify(req: VerifyRequest, backend: BackendDep) -> VerifyResult:
     return backend.verify(req)
+
+
+@router.post("/still-done", response_model=KeptResult)
+def still_done(req: KeptRequest, backend: BackendDep) -> KeptResult:
+    """Whether steps verified earlier are still done now (what each left is not gone from where it was verified)."""
+    return backend.still_done(req)
 
 
 @router.post("/select-grasp", response_model=SelectGraspResponse, responses=errors(502))

@@ -11,25 +11,30 @@ seen (receptacles stay put; an object is where its last verified step put it) is
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from supermimic.appearance import colour_name, describe_region, similarity
-from supermimic.codec import rle_to_mask
+from supermimic.codec import blob_depth, rle_to_mask
 from supermimic.contracts import (
     AppearanceDescriptor,
     BaselinePlan,
     ExecuteResult,
     GraspCandidate,
+    KeptRequest,
+    KeptResult,
+    KeptVerdict,
+    Observation,
     SceneObject,
     Subtask,
     VerifyCheck,
     VerifyResult,
 )
 from supermimic.contracts.errors import PlannerCode, UnmatchedDetails
-from supermimic.geometry.change import ChangeParams, DepthChange, surface_top
+from supermimic.geometry.change import ChangeParams, DepthChange, KeptParams, fallen_away, surface_top
 from supermimic.geometry.pick_place import is_stack_destination
 
 GUIDE_TEMPLATE = "a robot arm picks up the {obj} and places it in the {loc}"
@@ -96,6 +101,7 @@ class VerifyParams:
     #   beside it or leans on it, m (tower_and_basket 3103: a cube set down beside the block, on the spot under it,
     #   passed as on it: within ``margin_m`` of the block's footprint)
     change: ChangeParams = ChangeParams()  # what counts as appeared (``supermimic.geometry.change``)
+    kept: KeptParams = KeptParams()  # when what a verified step left is gone (``still_done``)
 
 
 class PlanningError(Exception):
@@ -552,6 +558,52 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
         return VerifyResult(success=True, reason=reason, object_id_after=target, checks=checks)
     return VerifyResult(success=False, reason=f"{failed[0].name}: {failed[0].detail}", object_id_after=target,
                         checks=checks)
+
+
+def same_camera(a: Observation, b: Observation) -> bool:
+    """Whether two observations come from one camera pose and intrinsics: only then do their depth images compare
+    pixel by pixel (a moved camera changes every pixel's depth)."""
+    return a.K == b.K and bool(np.allclose(a.T_base_cam.matrix, b.T_base_cam.matrix, atol=1e-4))
+
+
+def still_done(req: KeptRequest, params: KeptParams = KeptParams()) -> KeptResult:
+    """Whether each step verified earlier is still done in ``req.now``: what it left (its region in the observation it
+    was verified on) is gone when more than ``params.gone_share`` of the region's surface fell away since
+    (``supermimic.geometry.change.fallen_away``): carried off with the next thing gripped, knocked over, pushed out.
+    Things set on it or in front of it later only come nearer. A step is judged kept, and says why, where the depth
+    cannot tell: another camera pose, or too few pixels with a return in both images."""
+    depth_now = blob_depth(req.now.depth)
+    out = []
+    for k in req.steps:
+        region = rle_to_mask(k.region).astype(bool)
+        if tuple(k.region.size) != depth_now.shape:
+            raise PlanningError(PlannerCode.REGION_SIZE_MISMATCH,
+                                f"step {k.step}: its region is {list(k.region.size)}, the depth image now "
+                                f"{list(depth_now.shape)}", {"step": k.step, "region": list(k.region.size),
+                                                             "now": list(depth_now.shape)})
+        if not same_camera(k.since, req.now):
+            out.append(KeptVerdict(step=k.step, kept=True, fallen_share=0.0, pixels=0, detail=(
+                "not judged: the camera moved since it was verified, so the depth images do not compare")))
+            continue
+        since = blob_depth(k.since.depth)
+        if since.shape != depth_now.shape:
+            raise PlanningError(PlannerCode.REGION_SIZE_MISMATCH,
+                                f"step {k.step}: the depth image it was verified on is {list(since.shape)}, the one "
+                                f"now {list(depth_now.shape)}", {"step": k.step, "since": list(since.shape),
+                                                                 "now": list(depth_now.shape)})
+        share, n = fallen_away(since, depth_now, region, params)
+        if n < params.min_pixels:  # a small thing: its whole region, rim and all
+            share, n = fallen_away(since, depth_now, region, dataclasses.replace(params, erode_px=0))
+        if n < params.min_pixels:
+            out.append(KeptVerdict(step=k.step, kept=True, fallen_share=share, pixels=n, detail=(
+                f"not judged: {n} pixels of its region have depth in both images, fewer than {params.min_pixels}")))
+            continue
+        kept = share <= params.gone_share
+        out.append(KeptVerdict(step=k.step, kept=kept, fallen_share=round(share, 4), pixels=n, detail=(
+            f"{share:.0%} of the {n} pixels where its result lay fell away by more than {params.farther_m * 1000:.0f} "
+            f"mm since it was verified: " + ("it is still there" if kept else
+                                             "it is gone from there (carried off, knocked over or pushed out)"))))
+    return KeptResult(steps=out)
 
 
 def footprint(o: SceneObject) -> tuple[np.ndarray, np.ndarray]:

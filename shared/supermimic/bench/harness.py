@@ -107,7 +107,8 @@ def verifier_verdicts(job_id: str, events: list[dict], motions: list[dict]) -> l
     verdict: dict[tuple[int, int], bool] = {}
     for ev in events:
         d = ev.get("data") or {}
-        if ev.get("event") == "subtask" and d.get("status") in ("succeeded", "failed", "pending"):
+        if ev.get("event") == "subtask" and d.get("status") in ("succeeded", "failed", "pending") and \
+                not d.get("reopened"):  # a verified step a later motion undid: it closes no attempt
             verdict[(int(d["step"]), int(d["attempts"]))] = d["status"] == "succeeded"
     return [(verdict[k], done) for k, done in attempt_done(job_id, motions) if k in verdict]
 

@@ -90,6 +90,7 @@ class PlannerCode(StrEnum):
     VLM_INVALID_OUTPUT = "vlm_invalid_output"
     VLM_REJECTED = "vlm_rejected"
     VLM_UNAVAILABLE = "vlm_unavailable"
+    REGION_SIZE_MISMATCH = "region_size_mismatch"  # a still-done step's region or depth image differs in size from now's
 
 
 class PerceptionCode(StrEnum):

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from .common import Ablation, Blob, Contract, Setting, Vec3
+from .common import Ablation, Blob, Contract, MaskRLE, Setting, Vec3
 from .perception import AppearanceDescriptor, GraspCandidate, HandFrame, SceneObject, Video, WristTrack
 from .robot import ExecuteResult, Observation
 
@@ -139,7 +139,7 @@ class VerifyRequest(Contract):
         default=None, description="the robot's report of the motion (proprioception: grip widths, release point)")
 
 
-VerifyCheckName = Literal["execution", "grip", "release", "at_rest", "absence", "destination", "placement"]
+VerifyCheckName = Literal["execution", "grip", "release", "at_rest", "absence", "destination", "placement", "kept"]
 
 
 class VerifyCheck(Contract):
@@ -155,6 +155,35 @@ class VerifyResult(Contract):
     reason: str
     checks: list[VerifyCheck] = Field(default_factory=list, description="the evidence, in the order it was weighed")
     object_id_after: str | None = Field(default=None, description="the target as re-segmented after the motion")
+
+
+class KeptStep(Contract):
+    """A step verified earlier: where what it left showed in the observation it was verified on."""
+
+    step: int = Field(ge=0, description="the plan step")
+    since: Observation = Field(description="the observation the step was verified on")
+    region: MaskRLE = Field(description="where its result showed in ``since``: the target's segment, or its "
+                                        "destination's where the target was not segmented on its own")
+
+
+class KeptRequest(Contract):
+    """Whether steps verified earlier are still done in ``now``: a later motion may have carried off, knocked over
+    or pushed out what they left."""
+
+    now: Observation
+    steps: list[KeptStep] = Field(min_length=1, max_length=64)
+
+
+class KeptVerdict(Contract):
+    step: int
+    kept: bool = Field(description="False: what the step left is gone from where it was verified")
+    fallen_share: float = Field(ge=0, le=1, description="share of the region's pixels whose surface fell away")
+    pixels: int = Field(ge=0, description="pixels judged (valid in both depth images)")
+    detail: str
+
+
+class KeptResult(Contract):
+    steps: list[KeptVerdict]
 
 
 class SelectGraspRequest(Contract):

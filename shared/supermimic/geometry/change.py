@@ -75,3 +75,34 @@ def surface_top(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, percentile: 
         return None
     over = np.all((points[:, :2] >= lo[:2]) & (points[:, :2] <= hi[:2]), axis=1)
     return float(np.percentile(points[over, 2], percentile)) if over.any() else None
+
+
+@dataclass(frozen=True)
+class KeptParams:
+    """When what a verified step left in view is gone: the loop's check that a later motion did not undo it."""
+
+    farther_m: float = 0.01  # a pixel whose depth fell away by more than this no longer shows what lay there, m (the
+    #                          thinnest thing a step moves, an eraser lying flat, is 2 cm high; sensor noise, mm)
+    gone_share: float = 0.5  # what lay in a region is gone when more than this share of its pixels fell away: a thing
+    #                          nudged by a centimetre uncovers a sliver of its region, one carried off uncovers it all
+    erode_px: int = 2  # the region's rim is left out, pixels: a millimetre's shift flips the depth at an edge
+    min_pixels: int = 30  # a region with fewer valid pixels than this (after the erosion) cannot be judged
+
+
+def fallen_away(depth_since: np.ndarray, depth_now: np.ndarray, region: np.ndarray,
+                params: KeptParams = KeptParams()) -> tuple[float, int]:
+    """(the share of ``region``'s pixels whose depth fell away by more than ``params.farther_m`` between two depth
+    images of one camera pose, the number of pixels judged). ``region`` (bool, H x W) is where something lay in
+    ``depth_since``, its rim eroded by ``params.erode_px``; pixels without a return in either image are not judged.
+    Something put on it or in front of it later only comes nearer: what falls away is uncovered."""
+    s, n = np.asarray(depth_since, dtype=float), np.asarray(depth_now, dtype=float)
+    if s.shape != n.shape or region.shape != s.shape:
+        raise ValueError(f"sizes differ: depth {s.shape} then, {n.shape} now, region {region.shape}")
+    r = region.astype(np.uint8)
+    if params.erode_px > 0:
+        r = cv2.erode(r, np.ones((2 * params.erode_px + 1,) * 2, np.uint8))
+    with np.errstate(invalid="ignore"):
+        judged = r.astype(bool) & np.isfinite(s) & (s > 0) & np.isfinite(n) & (n > 0)
+        fell = judged & (n - s > params.farther_m)
+    count = int(judged.sum())
+    return (float(fell.sum()) / count if count else 0.0), count

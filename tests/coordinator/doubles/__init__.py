@@ -31,6 +31,8 @@ from supermimic.contracts import (
     GraspCandidate,
     GraspsResponse,
     HandFrame,
+    KeptResult,
+    KeptVerdict,
     Keyframes,
     LeaseGrant,
     LeaseState,
@@ -82,6 +84,9 @@ class World:
     generation_never_ends: bool = False
     forget_generations: int = 0  # videogen "restarts" and forgets this many generations right after creating them
     verify_failures: int = 0  # this many verifications fail before the rest succeed
+    undo_checks: int = 0  # this many /v1/still-done answers find every step asked about gone
+    moved_within: bool = False  # a step found gone is, verified again on the scene now, still in its destination
+    watched: list[list[int]] = field(default_factory=list)  # the steps of every /v1/still-done call
     reject_grasps: ErrorCode | None = None  # /v1/grasps answers 422 with this error code
     unmatched_step: int | None = None  # /v1/plan answers 422 unmatched_objects for this step while it is not done
     unexplained: list[list[float]] = field(default_factory=list)  # demo changes the baseline plan does not cover
@@ -105,7 +110,8 @@ class World:
     def reset(self) -> None:
         fresh = World()
         for name in ("M", "execute_delay_s", "verify_delay_s", "generation_never_ends", "forget_generations",
-                     "verify_failures", "reject_grasps",
+                     "verify_failures", "undo_checks", "moved_within",
+                     "reject_grasps",
                      "unmatched_step", "unexplained"):
             setattr(self, name, getattr(fresh, name))
         with self.lock:
@@ -113,6 +119,7 @@ class World:
             self.lease_mark = 0
             self.stale_refused.clear()
             self.verify_executions.clear()
+            self.watched.clear()
             self.executions.clear()
             self.duplicates.clear()
             self.results.clear()
@@ -270,14 +277,27 @@ def planner_app(world: World) -> FastAPI:
         body = await request.json()
         world.count("verify")
         await asyncio.sleep(world.verify_delay_s)
+        again = "-still" in request.headers.get("Idempotency-Key", "")  # a step verified again after a later motion
         with world.lock:
-            fail = world.verify_failures > 0
-            world.verify_failures -= 1 if fail else 0
+            fail = not world.moved_within if again else world.verify_failures > 0
+            world.verify_failures -= 1 if fail and not again else 0
             world.verify_executions.append(body.get("execution"))
         checks = [VerifyCheck(name="grip", passed=True, detail="held"),
                   VerifyCheck(name="placement", passed=not fail, detail="not in the bowl" if fail else "in the bowl")]
         return VerifyResult(success=not fail, reason="placement: not in the bowl" if fail else "in the bowl",
                             checks=checks)
+
+    @app.post("/v1/still-done")
+    async def still_done(request: Request) -> KeptResult:
+        body = await request.json()
+        world.count("still-done")
+        steps = [k["step"] for k in body["steps"]]
+        with world.lock:
+            gone = world.undo_checks > 0
+            world.undo_checks -= 1 if gone else 0
+            world.watched.append(steps)
+        return KeptResult(steps=[KeptVerdict(step=k, kept=not gone, fallen_share=0.9 if gone else 0.0, pixels=64,
+                                             detail="gone from there" if gone else "still there") for k in steps])
 
     return app
 

@@ -7,6 +7,8 @@ from typing import Protocol
 from supermimic.contracts import (
     AbstractRequest,
     BaselinePlan,
+    KeptRequest,
+    KeptResult,
     PlanRequest,
     PlanResponse,
     SelectGraspRequest,
@@ -36,6 +38,8 @@ class PlannerBackend(Protocol):
     def plan(self, req: PlanRequest) -> PlanResponse: ...
 
     def verify(self, req: VerifyRequest) -> VerifyResult: ...
+
+    def still_done(self, req: KeptRequest) -> KeptResult: ...
 
     def select_grasp(self, req: SelectGraspRequest) -> SelectGraspResponse: ...
 

@@ -27,6 +27,8 @@ from supermimic.codec import blob_image
 from supermimic.contracts import (
     AbstractRequest,
     BaselinePlan,
+    KeptRequest,
+    KeptResult,
     ObjectDescriptor,
     PlanRequest,
     PlanResponse,
@@ -51,7 +53,7 @@ from sm_planner.answers import (
     answer_schema,
 )
 from sm_planner.marks import data_url, draw_frame_label, draw_grasps, draw_marks, fit_side
-from sm_planner.planning import motion_checks, scene_descriptors
+from sm_planner.planning import PlanningError, motion_checks, scene_descriptors, still_done
 from sm_planner.prompts import load_prompt
 from sm_planner.settings import Settings
 
@@ -358,6 +360,13 @@ class VLMPlanner:
         failed = [c for c in checks if not c.passed]
         reason = a.reason if not failed else f"{failed[0].name}: {failed[0].detail}"
         return VerifyResult(success=not failed, reason=reason, object_id_after=a.object_id_after, checks=checks)
+
+    def still_done(self, req: KeptRequest) -> KeptResult:
+        # the robot's own depth sensor judges this, as in the reference verifier: no image question for the VLM
+        try:
+            return still_done(req, self.settings.verify_params().kept)
+        except PlanningError as exc:
+            raise ServiceError(422, exc.code, exc.message, exc.details) from exc
 
     def select_grasp(self, req: SelectGraspRequest) -> SelectGraspResponse:
         rgb = blob_image(req.observation.rgb)

@@ -7,6 +7,8 @@ from supermimic.codec import blob_depth, blob_image, video_frames
 from supermimic.contracts import (
     AbstractRequest,
     BaselinePlan,
+    KeptRequest,
+    KeptResult,
     Observation,
     PlanRequest,
     PlanResponse,
@@ -22,7 +24,15 @@ from supermimic.service import ServiceError, check_abandoned
 from sm_planner.abstraction import DemoImage, baseline_plan, find_events, plan_coverage
 from sm_planner.backends import setting_requires_vlm
 from sm_planner.keyframes import select_keyframes
-from sm_planner.planning import PlanningError, VerifyParams, plan_subtasks, select_grasp, verify_step
+from sm_planner.planning import (
+    PlanningError,
+    VerifyParams,
+    plan_subtasks,
+    same_camera,
+    select_grasp,
+    still_done,
+    verify_step,
+)
 from sm_planner.settings import Settings
 
 
@@ -59,8 +69,7 @@ def demo_images(req: AbstractRequest) -> list[DemoImage]:
 def change_between(before: Observation, after: Observation, params: VerifyParams) -> DepthChange | None:
     """The depth evidence of the motion between two observations (``supermimic.geometry.change``), or None when
     they do not come from one camera pose and size (a moved camera changes every pixel's depth)."""
-    same_pose = np.allclose(before.T_base_cam.matrix, after.T_base_cam.matrix, atol=1e-4)
-    if not same_pose or before.K != after.K:
+    if not same_camera(before, after):
         return None
     d_b, d_a = blob_depth(before.depth), blob_depth(after.depth)
     if d_b.shape != d_a.shape:
@@ -124,6 +133,12 @@ class ReferencePlanner:
                                req.objects_after, holding_after=req.after.robot_state.holding,
                                execution=req.execution, params=self.verify_params,
                                change=lambda: change_between(req.before, req.after, self.verify_params))
+        except PlanningError as exc:
+            raise planning_error(exc) from exc
+
+    def still_done(self, req: KeptRequest) -> KeptResult:
+        try:
+            return still_done(req, self.verify_params.kept)
         except PlanningError as exc:
             raise planning_error(exc) from exc
 
