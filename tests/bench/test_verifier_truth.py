@@ -45,6 +45,10 @@ def test_a_step_reopened_by_a_later_motion_keeps_its_attempts_verdict():
     # step 1's motion carried off step 0's block: the step goes back to pending with its attempt count unchanged,
     # which is no verdict on attempt (0, 1); its redo (0, 2) has its own
     motions = [_m(0, 1, [0], True), _m(1, 1, [1], True), _m(0, 2, [0, 1], True)]
-    reopened = {"event": "subtask", "data": {"step": 0, "attempts": 1, "status": "pending", "reopened": True}}
+    reopened = {"event": "subtask", "data": {"step": 0, "attempts": 1, "status": "pending", "closes_attempt": False}}
     events = [_closed(0, 1, True), _closed(1, 1, True), reopened, _closed(0, 2, True)]
     assert verifier_verdicts("j", events, motions) == [(True, True), (True, True), (True, True)]
+    # reopened, then given up when nothing in view matches it: no verdict on (0, 1) either
+    given_up = {"event": "subtask", "data": {"step": 0, "attempts": 1, "status": "failed", "closes_attempt": False}}
+    events = [_closed(0, 1, True), _closed(1, 1, True), reopened, given_up]
+    assert verifier_verdicts("j", events, motions[:2]) == [(True, True), (True, True)]

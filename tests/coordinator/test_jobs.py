@@ -148,7 +148,8 @@ def test_a_step_a_later_motion_undid_is_planned_again(coordinator, demo_mp4, wor
     undone = [e["data"] for e in coordinator.events(job["id"]) if e["event"] == "subtask"
               and e["data"]["step"] == 0 and e["data"]["status"] == "pending" and e["data"]["attempts"] == 1
               and "undone" in (e["data"]["reason"] or "")]
-    assert len(undone) == 1 and undone[0]["checks"][0]["name"] == "kept" and undone[0]["reopened"]
+    assert len(undone) == 1 and undone[0]["checks"][0]["name"] == "kept"
+    assert undone[0]["closes_attempt"] is False
     assert "step 1, attempt 1" in undone[0]["reason"]
 
 

@@ -314,7 +314,7 @@ async def recheck_done(ctx: JobContext, aid: AttemptId, state: LoopState, baseli
                                   f"undone by the motion of step {aid.step}, attempt {aid.attempt}: {v.detail}; "
                                   f"verified again: {again.reason}"
                                   + ("; its attempts are spent" if spent else "; it is planned again")),
-                              checks=checks, append_checks=True, reopened=True)
+                              checks=checks, append_checks=True, closes_attempt=False)
 
 
 async def give_up_unmatched(ctx: JobContext, state: LoopState, baseline: BaselinePlan | None, exc: JobFailed) -> None:
@@ -330,7 +330,7 @@ async def give_up_unmatched(ctx: JobContext, state: LoopState, baseline: Baselin
         given_up = Subtask(index=step, step=step, desc=f"put the {given.object.text} in the {given.destination.text}",
                            obj="", loc="", guide="")
         await _record_subtask(ctx, step, given_up, status="failed", attempts=state.attempts.get(step, 0),
-                              reason=f"planning failure: {exc.error.code}: {exc.error.message}")
+                              reason=f"planning failure: {exc.error.code}: {exc.error.message}", closes_attempt=False)
 
 
 def judge_outcome(job: JobPublic, baseline: BaselinePlan | None, verified: Sequence[int], M: int) -> JobResult:
@@ -811,9 +811,10 @@ async def _init_records(ctx: JobContext, subtasks: list[Subtask], M: int) -> Non
 async def _record_subtask(ctx: JobContext, step: int, sub: Subtask | None, status: str, attempts: int,
                           timings: dict[str, float] | None = None, reason: str | None = None,
                           checks: list[VerifyCheck] | None = None, append_checks: bool = False,
-                          reopened: bool = False) -> None:
+                          closes_attempt: bool = True) -> None:
     """Update step ``step``'s record (``sub`` None: keep its subtask; ``append_checks``: add ``checks`` to its own;
-    ``reopened``: a verified step a later motion undid, which closes no attempt of its own)."""
+    ``closes_attempt`` False: the update is no verdict on an attempt, as for a verified step a later motion undid or
+    a step given up when nothing in view matches it)."""
     desc = sub.desc if sub is not None else next(
         (r.subtask.desc for r in ctx.job.subtasks if _step_key(r.subtask) == step), None)
 
@@ -838,7 +839,8 @@ async def _record_subtask(ctx: JobContext, step: int, sub: Subtask | None, statu
 
     await ctx.update(mutate, ("subtask", {"step": step, "status": status, "attempts": attempts, "reason": reason,
                                           "desc": desc, "timings": timings or {},
-                                          "checks": [c.model_dump() for c in checks or []], "reopened": reopened}))
+                                          "checks": [c.model_dump() for c in checks or []],
+                                          "closes_attempt": closes_attempt}))
 
 
 async def _close_records(ctx: JobContext) -> None:

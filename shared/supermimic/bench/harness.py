@@ -108,7 +108,7 @@ def verifier_verdicts(job_id: str, events: list[dict], motions: list[dict]) -> l
     for ev in events:
         d = ev.get("data") or {}
         if ev.get("event") == "subtask" and d.get("status") in ("succeeded", "failed", "pending") and \
-                not d.get("reopened"):  # a verified step a later motion undid: it closes no attempt
+                d.get("closes_attempt", True):  # not: a step a later motion undid, or given up unmatched
             verdict[(int(d["step"]), int(d["attempts"]))] = d["status"] == "succeeded"
     return [(verdict[k], done) for k, done in attempt_done(job_id, motions) if k in verdict]
 
