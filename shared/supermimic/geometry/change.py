@@ -100,7 +100,7 @@ def fallen_away(depth_since: np.ndarray, depth_now: np.ndarray, region: np.ndarr
         raise ValueError(f"sizes differ: depth {s.shape} then, {n.shape} now, region {region.shape}")
     r = region.astype(np.uint8)
     if params.erode_px > 0:
-        r = cv2.erode(r, np.ones((2 * params.erode_px + 1,) * 2, np.uint8))
+        r = np.asarray(cv2.erode(r, np.ones((2 * params.erode_px + 1,) * 2, np.uint8)), np.uint8)
     with np.errstate(invalid="ignore"):
         judged = r.astype(bool) & np.isfinite(s) & (s > 0) & np.isfinite(n) & (n > 0)
         fell = judged & (n - s > params.farther_m)
