@@ -359,15 +359,15 @@ def trajectory_from_imagination(
             max_gripper_width=None if limits is None else limits.max_gripper_width, simplify_m=p.simplify_m,
         )
 
-    command, carried, hand = clear_the_hand(command_for, result.path, cloud, grasp, hi[2], p)
-    art["hand_collision"] = hand
+    command, carried, contact = clear_the_hand(command_for, result.path, cloud, grasp, hi[2], p)
+    art["hand_collision"] = contact
     art["command"] = command.model_dump()  # refused or not: a refusal's contact pose indexes this command's carry
     if carried is not result.path:
         art["refined_path"] = {"frame": "base", "points": _json_points(carried)}
         art["release_object_point"] = carried[-1].tolist()
-    refusal = carry_refusal(hand)
+    refusal = carry_refusal(contact)
     if refusal is not None:
-        raise refused(refusal, hand)
+        raise refused(refusal, contact)
     if limits is not None:
         wl, wh = np.asarray(limits.workspace.min), np.asarray(limits.workspace.max)
         wps = np.asarray(command.waypoints)
