@@ -286,11 +286,13 @@ async def recheck_done(ctx: JobContext, aid: AttemptId, state: LoopState, baseli
              for s in watched]
     verdicts = await ctx.stage(f"{aid.key}-kept", "verify", KeptResult, lambda: ctx.call(
         "planner", "POST", "/v1/still-done", KeptRequest(now=now, steps=steps), KeptResult, key=f"{aid.key}-kept"))
-    objects_now = await segment(ctx, aid.after.objects, now, queries=queries)
+    objects_now: list[SceneObject] | None = None
     for v in verdicts.steps:
         if v.kept or v.step not in state.verified:
             continue
         done = state.results[v.step]
+        if objects_now is None:
+            objects_now = await segment(ctx, aid.after.objects, now, queries=queries)
         before = await observe(ctx, done.before.observation)
         again = await verify(ctx, f"{aid.key}-still{v.step}", before, now,
                              await segment(ctx, done.before.objects, before, queries=queries), objects_now,

@@ -575,22 +575,18 @@ def still_done(req: KeptRequest, params: KeptParams = KeptParams()) -> KeptResul
     depth_now = blob_depth(req.now.depth)
     out = []
     for k in req.steps:
-        region = rle_to_mask(k.region).astype(bool)
-        if tuple(k.region.size) != depth_now.shape:
-            raise PlanningError(PlannerCode.REGION_SIZE_MISMATCH,
-                                f"step {k.step}: its region is {list(k.region.size)}, the depth image now "
-                                f"{list(depth_now.shape)}", {"step": k.step, "region": list(k.region.size),
-                                                             "now": list(depth_now.shape)})
         if not same_camera(k.since, req.now):
             out.append(KeptVerdict(step=k.step, kept=True, fallen_share=0.0, pixels=0, detail=(
                 "not judged: the camera moved since it was verified, so the depth images do not compare")))
             continue
         since = blob_depth(k.since.depth)
-        if since.shape != depth_now.shape:
+        if tuple(k.region.size) != depth_now.shape or since.shape != depth_now.shape:
             raise PlanningError(PlannerCode.REGION_SIZE_MISMATCH,
-                                f"step {k.step}: the depth image it was verified on is {list(since.shape)}, the one "
-                                f"now {list(depth_now.shape)}", {"step": k.step, "since": list(since.shape),
-                                                                 "now": list(depth_now.shape)})
+                                f"step {k.step}: its region is {list(k.region.size)} and the depth image it was "
+                                f"verified on {list(since.shape)}, the depth image now {list(depth_now.shape)}",
+                                {"step": k.step, "region": list(k.region.size), "since": list(since.shape),
+                                 "now": list(depth_now.shape)})
+        region = rle_to_mask(k.region).astype(bool)
         share, n = fallen_away(since, depth_now, region, params)
         if n < params.min_pixels:  # a small thing: its whole region, rim and all
             share, n = fallen_away(since, depth_now, region, dataclasses.replace(params, erode_px=0))

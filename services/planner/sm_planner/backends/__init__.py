@@ -19,6 +19,7 @@ from supermimic.contracts import (
 from supermimic.contracts.errors import PlannerCode
 from supermimic.service import ServiceError
 
+from sm_planner.planning import PlanningError
 from sm_planner.settings import Settings
 
 VLM_SETTINGS = ("short_language", "video_constraints", "skill_generalization")
@@ -64,3 +65,8 @@ def setting_requires_vlm(setting: str) -> ServiceError:
         f"'video' and the 'no_parsing' ablation",
         {"setting": setting, "vlm_settings": list(VLM_SETTINGS), "backend": "reference"},
     )
+
+
+def planning_error(exc: PlanningError) -> ServiceError:
+    """A planning algorithm's refusal as the service's 422 answer, with its declared code."""
+    return ServiceError(422, exc.code, exc.message, exc.details)

@@ -52,6 +52,7 @@ from sm_planner.answers import (
     VerifyAnswer,
     answer_schema,
 )
+from sm_planner.backends import planning_error
 from sm_planner.marks import data_url, draw_frame_label, draw_grasps, draw_marks, fit_side
 from sm_planner.planning import PlanningError, motion_checks, scene_descriptors, still_done
 from sm_planner.prompts import load_prompt
@@ -366,7 +367,7 @@ class VLMPlanner:
         try:
             return still_done(req, self.settings.verify_params().kept)
         except PlanningError as exc:
-            raise ServiceError(422, exc.code, exc.message, exc.details) from exc
+            raise planning_error(exc) from exc
 
     def select_grasp(self, req: SelectGraspRequest) -> SelectGraspResponse:
         rgb = blob_image(req.observation.rgb)

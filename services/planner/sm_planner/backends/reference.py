@@ -22,7 +22,7 @@ from supermimic.geometry.change import DepthChange
 from supermimic.service import ServiceError, check_abandoned
 
 from sm_planner.abstraction import DemoImage, baseline_plan, find_events, plan_coverage
-from sm_planner.backends import setting_requires_vlm
+from sm_planner.backends import planning_error, setting_requires_vlm
 from sm_planner.keyframes import select_keyframes
 from sm_planner.planning import (
     PlanningError,
@@ -34,10 +34,6 @@ from sm_planner.planning import (
     verify_step,
 )
 from sm_planner.settings import Settings
-
-
-def planning_error(exc: PlanningError) -> ServiceError:
-    return ServiceError(422, exc.code, exc.message, exc.details)
 
 
 def raw_keyframes(frames: list[DemoImage], settings: Settings) -> list[int]:
