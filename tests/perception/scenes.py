@@ -38,9 +38,6 @@ def _cylinder(radius, height, centre):
 
 def tabletop_scene(h: int = 240, w: int = 320, table_z: float = 0.0, seed: int = 0) -> Scene:
     """Table at ``table_z`` with a box, a cylinder, a tall bottle and a 16 cm bin, seen from a camera above and in front."""
-    import open3d as o3d
-
-    rng = np.random.default_rng(seed)
     parts: dict[str, list] = {
         "box": [_box((0.05, 0.04, 0.06), (0.45, -0.15, table_z + 0.03))],
         "can": [_cylinder(0.033, 0.10, (0.55, 0.05, table_z + 0.05))],
@@ -55,6 +52,15 @@ def tabletop_scene(h: int = 240, w: int = 320, table_z: float = 0.0, seed: int =
         _box((s, wall, hgt), (bx, by - s / 2 + wall / 2, table_z + hgt / 2)),
         _box((s, wall, hgt), (bx, by + s / 2 - wall / 2, table_z + hgt / 2)),
     ]
+    return render_parts(parts, ["bin"], h, w, table_z, seed)
+
+
+def render_parts(parts: dict[str, list], receptacles: list[str], h: int = 240, w: int = 320, table_z: float = 0.0,
+                 seed: int = 0) -> Scene:
+    """Ray-cast the named groups of meshes on a table at ``table_z``, seen from a camera above and in front."""
+    import open3d as o3d
+
+    rng = np.random.default_rng(seed)
     names = list(parts)
     scene = o3d.t.geometry.RaycastingScene()
     owner = {}
@@ -79,16 +85,16 @@ def tabletop_scene(h: int = 240, w: int = 320, table_z: float = 0.0, seed: int =
     seg = np.full((h, w), -1)
     for g, i in owner.items():
         seg[gid == g] = i
-    colours = np.array([[200, 40, 40], [40, 160, 60], [230, 210, 30], [60, 70, 200]], float)
+    colours = np.array([[200, 40, 40], [40, 160, 60], [230, 210, 30], [60, 70, 200], [200, 90, 200]], float)
     rgb = np.empty((h, w, 3), float)
     rgb[:] = [150, 120, 90]
     for i in range(len(names)):
-        rgb[seg == i] = colours[i]
+        rgb[seg == i] = colours[i % len(colours)]
     rgb += rng.normal(0, 6, rgb.shape)
     rgb[gid != table_id] *= 1.0
     depth = depth + rng.normal(0, 0.0008, depth.shape).astype(np.float32) * (depth > 0)
     return Scene(np.clip(rgb, 0, 255).astype(np.uint8), depth.astype(np.float32), seg, K, T, names,
-                 [n == "bin" for n in names], table_z)
+                 [n in receptacles for n in names], table_z)
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:

@@ -26,10 +26,12 @@ Each sample (approach, closing direction, grip point) is scored by
   fingers fully open, then closes on the object. A scene point (anything but the target) inside the volume the
   fingers, knuckles, palm or wrist sweep on that descent, or inside what the fingers sweep closing from the full
   opening onto the object, or inside the forearm at the grasp; an object point inside the open fingers; or fingertips
-  below the table: the grasp collides. Another yaw about the approach often clears a neighbour; colliding grasps are
-  kept last with ``collision_free=False`` (the planner never picks them). The grip point's height assumes the object
-  stands on the table; when no candidate there is collision-free (a fingertip meets something low beside the object on
-  every side: a plate's wall behind it, a cube in front), it is raised in steps (``GraspParams.raise_step_m``).
+  below what the object stands on: the grasp collides. Another yaw about the approach often clears a neighbour; colliding grasps are
+  kept last with ``collision_free=False`` (the planner never picks them). The grip point's height is measured from
+  what the object stands on: the table, or the top of the thing it was stacked on (``resting_height``), whose rim the
+  fingers must not reach (they would close on it first and carry both); when no candidate there is collision-free
+  (a fingertip meets something low beside the object on every side: a plate's wall behind it, a cube in front), it is
+  raised in steps (``GraspParams.raise_step_m``).
 """
 
 from __future__ import annotations
@@ -87,6 +89,53 @@ class GraspParams:
     raise_penalty: float = 0.15
 
 
+@dataclass(frozen=True)
+class RestParams:
+    """How the sampler finds what an object stands on (``resting_height``). Lengths in metres.
+
+    The grip height and the fingertips' clearance are measured from what the object stands on. That is the table,
+    unless the object's lowest seen points lie well above it and meet, all round the object's base, a surface at
+    their own height: the top of a block it was stacked on, whose rim shows just outside the object's mask. An
+    object whose lower part is hidden behind something (a bin's wall, a neighbour in front) meets that occluder
+    higher than its own lowest points, or on one side only, and keeps the table."""
+
+    min_rest_m: float = 0.015  # lowest seen points this far above the table at least; below it, a curved underside
+    bottom_band_m: float = 0.005  # the object's points this close to its lowest seen height are its base's rim
+    adjacent_m: float = 0.01  # border points this close (3D) to the base's rim are what it meets there
+    level_tol_m: float = 0.003  # a border point at most this far above the base's height is level with it
+    face_m: float = 0.01  # ... and at most this far below it: the support's top, or its face just under the rim
+    arc_deg: float = 150.0  # the level points must surround the base over at least this arc (about its centre)
+    min_points: int = 10  # fewer level points than this are no support
+
+
+def resting_height(obj: np.ndarray, border: np.ndarray, table_z: float, p: RestParams = RestParams()) -> float:
+    """The height (base z, m) of what the object with points ``obj`` stands on: ``table_z``, or the height of the
+    thing it sits on (see ``RestParams``). ``border`` holds the base-frame points of the pixels just outside the
+    object's mask."""
+    from scipy.spatial import cKDTree
+
+    if len(obj) < 5 or len(border) < p.min_points:
+        return table_z
+    low = float(np.percentile(obj[:, 2], 1))
+    if low - table_z < p.min_rest_m:
+        return table_z
+    rim = obj[obj[:, 2] < low + p.bottom_band_m]
+    near = np.unique(np.concatenate([np.asarray(i, dtype=int) for i in
+                                     cKDTree(border).query_ball_point(rim, p.adjacent_m)] + [np.zeros(0, int)]))
+    if not len(near):
+        return table_z
+    z = border[near, 2]
+    level = (z >= low - p.face_m) & (z <= low + p.level_tol_m)
+    higher = z > low + p.level_tol_m
+    if level.sum() < max(p.min_points, higher.sum()):
+        return table_z
+    centre = np.median(obj[:, :2], axis=0)
+    ang = np.sort(np.arctan2(*(border[near][level, :2] - centre).T[::-1]))
+    gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
+    arc = 360.0 - np.rad2deg(gaps.max())
+    return low if arc >= p.arc_deg else table_z
+
+
 @dataclass
 class Grasp:
     position: np.ndarray
@@ -123,7 +172,8 @@ def sample_antipodal_grasps(
 ) -> list[Grasp]:
     """Grasp candidates for the object points ``obj`` (N, 3, base frame), best first; see the module docstring.
 
-    ``scene`` holds the other points (base frame) the gripper must not hit; the table is the plane z = ``table_z``.
+    ``scene`` holds the other points (base frame) the gripper must not hit. ``table_z`` is the height of what the
+    object stands on: the table plane, or the top of its support (``resting_height``); the fingertips stay above it.
     ``current_closing`` is the gripper's closing direction now (its y axis, base frame), when known.
     """
     from scipy.spatial import ConvexHull, QhullError

@@ -26,7 +26,7 @@ from supermimic.service import ServiceError
 from ..algorithms.appearance import describe_appearance, mask_box
 from ..algorithms.cloud import backproject, to_frame, valid_depth
 from ..algorithms.depth import scale_cue_depth
-from ..algorithms.grasps import GripperGeometry, sample_antipodal_grasps
+from ..algorithms.grasps import GripperGeometry, resting_height, sample_antipodal_grasps
 from ..algorithms.hands import MediaPipeHands, pick_demonstrating_hand
 from ..algorithms.table import Segment, TabletopParams, fit_table_plane, segment_tabletop
 from ..algorithms.track import TrackParams, TrackPose, track_object
@@ -245,6 +245,15 @@ def object_and_scene_clouds(depth, K, T_base_cam, mask, stride: int = 2):
     return to_frame(obj_cam, T_base_cam), to_frame(scene_cam, T_base_cam)
 
 
+def border_cloud(depth, K, T_base_cam, mask, band_px: int = 5):
+    """Base-frame points of the pixels within ``band_px`` of the mask, outside it: what the object meets in the
+    image (``algorithms.grasps.resting_height`` reads what it stands on from them)."""
+    size = 2 * band_px + 1
+    band = cv2.dilate(mask.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool) & ~mask
+    points, _ = backproject(depth, K, band)
+    return to_frame(points, T_base_cam)
+
+
 def table_height(scene: np.ndarray, distance: float = 0.006) -> float:
     plane, _ = fit_table_plane(scene[:: max(1, len(scene) // 20000)], distance)
     return float(-plane[3] / plane[2])
@@ -292,7 +301,10 @@ class AntipodalGrasps(_NoLoad):
                                {"valid_points": len(obj), "required": self.min_points})
         viewpoint = np.asarray(T_base_cam)[:3, 3]
         closing = None if ee_quat is None else Rotation.from_quat(ee_quat).as_matrix()[:, 1]
-        grasps = sample_antipodal_grasps(obj, scene, table_z, viewpoint, self.gripper, max_candidates=max_candidates,
+        # a thing stacked on another stands on that one's top, not on the table: the grip height and the
+        # fingertips' clearance are measured from there, or the fingers close on the support too
+        rest_z = resting_height(obj, border_cloud(depth, K, T_base_cam, mask), table_z)
+        grasps = sample_antipodal_grasps(obj, scene, rest_z, viewpoint, self.gripper, max_candidates=max_candidates,
                                          current_closing=closing)
         return grasp_message(grasps, max_candidates)
 
