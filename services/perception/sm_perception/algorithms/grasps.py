@@ -17,7 +17,8 @@ hull edge's outward normal, else the mirror of the other contact's.
 Each sample (approach, closing direction, grip point) is scored by
 - force closure: the outward normals at the two contacts must lie inside the friction cone around the closing line,
   score = min(n+ . y, -n- . y), required above cos(atan(mu));
-- fit: the width plus margins must be within the maximum opening; score 1 - (width / opening)^4;
+- fit: the width plus margins must be within the maximum opening; score 1 - (width / opening)^4; an object too
+  wide for the wanted margin but not for the least one is gripped fully open, at a fraction of the score;
 - approach: top-down is preferred for tabletop objects (score 1, tilted approaches less);
 - centring: grip points shifted off the top cap's centre score less (they let the object twist out);
 - wrist turn: with the gripper's current closing direction known, grasps needing a larger turn about the vertical
@@ -51,7 +52,11 @@ class GripperGeometry:
     (``supermimic.geometry.collision``): the trajectory checks the same model along the carry."""
 
     max_opening: float = GripperModel().open_width  # the gripper's full opening, m (written once, in its model)
-    margin: float = 0.008  # free space each side of the object at opening
+    margin: float = 0.008  # free space each side of the object at opening, wanted
+    # the least free space each side: an object too wide for ``margin`` (a 7 cm block in the 85 mm gripper) is still
+    # gripped with the fingers fully open when this much is left; such grasps score ``GraspParams.tight_weight`` of
+    # their fit, below any grasp that has the wanted margin
+    min_margin: float = 0.005
     table_clearance: float = 0.003
     min_grip_height: float = 0.03  # grip point above the table; lower, the fingertips push objects away
     approach_height: float = 0.10  # the robot descends this far along the approach to the grasp (its pre-grasp)
@@ -87,6 +92,7 @@ class GraspParams:
     max_raises: int = 2
     min_below_top_m: float = 0.012
     raise_penalty: float = 0.15
+    tight_weight: float = 0.1  # a grasp with less than the wanted free space each side keeps this share of its fit
 
 
 @dataclass(frozen=True)
@@ -144,6 +150,7 @@ class Grasp:
     quality: float
     approach: np.ndarray
     collision_free: bool
+    tight: bool = False  # less than the wanted free space each side (``GripperGeometry.min_margin``)
 
     @property
     def quat(self) -> np.ndarray:
@@ -205,7 +212,7 @@ def sample_antipodal_grasps(
     out: list[Grasp] = []
     for k in range(p.max_raises + 1):
         z = grip_z + k * p.raise_step_m
-        if k and (z > top - p.min_below_top_m or any(q.collision_free for q in out)):
+        if k and (z > top - p.min_below_top_m or any(q.collision_free and not q.tight for q in out)):
             break
         out += _grasps_at(obj, normals, hull_xy, near, table_z, np.array([centre[0], centre[1], z]), g, p,
                           cos_cone, current_closing, (1.0 - p.raise_penalty) ** k)
@@ -226,7 +233,7 @@ def _grasps_at(obj, normals, hull_xy, near, table_z, centre: np.ndarray, g: Grip
                 R = _frame(approach, yaw)
                 for off in p.offsets:
                     gp = centre + off * R[:, 0]
-                    grasp = _evaluate(obj, normals, hull_xy, near, table_z, gp, R, g, cos_cone)
+                    grasp = _evaluate(obj, normals, hull_xy, near, table_z, gp, R, g, p, cos_cone)
                     if grasp is None:
                         continue
                     grasp.quality *= weight * (1.0 if tilt == 0 else p.approach_weight_tilted * np.cos(t))
@@ -295,7 +302,8 @@ def _contact_normal(obj, normals, contact_xy, fallback, radius: float = 0.005) -
     return fallback
 
 
-def _evaluate(obj, normals, hull_xy, scene, table_z, gp, R, g: GripperGeometry, cos_cone) -> Grasp | None:
+def _evaluate(obj, normals, hull_xy, scene, table_z, gp, R, g: GripperGeometry, p: GraspParams,
+              cos_cone) -> Grasp | None:
     y_h = R[:2, 1]
     tilt_cos = float(np.linalg.norm(y_h))  # the closing line's horizontal part; 1 for top-down grasps
     if tilt_cos < 0.5:
@@ -308,8 +316,11 @@ def _evaluate(obj, normals, hull_xy, scene, table_z, gp, R, g: GripperGeometry, 
     half = max(-t_lo, t_hi)  # mirror symmetry about the top cap's centre
     width = 2 * half / tilt_cos
     opening = width + 2 * g.margin
-    if opening > g.max_opening:
-        return None
+    tight = opening > g.max_opening
+    if tight:  # too wide for the wanted margin: the fingers stay fully open, if the least margin is left
+        if width + 2 * g.min_margin > g.max_opening:
+            return None
+        opening = g.max_opening
     mirror = np.eye(2) - 2 * np.outer(d, d)
     seen_lo = _contact_normal(obj, normals, gp[:2] - half * d, None)
     seen_hi = _contact_normal(obj, normals, gp[:2] + half * d, None)
@@ -320,10 +331,11 @@ def _evaluate(obj, normals, hull_xy, scene, table_z, gp, R, g: GripperGeometry, 
     fc = float(min(n_hi @ d, -(n_lo @ d)))
     if fc < cos_cone:
         return None
-    fit = 1.0 - (opening / g.max_opening) ** 4
+    fit = (p.tight_weight * (1.0 - ((width + 2 * g.min_margin) / g.max_opening) ** 4) if tight
+           else 1.0 - (opening / g.max_opening) ** 4)
     collision_free = _collision_free(obj, scene, opening, gp, R, table_z, g)
     quality = float(fc * fit) * (1.0 if collision_free else 0.1)
-    return Grasp(gp, R, float(opening), quality, R[:, 2].copy(), collision_free)
+    return Grasp(gp, R, float(opening), quality, R[:, 2].copy(), collision_free, tight)
 
 
 def _collision_free(obj, scene, width, gp, R, table_z, g: GripperGeometry) -> bool:
