@@ -257,7 +257,7 @@ def test_an_arm_that_loses_its_carry_sets_the_object_back_instead_of_dropping_it
     assert 0.06 > RELEASE_TOL_M
 
 
-def test_the_grip_point_stays_at_the_grasp_while_the_fingers_close(world):
+def test_the_grip_point_stays_at_the_grasp_while_the_fingers_close_and_opens_them_at_the_release(world):
     """The position integral gathered the lag of the 10 cm descent, wound up to its limit and pushed the grip point
     15-19 mm below the commanded grasp while the fingers closed (own task tower_and_basket: a cube stacked on a block
     was gripped with the block). It now gathers error only while the target stands still."""
@@ -281,3 +281,7 @@ def test_the_grip_point_stays_at_the_grasp_while_the_fingers_close(world):
         del ctl._control_step
     assert rep.status == "completed" and rep.grasp_detected, rep
     assert closing and all(abs(c - z) < 0.008 for c in closing), (z, min(closing), max(closing))
+    # and the fingers open at the release point, not up to 1 cm short of it (RELEASE_SETTLE_M)
+    from sm_robot.sim.control import RELEASE_SETTLE_M
+    off = np.linalg.norm(np.asarray(rep.release_position) - np.asarray(cmd.waypoints[-1], float))
+    assert off < RELEASE_SETTLE_M + 0.001, off

@@ -46,10 +46,11 @@ def test_a_scripted_pick_and_place_moves_as_before() -> None:
     rep = world.pick_and_place(cmd.grasp.position, cmd.grasp.quat, cmd.waypoints, label="pin:0:1")
     assert (rep.status, rep.reached, rep.grasp_detected) == ("completed", True, True)
     # 10.4 s before the transit (across at home's height, then down to the pre-grasp and up before going home); 12.1 s
-    # before the position integral stopped winding up on the arm's lag (KI_ZONE_M: it comes to rest sooner)
-    assert rep.sim_time_s == pytest.approx(11.35, abs=0.06)
-    assert np.allclose(rep.release_position, [0.4916, 0.3238, -0.0095], atol=2e-3)  # [0.5104, 0.3270, -0.0103]
-    assert np.allclose(world.object_pose("lemon")[0], [0.4929, 0.3286, -0.0860], atol=2e-3)  # [0.5029, 0.3199, -0.0863]
+    # before the position integral stopped winding up on the arm's lag (KI_ZONE_M), and the arm settles at the
+    # release point (RELEASE_SETTLE_M; the commanded release is [0.5007, 0.3270, -0.0106])
+    assert rep.sim_time_s == pytest.approx(11.7, abs=0.06)
+    assert np.allclose(rep.release_position, [0.5006, 0.3292, -0.0126], atol=2e-3)  # [0.5104, 0.3270, -0.0103]
+    assert np.allclose(world.object_pose("lemon")[0], [0.5000, 0.3301, -0.0860], atol=2e-3)  # [0.5029, 0.3199, -0.0863]
     assert [e.success for e in world.evaluate()] == [True, False, False, False, False]
     (motion,) = world.motion_evaluations()
     assert (motion.achieved, motion.advanced, motion.moved, motion.displaced) == ([0], True, "lemon", [])

@@ -35,6 +35,8 @@ KI_ZONE_M = 0.02
 # had lost its path (held-out tidy_up 2414: the OSC drifted 35 cm off the carry towards the base, released the eraser
 # there, and it fell off the table), so it sets the object back down where it picked it up ("not_reached").
 RELEASE_TOL_M = 0.03
+RELEASE_SETTLE_M = 0.003  # m: the grip point settles this near the release point before the fingers open ...
+RELEASE_SETTLE_STEPS = 30  # ... for at most this many control steps
 
 Monitor = Callable[["ArmController"], str | None]  # a limit violation seen at a control step, or None
 
@@ -385,6 +387,11 @@ class ArmController:
                         ok = self.move_to(np.asarray(w, dtype=float), rot, min(speed, 0.15), accel, tol=0.01,
                                           monitor=monitor, settle_steps=60)
                     rep.reached &= ok
+                    # then come to rest at the release point itself, as a position-controlled arm would: 1 cm off,
+                    # a cube set on a block 8 mm wider each side than it landed on the block's edge and leaned there
+                    if ok:
+                        self.move_to(np.asarray(w, dtype=float), rot, min(speed, 0.15), accel, tol=RELEASE_SETTLE_M,
+                                     monitor=monitor, settle_steps=RELEASE_SETTLE_STEPS)
                     off = float(np.linalg.norm(self.ee_pose()[0] - np.asarray(w, dtype=float)))
                     if off > RELEASE_TOL_M:
                         raise MotionAborted("not_reached", f"the release point was not reached ({off * 1000:.0f} mm "
