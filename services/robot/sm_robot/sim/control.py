@@ -25,12 +25,13 @@ POST_MOTION_SETTLE_S = 0.5  # the arm holds still at home this long after a moti
 OSC_STEP = 0.05  # OSC delta action of 1.0 in metres (BASIC config output_max)
 OSC_ROT_STEP = 0.5  # rad
 KI_POS = 3.0  # 1/s, integral gain on the grip point position error
-# The integral corrects the sag (5-10 mm), not the lag of a moving arm: it gathers error only while the target stands
-# still (settling at a motion's end, holding) and the grip point is within this distance of it (m). Gathered along
-# the descent, or while settling 15 cm short of the pre-grasp, it wound up to its 2 cm limit, carried the grip point
+# The integral corrects the sag (5-10 mm; more under a heavy object far out), not the lag of a moving arm: it gathers
+# error only while the target stands still (settling at a motion's end, holding) and the grip point has come to rest,
+# moving less than KI_REST_M in the last control step (conditional integration). Gathered along the descent, or while
+# the arm was still catching up 15 cm short of the pre-grasp, it wound up to its 2 cm limit, carried the grip point
 # 15-19 mm below the grasp while the fingers closed, and a cube stacked on a block was gripped with the block (own
 # task tower_and_basket).
-KI_ZONE_M = 0.02
+KI_REST_M = 0.001
 # The fingers open only this near the commanded release point (m). Farther, the object is not let go there: the arm
 # had lost its path (held-out tidy_up 2414: the OSC drifted 35 cm off the carry towards the base, released the eraser
 # there, and it fell off the table), so it sets the object back down where it picked it up ("not_reached").
@@ -80,6 +81,7 @@ class ArmController:
         self.stop_event = threading.Event()
         self.grip_cmd = -1.0
         self._integral = np.zeros(3)
+        self._last_p: np.ndarray | None = None  # the grip point at the last control step (KI_REST_M)
         self._substeps = int(round(scene.env.control_timestep / scene.env.model_timestep))
         robot = scene.robot
         self._robot_q = np.concatenate([scene.arm_qpos, np.asarray(robot._ref_gripper_joint_pos_indexes["right"])])
@@ -183,11 +185,13 @@ class ArmController:
 
     def _control_step(self, target_p: np.ndarray, target_r: np.ndarray, still: bool = True) -> None:
         """One 50 ms OSC step toward a target pose: PI on the grip point position (the integral gathers only at a
-        target that stands ``still``, within ``KI_ZONE_M``), P on orientation."""
+        target that stands ``still``, with the grip point at rest), P on orientation."""
         p, r = self.ee_pose()
         err = target_p - p
         # Integral term: OSC sags 5-10 mm under gravity and a held object's weight; KI_POS pulls it out in ~0.3 s.
-        if still and float(np.linalg.norm(err)) < KI_ZONE_M:
+        at_rest = self._last_p is not None and float(np.linalg.norm(p - self._last_p)) < KI_REST_M
+        self._last_p = p
+        if still and at_rest:
             self._integral = np.clip(self._integral + KI_POS * err * DT, -0.02, 0.02)
         delta = err + self._integral
         action = np.zeros(7)
