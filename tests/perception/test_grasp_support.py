@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scenes import _box, render_parts
 from sm_perception.algorithms.grasps import GripperGeometry, RestParams, resting_height
 from sm_perception.backends.reference import AntipodalGrasps, border_cloud, object_and_scene_clouds, table_height
 from sm_perception.settings import Settings
 from supermimic.geometry.collision import GripperModel
+
+from .scenes import _box, render_parts
 
 BLOCK_TOP = 0.05
 

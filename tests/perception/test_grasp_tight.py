@@ -5,10 +5,11 @@ got no candidate at all)."""
 from __future__ import annotations
 
 import pytest
-from scenes import _box, render_parts
 from sm_perception.algorithms.grasps import GripperGeometry
 from sm_perception.backends.reference import AntipodalGrasps
 from sm_perception.settings import Settings
+
+from .scenes import _box, render_parts
 
 
 @pytest.fixture(scope="module")
