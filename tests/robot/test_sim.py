@@ -201,8 +201,8 @@ def test_the_gripper_goes_down_and_up_only_above_the_grasp_and_the_release(world
     seen: list[tuple[str, np.ndarray, np.ndarray]] = []
     real_step = ctl._control_step
 
-    def record(target_p, target_r, **kw):
-        real_step(target_p, target_r, **kw)
+    def record(target_p, target_r):
+        real_step(target_p, target_r)
         p, r = ctl.ee_pose()
         seen.append((ctl.phase, p, r))
 
@@ -255,33 +255,3 @@ def test_an_arm_that_loses_its_carry_sets_the_object_back_instead_of_dropping_it
     assert np.linalg.norm(end[:2] - start[:2]) < 0.05, (start, end)  # set back where it was
     assert step.object not in world.off_table()
     assert 0.06 > RELEASE_TOL_M
-
-
-def test_the_grip_point_stays_at_the_grasp_while_the_fingers_close_and_opens_them_at_the_release(world):
-    """The position integral gathered the lag of the 10 cm descent, wound up to its limit and pushed the grip point
-    15-19 mm below the commanded grasp while the fingers closed (own task tower_and_basket: a cube stacked on a block
-    was gripped with the block). It now gathers error only while the target stands still."""
-    world.reset(6)
-    step = world.task.sequence[0]
-    cmd = scripted_command(world, step.object, step.destination)
-    ctl = world.control
-    z = float(cmd.grasp.position[2])
-    closing: list[float] = []
-    real_step = ctl._control_step
-
-    def record(target_p, target_r, **kw):
-        real_step(target_p, target_r, **kw)
-        if ctl.phase == "close":
-            closing.append(float(ctl.ee_pose()[0][2]))
-
-    ctl._control_step = record
-    try:
-        rep = world.pick_and_place(cmd.grasp.position, cmd.grasp.quat, cmd.waypoints, label="close:0:1")
-    finally:
-        del ctl._control_step
-    assert rep.status == "completed" and rep.grasp_detected, rep
-    assert closing and all(abs(c - z) < 0.008 for c in closing), (z, min(closing), max(closing))
-    # and the fingers open at the release point, not up to 1 cm short of it (RELEASE_SETTLE_M)
-    from sm_robot.sim.control import RELEASE_SETTLE_M
-    off = np.linalg.norm(np.asarray(rep.release_position) - np.asarray(cmd.waypoints[-1], float))
-    assert off < RELEASE_SETTLE_M + 0.001, off

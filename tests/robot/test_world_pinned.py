@@ -1,8 +1,6 @@
 """SimWorld's split into parts (scene, layout, render, control, scoring) changed no behaviour: the layouts, the
 settled poses and one scripted pick-and-place of a seed are pinned to what the single-class SimWorld produced (the
-motion's duration since changed on purpose: the transit, and the arm's settling at the grasp and the release; the
-position integral's anti-windup also moved the lemon's settled pose by 0.4 mm, since the arm's homing at start moves
-differently)."""
+motion's duration since changed on purpose: the transit)."""
 
 from __future__ import annotations
 
@@ -39,19 +37,17 @@ def test_a_scripted_pick_and_place_moves_as_before() -> None:
     world = SimWorld("meal_prep", seed=1, width=160, height=120)
     settled = {"bread": [0.6064, -0.0711, -0.0888], "cereal": [0.5566, 0.0757, -0.0371],
                "fruit_bowl": [0.5007, 0.327, -0.106], "green_ball": [0.3595, -0.0923, -0.0842],
-               "lemon": [0.3884, 0.0421, -0.0923], "red_ball": [0.4833, -0.091, -0.0842],
+               "lemon": [0.3888, 0.0419, -0.0922], "red_ball": [0.4833, -0.091, -0.0842],
                "snack_bin": [0.4787, -0.2731, -0.106]}
     for name, pos in settled.items():
         assert np.allclose(world.object_pose(name)[0], pos, atol=2e-4), name
     cmd = scripted_command(world, "lemon", "fruit_bowl", "pin:0:1")
     rep = world.pick_and_place(cmd.grasp.position, cmd.grasp.quat, cmd.waypoints, label="pin:0:1")
     assert (rep.status, rep.reached, rep.grasp_detected) == ("completed", True, True)
-    # 10.4 s before the transit (across at home's height, then down to the pre-grasp and up before going home); 12.1 s
-    # before the position integral stopped winding up on the arm's lag, and the arm settles at the
-    # release point (RELEASE_SETTLE_M; the commanded release is [0.5007, 0.3270, -0.0106])
-    assert rep.sim_time_s == pytest.approx(11.7, abs=0.06)
-    assert np.allclose(rep.release_position, [0.4980, 0.3267, -0.0094], atol=2e-3)  # [0.5104, 0.3270, -0.0103]
-    assert np.allclose(world.object_pose("lemon")[0], [0.4989, 0.3274, -0.0859], atol=2e-3)  # [0.5029, 0.3199, -0.0863]
+    # 10.4 s before the transit (across at home's height, then down to the pre-grasp and up before going home)
+    assert rep.sim_time_s == pytest.approx(12.1, abs=0.06)
+    assert np.allclose(rep.release_position, [0.5104, 0.3270, -0.0103], atol=2e-3)
+    assert np.allclose(world.object_pose("lemon")[0], [0.5029, 0.3199, -0.0863], atol=2e-3)  # [0.5052, 0.3208, -0.0861] before
     assert [e.success for e in world.evaluate()] == [True, False, False, False, False]
     (motion,) = world.motion_evaluations()
     assert (motion.achieved, motion.advanced, motion.moved, motion.displaced) == ([0], True, "lemon", [])

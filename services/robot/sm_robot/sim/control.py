@@ -25,19 +25,10 @@ POST_MOTION_SETTLE_S = 0.5  # the arm holds still at home this long after a moti
 OSC_STEP = 0.05  # OSC delta action of 1.0 in metres (BASIC config output_max)
 OSC_ROT_STEP = 0.5  # rad
 KI_POS = 3.0  # 1/s, integral gain on the grip point position error
-# The integral corrects the sag (5-10 mm; more under a heavy object far out), not the lag of a moving arm: it gathers
-# error only while the target stands still (settling at a motion's end, holding) and the grip point has come to rest,
-# moving less than KI_REST_M in the last control step (conditional integration). Gathered along the descent, or while
-# the arm was still catching up 15 cm short of the pre-grasp, it wound up to its 2 cm limit, carried the grip point
-# 15-19 mm below the grasp while the fingers closed, and a cube stacked on a block was gripped with the block (own
-# task tower_and_basket).
-KI_REST_M = 0.001
 # The fingers open only this near the commanded release point (m). Farther, the object is not let go there: the arm
 # had lost its path (held-out tidy_up 2414: the OSC drifted 35 cm off the carry towards the base, released the eraser
 # there, and it fell off the table), so it sets the object back down where it picked it up ("not_reached").
 RELEASE_TOL_M = 0.03
-RELEASE_SETTLE_M = 0.003  # m: the grip point settles this near the release point before the fingers open ...
-RELEASE_SETTLE_STEPS = 30  # ... for at most this many control steps
 
 Monitor = Callable[["ArmController"], str | None]  # a limit violation seen at a control step, or None
 
@@ -81,7 +72,6 @@ class ArmController:
         self.stop_event = threading.Event()
         self.grip_cmd = -1.0
         self._integral = np.zeros(3)
-        self._last_p: np.ndarray | None = None  # the grip point at the last control step (KI_REST_M)
         self._substeps = int(round(scene.env.control_timestep / scene.env.model_timestep))
         robot = scene.robot
         self._robot_q = np.concatenate([scene.arm_qpos, np.asarray(robot._ref_gripper_joint_pos_indexes["right"])])
@@ -183,16 +173,12 @@ class ArmController:
 
     # ------------------------------------------------------------ control
 
-    def _control_step(self, target_p: np.ndarray, target_r: np.ndarray, still: bool = True) -> None:
-        """One 50 ms OSC step toward a target pose: PI on the grip point position (the integral gathers only at a
-        target that stands ``still``, with the grip point at rest), P on orientation."""
+    def _control_step(self, target_p: np.ndarray, target_r: np.ndarray) -> None:
+        """One 50 ms OSC step toward a target pose: PI on the grip point position, P on orientation."""
         p, r = self.ee_pose()
         err = target_p - p
         # Integral term: OSC sags 5-10 mm under gravity and a held object's weight; KI_POS pulls it out in ~0.3 s.
-        at_rest = self._last_p is not None and float(np.linalg.norm(p - self._last_p)) < KI_REST_M
-        self._last_p = p
-        if still and at_rest:
-            self._integral = np.clip(self._integral + KI_POS * err * DT, -0.02, 0.02)
+        self._integral = np.clip(self._integral + KI_POS * err * DT, -0.02, 0.02)
         delta = err + self._integral
         action = np.zeros(7)
         action[:3] = np.clip(delta / OSC_STEP, -1, 1)
@@ -262,7 +248,7 @@ class ArmController:
             s = min(dist, s + v * DT)
             frac = s / dist if dist > 0 else 1.0
             self._check(monitor)
-            self._control_step(start + direction * s, slerp_mat(r0, rot, frac), still=False)
+            self._control_step(start + direction * s, slerp_mat(r0, rot, frac))
         def arrived() -> bool:
             p, r = self.ee_pose()
             if np.linalg.norm(p - goal) >= tol:
@@ -276,12 +262,9 @@ class ArmController:
             self._control_step(goal, rot)
         return arrived()
 
-    def set_gripper(self, close: bool, steps: int = 12, monitor: Monitor | None = None, target_p=None,
-                    target_r=None) -> None:
-        """Open or close the fingers over ``steps`` control steps, holding the grip point at ``target_p`` (where it
-        is now when None)."""
+    def set_gripper(self, close: bool, steps: int = 12, monitor: Monitor | None = None) -> None:
         self.grip_cmd = 1.0 if close else -1.0
-        self.hold(steps, target_p, target_r, monitor=monitor)
+        self.hold(steps, monitor=monitor)
 
     def home(self, settle_only: bool = False, joints: bool = True) -> None:
         """Drive the grip point to the home pose (out of the camera's view of the workspace), then (``joints``) the
@@ -361,13 +344,12 @@ class ArmController:
             self.phase = "approach"
             here, _ = self.ee_pose()
             if here[2] - pre[2] > TRANSIT_MIN_RISE_M:  # across at this height, turning the wrist up here
-                # within 1 cm above the pre-grasp before going down: the descent is the column the grasp check cleared
-                self.move_to([pre[0], pre[1], here[2]], rot, speed, accel, tol=0.01, monitor=monitor, settle_steps=15)
+                self.move_to([pre[0], pre[1], here[2]], rot, speed, accel, tol=0.02, monitor=monitor, settle_steps=5)
             self.move_to(pre, rot, speed, accel, tol=0.006, monitor=monitor, settle_steps=40, rot_tol=0.05)
             self.phase = "descend"
             rep.reached &= self.move_to(g, rot, min(speed, 0.15), accel, tol=0.008, monitor=monitor, settle_steps=15)
             self.phase = "close"
-            self.set_gripper(True, steps=14, monitor=monitor, target_p=g, target_r=rot)  # at the grasp itself
+            self.set_gripper(True, steps=14, monitor=monitor)
             held = self._touch_held = self.held_object()
             rep.grasp_detected = held is not None
             rep.grip_width_closed = rep.grip_width_min_carry = self.finger_width()
@@ -391,11 +373,6 @@ class ArmController:
                         ok = self.move_to(np.asarray(w, dtype=float), rot, min(speed, 0.15), accel, tol=0.01,
                                           monitor=monitor, settle_steps=60)
                     rep.reached &= ok
-                    # then come to rest at the release point itself, as a position-controlled arm would: 1 cm off,
-                    # a cube set on a block 8 mm wider each side than it landed on the block's edge and leaned there
-                    if ok:
-                        self.move_to(np.asarray(w, dtype=float), rot, min(speed, 0.15), accel, tol=RELEASE_SETTLE_M,
-                                     monitor=monitor, settle_steps=RELEASE_SETTLE_STEPS)
                     off = float(np.linalg.norm(self.ee_pose()[0] - np.asarray(w, dtype=float)))
                     if off > RELEASE_TOL_M:
                         raise MotionAborted("not_reached", f"the release point was not reached ({off * 1000:.0f} mm "
@@ -406,8 +383,8 @@ class ArmController:
             self._touch_held = None
             p, _ = self.ee_pose()
             self.phase = "retreat"
-            self.move_to(p + np.array([0, 0, retreat_height]), rot, speed, accel, tol=0.01, monitor=monitor,
-                         settle_steps=15)  # up above the release before crossing back
+            self.move_to(p + np.array([0, 0, retreat_height]), rot, speed, accel, tol=0.02, monitor=monitor,
+                         settle_steps=5)
             self.phase = "home"
             self.home()
         except MotionAborted as exc:
