@@ -69,7 +69,7 @@ def render_parts(parts: dict[str, list], receptacles: list[str], h: int = 240, w
             gid = scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
             owner[gid] = i
     table = _box((2.0, 2.0, 0.02), (0.5, 0.0, table_z - 0.01))
-    table_id = scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(table))
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(table))
 
     f = 0.9 * w
     K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
@@ -91,7 +91,6 @@ def render_parts(parts: dict[str, list], receptacles: list[str], h: int = 240, w
     for i in range(len(names)):
         rgb[seg == i] = colours[i % len(colours)]
     rgb += rng.normal(0, 6, rgb.shape)
-    rgb[gid != table_id] *= 1.0
     depth = depth + rng.normal(0, 0.0008, depth.shape).astype(np.float32) * (depth > 0)
     return Scene(np.clip(rgb, 0, 255).astype(np.uint8), depth.astype(np.float32), seg, K, T, names,
                  [n in receptacles for n in names], table_z)

@@ -27,8 +27,8 @@ Each sample (approach, closing direction, grip point) is scored by
   fingers fully open, then closes on the object. A scene point (anything but the target) inside the volume the
   fingers, knuckles, palm or wrist sweep on that descent, or inside what the fingers sweep closing from the full
   opening onto the object, or inside the forearm at the grasp; an object point inside the open fingers; or fingertips
-  below what the object stands on: the grasp collides. Another yaw about the approach often clears a neighbour; colliding grasps are
-  kept last with ``collision_free=False`` (the planner never picks them). The grip point's height is measured from
+  below what the object stands on: the grasp collides. Another yaw about the approach often clears a neighbour;
+  colliding grasps are kept last with ``collision_free=False`` (the planner never picks them). The grip point's height is measured from
   what the object stands on: the table, or the top of the thing it was stacked on (``resting_height``), whose rim the
   fingers must not reach (they would close on it first and carry both); when no candidate there is collision-free
   (a fingertip meets something low beside the object on every side: a plate's wall behind it, a cube in front), it is
@@ -58,7 +58,7 @@ class GripperGeometry:
     # their fit, below any grasp that has the wanted margin
     min_margin: float = 0.005
     table_clearance: float = 0.003
-    min_grip_height: float = 0.03  # grip point above the table; lower, the fingertips push objects away
+    min_grip_height: float = 0.03  # grip point above what the object stands on; lower, the fingertips push it away
     approach_height: float = 0.10  # the robot descends this far along the approach to the grasp (its pre-grasp)
     collision: CollisionModel = field(default_factory=CollisionModel)
 
@@ -126,17 +126,15 @@ def resting_height(obj: np.ndarray, border: np.ndarray, table_z: float, p: RestP
     if low - table_z < p.min_rest_m:
         return table_z
     rim = obj[obj[:, 2] < low + p.bottom_band_m]
-    near = np.unique(np.concatenate([np.asarray(i, dtype=int) for i in
-                                     cKDTree(border).query_ball_point(rim, p.adjacent_m)] + [np.zeros(0, int)]))
-    if not len(near):
-        return table_z
-    z = border[near, 2]
+    dist, _ = cKDTree(rim).query(border, distance_upper_bound=p.adjacent_m)
+    near = border[np.isfinite(dist)]  # what the base's rim meets
+    z = near[:, 2]
     level = (z >= low - p.face_m) & (z <= low + p.level_tol_m)
     higher = z > low + p.level_tol_m
     if level.sum() < max(p.min_points, higher.sum()):
         return table_z
     centre = np.median(obj[:, :2], axis=0)
-    ang = np.sort(np.arctan2(*(border[near][level, :2] - centre).T[::-1]))
+    ang = np.sort(np.arctan2(*(near[level, :2] - centre).T[::-1]))
     gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
     arc = 360.0 - np.rad2deg(gaps.max())
     return low if arc >= p.arc_deg else table_z
@@ -170,7 +168,7 @@ def estimate_normals(points: np.ndarray, viewpoint: np.ndarray, radius: float) -
 def sample_antipodal_grasps(
     obj: np.ndarray,
     scene: np.ndarray,
-    table_z: float,
+    rest_z: float,
     viewpoint: np.ndarray,
     g: GripperGeometry = GripperGeometry(),
     p: GraspParams = GraspParams(),
@@ -179,7 +177,7 @@ def sample_antipodal_grasps(
 ) -> list[Grasp]:
     """Grasp candidates for the object points ``obj`` (N, 3, base frame), best first; see the module docstring.
 
-    ``scene`` holds the other points (base frame) the gripper must not hit. ``table_z`` is the height of what the
+    ``scene`` holds the other points (base frame) the gripper must not hit. ``rest_z`` is the height of what the
     object stands on: the table plane, or the top of its support (``resting_height``); the fingertips stay above it.
     ``current_closing`` is the gripper's closing direction now (its y axis, base frame), when known.
     """
@@ -197,12 +195,12 @@ def sample_antipodal_grasps(
     top = float(np.percentile(obj[:, 2], 99.5))
     # the top cap: upward-facing points high on the object (a box's lid, a can's top, a ball's apex), which an
     # elevated camera sees whole, unlike the object's sides
-    height = top - table_z
+    height = top - rest_z
     cap = (normals[:, 2] > np.cos(np.deg2rad(15))) & (obj[:, 2] > top - 0.3 * height)
     if cap.sum() < 5:
         cap = obj[:, 2] > top - max(0.004, 0.05 * height)
     centre = np.median(obj[cap], axis=0)
-    grip_z = max(top - 0.03, table_z + 0.5 * (top - table_z), table_z + g.min_grip_height)
+    grip_z = max(top - 0.03, rest_z + 0.5 * (top - rest_z), rest_z + g.min_grip_height)
     grip_z = min(grip_z, top - 0.005)
     near = scene[np.linalg.norm(scene[:, :2] - centre[:2], axis=1) < 0.2] if len(scene) else scene
     # the robot's mount is not an obstacle (the arm's model would meet it near the base); the sampler is not told
@@ -214,13 +212,13 @@ def sample_antipodal_grasps(
         z = grip_z + k * p.raise_step_m
         if k and (z > top - p.min_below_top_m or any(q.collision_free and not q.tight for q in out)):
             break
-        out += _grasps_at(obj, normals, hull_xy, near, table_z, np.array([centre[0], centre[1], z]), g, p,
+        out += _grasps_at(obj, normals, hull_xy, near, rest_z, np.array([centre[0], centre[1], z]), g, p,
                           cos_cone, current_closing, (1.0 - p.raise_penalty) ** k)
     out.sort(key=lambda q: (not q.collision_free, -q.quality))
     return out[:max_candidates]
 
 
-def _grasps_at(obj, normals, hull_xy, near, table_z, centre: np.ndarray, g: GripperGeometry, p: GraspParams,
+def _grasps_at(obj, normals, hull_xy, near, rest_z, centre: np.ndarray, g: GripperGeometry, p: GraspParams,
                cos_cone: float, current_closing: np.ndarray | None, weight: float) -> list[Grasp]:
     """Every approach, yaw and offset about the grip point ``centre``; qualities scaled by ``weight``."""
     out: list[Grasp] = []
@@ -233,7 +231,7 @@ def _grasps_at(obj, normals, hull_xy, near, table_z, centre: np.ndarray, g: Grip
                 R = _frame(approach, yaw)
                 for off in p.offsets:
                     gp = centre + off * R[:, 0]
-                    grasp = _evaluate(obj, normals, hull_xy, near, table_z, gp, R, g, p, cos_cone)
+                    grasp = _evaluate(obj, normals, hull_xy, near, rest_z, gp, R, g, p, cos_cone)
                     if grasp is None:
                         continue
                     grasp.quality *= weight * (1.0 if tilt == 0 else p.approach_weight_tilted * np.cos(t))
@@ -302,7 +300,7 @@ def _contact_normal(obj, normals, contact_xy, fallback, radius: float = 0.005) -
     return fallback
 
 
-def _evaluate(obj, normals, hull_xy, scene, table_z, gp, R, g: GripperGeometry, p: GraspParams,
+def _evaluate(obj, normals, hull_xy, scene, rest_z, gp, R, g: GripperGeometry, p: GraspParams,
               cos_cone) -> Grasp | None:
     y_h = R[:2, 1]
     tilt_cos = float(np.linalg.norm(y_h))  # the closing line's horizontal part; 1 for top-down grasps
@@ -333,12 +331,12 @@ def _evaluate(obj, normals, hull_xy, scene, table_z, gp, R, g: GripperGeometry, 
         return None
     fit = (p.tight_weight * (1.0 - ((width + 2 * g.min_margin) / g.max_opening) ** 4) if tight
            else 1.0 - (opening / g.max_opening) ** 4)
-    collision_free = _collision_free(obj, scene, opening, gp, R, table_z, g)
+    collision_free = _collision_free(obj, scene, opening, gp, R, rest_z, g)
     quality = float(fc * fit) * (1.0 if collision_free else 0.1)
     return Grasp(gp, R, float(opening), quality, R[:, 2].copy(), collision_free, tight)
 
 
-def _collision_free(obj, scene, width, gp, R, table_z, g: GripperGeometry) -> bool:
+def _collision_free(obj, scene, width, gp, R, rest_z, g: GripperGeometry) -> bool:
     """See the module docstring: the descent and the closing are clear of the scene, the open fingers of the object,
     and the fingertips stay above the table. ``width`` is the opening the fingers close to (the object's, plus
     margins)."""
@@ -355,6 +353,6 @@ def _collision_free(obj, scene, width, gp, R, table_z, g: GripperGeometry) -> bo
     tip = model.gripper.fingertip_below
     for lo, hi in model.gripper.finger_boxes(g.approach_opening):
         corners = np.array([[x, y, tip] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
-        if np.min((corners @ R.T + gp)[:, 2]) < table_z + g.table_clearance:
+        if np.min((corners @ R.T + gp)[:, 2]) < rest_z + g.table_clearance:
             return False
     return True
