@@ -95,6 +95,18 @@ def page(browser_context, proxy: DropProxy):
     page.on("pageerror", lambda exc: page.errors.append(str(exc)))
     # a chart that failed to draw says so in its panel and logs "chart <id>: ..."
     page.on("console", lambda m: page.errors.append(m.text) if m.type == "error" and m.text.startswith("chart ") else None)
+    # The first load of the chart library is cut, as a dropped connection mid-download cuts it: the page tries again
+    # (every chart test below fails if it does not), and says "not installed" only when the server says so.
+    page.vendor_loads = []
+
+    def cut_first(route) -> None:
+        page.vendor_loads.append(route.request.resource_type)
+        if len(page.vendor_loads) == 1:
+            route.abort("connectionreset")
+        else:
+            route.continue_()
+
+    page.route("**/ui/vendor/plotly.min.js", cut_first)
     page.goto(proxy.url + "/")
     page.wait_for_selector("#sign-in")
     return page
@@ -217,6 +229,7 @@ def test_job_page_reaches_succeeded_live_without_a_reload(page, finished_job: di
     assert page.get_attribute("#job-status", "data-status") == "succeeded"
     assert page.text_content("#job-result") == "verified 2 of 2 subtasks"
     assert page.locator("#subtasks-table tbody tr").count() == 2
+    assert page.vendor_loads[0] == "script" and len(page.vendor_loads) >= 2, page.vendor_loads  # cut, then again
     assert page.errors == []
 
 

@@ -1,18 +1,55 @@
 // Every chart of the job page, drawn with Plotly.js (vendored by `make setup`, loaded once on first use).
 
+const VENDOR_URL = "/ui/vendor/plotly.min.js";
+// A load the network cut (a dropped connection mid-download) is tried again after each of these waits; a load the
+// server refused (404: `make setup` has not installed it) is said at once, with the server's message.
+const RETRY_WAITS_MS = [500, 1000, 2000, 4000, 8000];
+
 let loading = null;
+
+function inject() {
+  return new Promise((resolve, reject) => {
+    const script = document.createElement("script");
+    script.src = VENDOR_URL;
+    script.onload = () => (window.Plotly ? resolve(window.Plotly)
+      : reject(new Error("plotly.min.js loaded but defined no Plotly")));
+    script.onerror = () => { script.remove(); reject(new Error("the script did not load")); };
+    document.head.append(script);
+  });
+}
+
+/** Why the script did not load: the server's refusal as an Error, or null when the request itself failed. */
+async function refusal() {
+  let resp;
+  try {
+    resp = await fetch(VENDOR_URL, { cache: "no-store" });
+  } catch {
+    return null;
+  }
+  if (resp.ok) return null;  // it is there: the script's own load was cut
+  const body = await resp.json().catch(() => ({}));
+  return new Error(resp.status === 404 ? `Plotly.js is not installed: ${body.message || "run `make setup`"}`
+    : `Plotly.js did not load: HTTP ${resp.status} ${body.message || ""}`.trim());
+}
+
+async function load() {
+  for (let attempt = 0; ; attempt += 1) {
+    try {
+      return await inject();
+    } catch (err) {
+      const refused = await refusal();
+      if (refused) throw refused;
+      if (attempt >= RETRY_WAITS_MS.length) {
+        throw new Error(`Plotly.js did not load after ${attempt + 1} tries: ${err.message}`);
+      }
+      await new Promise((r) => setTimeout(r, RETRY_WAITS_MS[attempt]));
+    }
+  }
+}
 
 export function plotly() {
   if (window.Plotly) return Promise.resolve(window.Plotly);
-  if (!loading) {
-    loading = new Promise((resolve, reject) => {
-      const script = document.createElement("script");
-      script.src = "/ui/vendor/plotly.min.js";
-      script.onload = () => resolve(window.Plotly);
-      script.onerror = () => { loading = null; reject(new Error("Plotly.js is not installed: run `make setup`")); };
-      document.head.append(script);
-    });
-  }
+  if (!loading) loading = load().catch((err) => { loading = null; throw err; });
   return loading;
 }
 
