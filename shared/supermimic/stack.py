@@ -25,6 +25,8 @@ from pathlib import Path
 import httpx
 
 ROOT = Path(__file__).resolve().parents[2]
+# One demo cache for every stack and test of this checkout: a demo of (task content, seed) is rendered once, ever.
+DEMO_CACHE = Path(os.environ.get("SUPERMIMIC_DEMO_CACHE", ROOT / ".cache" / "demos"))
 
 
 @dataclass(frozen=True)
@@ -174,8 +176,7 @@ class Stack:
                 "VIDEOGEN_REDIS_URL": self.redis_url,
                 "VIDEOGEN_ARTIFACT_ROOT": artifacts,
                 "ROBOT_FENCE_PATH": str(self.run_dir / "robot-fence.json"),
-                # one demo cache for every stack of this checkout: a demo of a seed is rendered once, ever
-                "ROBOT_DEMO_CACHE": str(ROOT / ".cache" / "demos"),
+                "ROBOT_DEMO_CACHE": str(DEMO_CACHE),
             }
         )
         for spec in SERVICES:

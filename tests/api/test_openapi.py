@@ -22,8 +22,10 @@ pytestmark = pytest.mark.slow
 CONFIG = Path(__file__).with_name("schemathesis.toml")
 API_KEY = "schemathesis-key"
 SEED = 20261215
-# seconds of generation per service (coverage and fuzzing phases; the coordinator's stateful phase too)
-BUDGET_S = {"planner": 30, "videogen": 30, "perception": 30, "robot": 30, "coordinator": 45}
+# Seconds of generation per service (coverage and fuzzing phases; videogen's and the coordinator's stateful phase
+# too). Measured on two cores: at 15 s each service's every operation is reached and every phase completes, with
+# 300-1300 cases per service; doubling the budget adds cases, not operations or phases.
+BUDGET_S = {"planner": 15, "videogen": 15, "perception": 15, "robot": 15, "coordinator": 20}
 
 
 def free_port() -> int:

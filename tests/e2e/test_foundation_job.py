@@ -41,7 +41,7 @@ import pytest
 from supermimic.client import parse_sse
 from supermimic.contracts.errors import DECLARED, CommonCode
 from supermimic.service import SERVICE_TOKEN_HEADER
-from supermimic.stack import Stack, free_port, write_task_prefix
+from supermimic.stack import DEMO_CACHE, Stack, free_port, write_task_prefix
 
 pytestmark = [pytest.mark.slow, pytest.mark.foundation]
 
@@ -192,8 +192,8 @@ def check_logs(stack: Stack) -> None:
     assert not problems, problems
 
 
-def test_a_job_runs_on_the_foundation_backends(stack: Stack, one_subtask_task: Path, checkpoints: dict[str, Path],
-                                               tmp_path: Path) -> None:
+def test_a_job_runs_on_the_foundation_backends(stack: Stack, one_subtask_task: Path,
+                                               checkpoints: dict[str, Path]) -> None:
     from sm_robot.demo.render import cached_demo
 
     # 1. every service loaded and warmed its foundation backend
@@ -202,7 +202,7 @@ def test_a_job_runs_on_the_foundation_backends(stack: Stack, one_subtask_task: P
                                                                                   "robot")}
     assert ready["planner"]["backend"] == ready["videogen"]["backend"] == "foundation", ready
     assert ready["perception"]["backend"] == FOUNDATION_PERCEPTION and ready["robot"]["backend"] == "sim", ready
-    video = Path(cached_demo(str(one_subtask_task), 3, tmp_path / "demos").video_path)
+    video = Path(cached_demo(str(one_subtask_task), 3, DEMO_CACHE).video_path)
     planner = {"path": checkpoints["qwen"], "seed": PLANNER_SEEDS[0]}
 
     # 2. job 1, every perception endpoint on the foundation family: it runs to the depth of the imagined video

@@ -7,15 +7,15 @@ in the "before" state, seemed to appear in the bowl again. Each step's object mu
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from supermimic.stack import DEMO_CACHE
 
 REPO = Path(__file__).resolve().parents[2]
-CACHE = Path(os.environ.get("SUPERMIMIC_DEMO_CACHE", REPO / ".cache" / "demos"))
+CACHE = DEMO_CACHE
 SEED = 7
 DEMO_CONTEXT = 1  # the coordinator's default ``demo_context``
 

@@ -6,14 +6,14 @@ names the object it was set on. The renders are cached (``SUPERMIMIC_DEMO_CACHE`
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+from supermimic.stack import DEMO_CACHE
 
 REPO = Path(__file__).resolve().parents[2]
-CACHE = Path(os.environ.get("SUPERMIMIC_DEMO_CACHE", REPO / ".cache" / "demos"))
+CACHE = DEMO_CACHE
 TASKS = REPO / "tests" / "tasks"
 SEED = 6000  # outside the bench's demo seeds (5000-5019 on the tuning block)
 RELEASE_TOLERANCE = 8  # frames

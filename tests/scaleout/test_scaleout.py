@@ -17,7 +17,7 @@ import httpx
 import pytest
 import redis
 from supermimic.service import SERVICE_TOKEN_HEADER
-from supermimic.stack import Stack, free_port, write_task_prefix
+from supermimic.stack import DEMO_CACHE, Stack, free_port, write_task_prefix
 
 pytestmark = pytest.mark.slow
 
@@ -67,11 +67,10 @@ def kill_replica_mid_generation(stack: Stack, r: redis.Redis, timeout_s: float =
     raise AssertionError("no generation was seen running")
 
 
-def test_six_jobs_through_balanced_replicas_survive_a_videogen_kill(stack: Stack, one_step_task: Path,
-                                                                       tmp_path: Path) -> None:
+def test_six_jobs_through_balanced_replicas_survive_a_videogen_kill(stack: Stack, one_step_task: Path) -> None:
     from sm_robot.demo.render import cached_demo
 
-    video = Path(cached_demo(str(one_step_task), 3, tmp_path / "demos").video_path).read_bytes()
+    video = Path(cached_demo(str(one_step_task), 3, DEMO_CACHE).video_path).read_bytes()
     r = redis.Redis.from_url(stack.redis_url, decode_responses=True)
     public = stack.url("coordinator")  # the coordinators' balancer
     headers = {"Authorization": f"Bearer {API_KEY}"}

@@ -16,7 +16,7 @@ import httpx
 import pytest
 from supermimic.client import parse_sse
 from supermimic.service import SERVICE_TOKEN_HEADER
-from supermimic.stack import ROOT, Stack, free_port, write_task_prefix
+from supermimic.stack import DEMO_CACHE, ROOT, Stack, free_port, write_task_prefix
 
 from .proxy import DropProxy
 
@@ -59,10 +59,10 @@ def stack(tmp_path_factory: pytest.TempPathFactory, short_task: Path):
 
 
 @pytest.fixture(scope="module")
-def demo_video(short_task: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def demo_video(short_task: Path) -> Path:
     from sm_robot.demo.render import cached_demo
 
-    return Path(cached_demo(str(short_task), 3, tmp_path_factory.mktemp("demos")).video_path)
+    return Path(cached_demo(str(short_task), 3, DEMO_CACHE).video_path)
 
 
 @pytest.fixture(scope="module")
