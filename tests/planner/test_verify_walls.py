@@ -110,3 +110,51 @@ def test_a_thing_stacked_on_another_passes_and_one_set_down_beside_it_does_not()
         st, rgb_b, rgb_a, before, after, _ = _stacked(beside)
         ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False, params=p)
         assert not ok and "not on it" in reason, (beside, reason)
+
+
+def _pushed_in(before_dx: float, after_dx: float):
+    """The red block seen ``before_dx`` m beyond the white plate's +x opening edge before the motion (a failed attempt
+    left it there) and ``after_dx`` after it: the scene of ``_placed_at``, with the block's old place moved too."""
+    st, rgb_b, rgb_a, before, after, ids_a, ids_b, dest = _placed_at(after_dx)
+    edge = dest.opening.max[0]
+    before = [o.model_copy(update={"centroid": [edge + before_dx, dest.centroid[1], o.centroid[2]]})
+              if o.id == st.obj else o for o in before]
+    return st, rgb_b, rgb_a, before, after, ids_a, ids_b
+
+
+def test_a_target_pushed_a_short_way_off_the_wall_into_the_destination_is_not_still_where_it_lay():
+    """irregular_traversal 2608 (held out): a retry pushed the cube its first attempt had left on the tray's wall
+    27 mm into the tray. The placement passed, and the absence check failed the step on the cube itself, found
+    within ``still_m`` of its old place: a false failure on a done table."""
+    p = VerifyParams()
+    st, rgb_b, rgb_a, before, after, ids_a, ids_b = _pushed_in(0.005, -0.02)  # 25 mm, propped before, inside after
+    assert 0.025 <= p.still_m
+    v = verify_step(st, rgb_b, rgb_a, before, after, holding_after=False, execution=_report(ids_b, before, "white"))
+    assert v.success, v.reason
+    assert ids_a[v.object_id_after] == "red"
+    absence = next(c for c in v.checks if c.name == "absence")
+    assert "the target itself" in absence.detail and "25 mm" in absence.detail, absence.detail
+
+
+def test_a_target_that_rested_in_the_destination_before_or_hardly_moved_is_still_where_it_lay():
+    """The exception needs the target to have entered the destination in this motion: one that already rested in it
+    before (``rests_in`` on its old place), or moved less than ``entered_min_move_m``, keeps failing the absence
+    check, and so does a look-alike at the old place that is not the re-found target."""
+    p = VerifyParams()
+    for before_dx, after_dx in ((-0.005, -0.03),    # rested inside before, moved 25 mm within the plate
+                                (0.0025, -0.005)):  # 7.5 mm, below ``entered_min_move_m``
+        assert abs(before_dx - after_dx) <= p.still_m
+        st, rgb_b, rgb_a, before, after, _, ids_b = _pushed_in(before_dx, after_dx)
+        v = verify_step(st, rgb_b, rgb_a, before, after, holding_after=False,
+                        execution=_report(ids_b, before, "white"))
+        assert not v.success and v.reason.startswith("absence:"), (before_dx, after_dx, v.reason)
+    assert 0.0075 < p.entered_min_move_m
+    st, rgb_b, rgb_a, before, after, ids_a, ids_b = _pushed_in(0.005, -0.02)
+    red_before = next(o for o in before if o.id == st.obj)
+    red_after = next(o for o in after if ids_a[o.id] == "red")
+    # a red thing still at the old place besides the one in the plate: the target left behind, a look-alike moved in
+    stay = red_after.model_copy(update={"id": "still-there", "centroid": red_before.centroid})
+    v = verify_step(st, rgb_b, rgb_a, before, after + [stay], holding_after=False,
+                    execution=_report(ids_b, before, "white"))
+    absence = next(c for c in v.checks if c.name == "absence")
+    assert not v.success and not absence.passed, v.checks

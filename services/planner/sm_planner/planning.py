@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -75,6 +76,10 @@ class VerifyParams:
     min_hold_width_m: float = 0.004  # finger opening above which something is between the fingers, m (closed ~0)
     still_m: float = 0.03  # an after-object this close (m) to where an object lay before lies still
     absent_similarity: float = 0.5  # a thing at the target's old place looking this much like it is the target
+    entered_min_move_m: float = 0.01  # the target re-found resting in its destination, which did not rest there
+    #   before the motion, is not "still where it lay" (the absence check) once it moved at least this far, m: a cube
+    #   pushed 27 mm off a tray's wall into it (irregular_traversal 2608) lies within ``still_m`` of its old place.
+    #   A thing that did not move shifts its segment's centroid by far less between two views
     receptacle_moved_m: float = 0.05  # a receptacle is re-found within this of where it was (x/y, m): they stay put
     merge_fraction: float = 0.5  # footprint growth (of the target's) that says the target merged in
     min_match_similarity: float = MATCH.min_match_similarity  # below this the target is not re-found
@@ -391,17 +396,25 @@ def motion_checks(execution: ExecuteResult | None, dest: SceneObject, holding_af
 
 
 def absence_check(target: SceneObject, look: AppearanceDescriptor, objects_after: list[SceneObject],
-                  looks_after: dict[str, AppearanceDescriptor], params: VerifyParams) -> VerifyCheck:
-    """The target is gone from where it was: nothing that looks like it lies at its old place."""
+                  looks_after: dict[str, AppearanceDescriptor], params: VerifyParams,
+                  entered: str | None = None) -> VerifyCheck:
+    """The target is gone from where it was: nothing that looks like it lies at its old place. ``entered`` is the
+    after-object that is the target itself, moved into its destination from outside it (``Placement.entered``): near
+    its old place after a short move, it is no evidence that the target stayed."""
+    itself = ""
     for c in objects_after:
         if c.is_receptacle or c.opening is not None:
             continue
         dist = float(np.linalg.norm(np.subtract(c.centroid, target.centroid)))
+        if c.id == entered:
+            if dist <= params.still_m:
+                itself = f" but the target itself, {c.id}, moved {dist * 1000:.0f} mm into its destination"
+            continue
         sim = similarity(look, looks_after[c.id])
         if dist <= params.still_m and sim >= params.absent_similarity:
             return VerifyCheck(name="absence", passed=False, detail=(
                 f"{c.id} lies where the target lay ({dist * 1000:.0f} mm away) and looks like it ({sim:.2f})"))
-    return VerifyCheck(name="absence", passed=True, detail="nothing like the target lies where it was")
+    return VerifyCheck(name="absence", passed=True, detail=f"nothing like the target lies where it was{itself}")
 
 
 def _top(o: SceneObject) -> float:
@@ -526,12 +539,13 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
     or something there rose above everything before (it rests on that), hidden inside otherwise."""
     # the looks are computed once, here, and shared by the placement and absence checks
     looks_b, looks_a = scene_descriptors(rgb_before, objects_before), scene_descriptors(rgb_after, objects_after)
-    ok, reason, target = verify_placement(subtask, rgb_before, rgb_after, objects_before, objects_after,
-                                          holding_after=False, margin_m=params.margin_m, params=params,
-                                          looks=(looks_b, looks_a))
+    ok, reason, target, entered = placement(subtask, rgb_before, rgb_after, objects_before, objects_after,
+                                            holding_after=False, margin_m=params.margin_m, params=params,
+                                            looks=(looks_b, looks_a))
     before = {o.id: o for o in objects_before}
     checks = motion_checks(execution, before[subtask.loc], holding_after, params)
-    checks.append(absence_check(before[subtask.obj], looks_b[subtask.obj], objects_after, looks_a, params))
+    checks.append(absence_check(before[subtask.obj], looks_b[subtask.obj], objects_after, looks_a, params,
+                                entered=target if entered else None))
     if not ok and reason == NOT_FOUND and execution is not None and all(c.passed for c in checks) and \
             {c.name for c in checks} >= {"execution", "grip", "release"}:
         if (seen := change() if change is not None else None) is not None:
@@ -690,13 +704,37 @@ def verify_placement(
     looks: tuple[dict[str, AppearanceDescriptor], dict[str, AppearanceDescriptor]] | None = None,
 ) -> tuple[bool, str, str | None]:
     """Success when the target, re-found after the motion, rests inside the re-found destination's opening volume."""
+    p = placement(subtask, rgb_before, rgb_after, objects_before, objects_after, holding_after, margin_m, params, looks)
+    return p.ok, p.reason, p.target
+
+
+class Placement(NamedTuple):
+    ok: bool
+    reason: str
+    target: str | None  # the after-object taken for the target
+    entered: bool = False  # it rests in the destination now, did not before (``rests_in``), and moved at least
+    #                        ``VerifyParams.entered_min_move_m``
+
+
+def placement(
+    subtask: Subtask,
+    rgb_before: np.ndarray | None,
+    rgb_after: np.ndarray | None,
+    objects_before: list[SceneObject],
+    objects_after: list[SceneObject],
+    holding_after: bool,
+    margin_m: float = 0.02,
+    params: VerifyParams = VerifyParams(),
+    looks: tuple[dict[str, AppearanceDescriptor], dict[str, AppearanceDescriptor]] | None = None,
+) -> Placement:
+    """``verify_placement``, with whether the target entered its destination in this motion (``Placement.entered``)."""
     before = {o.id: o for o in objects_before}
     if subtask.obj not in before or subtask.loc not in before:
         missing = [x for x in (subtask.obj, subtask.loc) if x not in before]
         raise PlanningError(PlannerCode.UNKNOWN_OBJECT, f"subtask refers to ids not in objects_before: {missing}",
                             {"missing": missing, "known": sorted(before)})
     if not objects_after:
-        return False, "nothing was segmented after the motion", None
+        return Placement(False, "nothing was segmented after the motion", None)
     looks_b, looks_a = looks or (scene_descriptors(rgb_before, objects_before), scene_descriptors(rgb_after, objects_after))
     # Perception segments things resting inside a receptacle as objects of their own (not receptacles): the
     # destination is re-found among receptacles and the target among the rest, each when there are any.
@@ -726,7 +764,7 @@ def verify_placement(
     target_hit = _refind(before[subtask.obj], target_look, _like(before[subtask.obj]), looks_a,
                          {dest.id} | set(still) | too_big, prefer_still=False, params=params)
     if holding_after:
-        return False, "the gripper is still holding something: the object is not at rest", None
+        return Placement(False, "the gripper is still holding something: the object is not at rest", None)
     target = target_hit[0] if target_hit is not None and target_hit[1] >= params.min_match_similarity else None
     lo, hi = fixed_destination_volume(before[subtask.loc], dest, params.flat_band_m, target)
     if target is None:
@@ -737,41 +775,57 @@ def verify_placement(
             xy = np.asarray(c_after.centroid[:2], float)
             grown = float(np.prod(c_after.extent[:2])) - float(np.prod(b.extent[:2]))
             if np.all(xy >= lo[:2] - margin_m) and np.all(xy <= hi[:2] + margin_m) and grown >= params.merge_fraction * t_area:
-                return True, (f"target merged with {cid} inside destination {dest.id}: its footprint grew by "
-                              f"{grown / t_area:.0%} of the target's"), cid
-        return False, NOT_FOUND, None
-    c = np.asarray(target.centroid, float)
+                return Placement(True, f"target merged with {cid} inside destination {dest.id}: its footprint grew "
+                                 f"by {grown / t_area:.0%} of the target's", cid)
+        return Placement(False, NOT_FOUND, None)
+    ok, reason = rests_in(target, subtask, dest, objects_before, lo, hi, margin_m, params)
+    was = before[subtask.obj]
+    if not ok or float(np.linalg.norm(np.subtract(target.centroid, was.centroid))) < params.entered_min_move_m:
+        return Placement(ok, reason, target.id)
+    # Where it lay before, judged by the same test on the same destination: a short move into the destination (a
+    # cube a failed attempt left propped on the tray's wall, now pushed in) leaves the target itself near its old
+    # place, and the absence check must not take it for the target left behind.
+    w_lo, w_hi = fixed_destination_volume(before[subtask.loc], dest, params.flat_band_m, was)
+    rested_before, _ = rests_in(was, subtask, dest, objects_before, w_lo, w_hi, margin_m, params)
+    return Placement(ok, reason, target.id, entered=not rested_before)
+
+
+def rests_in(thing: SceneObject, subtask: Subtask, dest: SceneObject, objects_before: list[SceneObject],
+             lo: np.ndarray, hi: np.ndarray, margin_m: float, params: VerifyParams) -> tuple[bool, str]:
+    """Whether ``thing`` (the target, as seen after the motion or before it) rests in ``subtask``'s destination:
+    its centre inside the volume (``lo``, ``hi``) grown by ``margin_m``, not perched on what lay there, within a walled
+    destination's walls, and on top of a stacking destination. ``dest`` is the destination re-found after the
+    motion."""
+    before = {o.id: o for o in objects_before}
+    c = np.asarray(thing.centroid, float)
     inside = bool(np.all(c >= lo - margin_m) and np.all(c <= hi + margin_m))
     moved = float(np.linalg.norm(c - np.asarray(before[subtask.obj].centroid)))
     rim = dest.top_z if dest.top_z is not None else float(hi[2])
     base = max(rim, contents_top(before[subtask.loc], subtask.obj, objects_before, params))
-    high, above, size = perched(_top(target), base, before[subtask.obj], margin_m)
+    high, above, size = perched(_top(thing), base, before[subtask.obj], margin_m)
     if inside and high:
-        return (False, f"target {target.id} lies in destination {dest.id}'s footprint but {above:.3f} m above its "
-                f"rim and what lay in it, more than its own size ({size:.3f} m): it rests on something else",
-                target.id)
+        return (False, f"target {thing.id} lies in destination {dest.id}'s footprint but {above:.3f} m above its "
+                f"rim and what lay in it, more than its own size ({size:.3f} m): it rests on something else")
     if inside and before[subtask.loc].opening is not None:
         # walled: what rests in it lies within its walls (a flat destination or a block stacked on may overhang)
-        o_lo, o_hi = outer_footprint(before[subtask.loc], dest, target)
-        if (share := outside_share(target, o_lo, o_hi)) > params.footprint_outside_share:
-            return (False, f"target {target.id}'s centre lies in destination {dest.id}, but {share:.0%} of its footprint "
-                    f"lies outside the destination's walls: it is propped on the wall, half outside", target.id)
+        o_lo, o_hi = outer_footprint(before[subtask.loc], dest, thing)
+        if (share := outside_share(thing, o_lo, o_hi)) > params.footprint_outside_share:
+            return (False, f"target {thing.id}'s centre lies in destination {dest.id}, but {share:.0%} of its "
+                    f"footprint lies outside the destination's walls: it is propped on the wall, half outside")
     if inside and is_stack_destination(before[subtask.loc]):
         # Stacked: its centre above the thing's top, as that was seen before (the after view may merge the two).
         # A segment's box reaches down to the table, so its centre is no centre of a stacked thing: the centre is
         # its top less half its height, as it was seen before the motion (standing on the table, in the usual case;
         # seen on something else, the height is overstated, and the check errs towards a retry).
         top = _top(before[subtask.loc])
-        centre_z = _top(target) - float(before[subtask.obj].extent[2]) / 2
+        centre_z = _top(thing) - float(before[subtask.obj].extent[2]) / 2
         if centre_z < top - params.stack_below_top_m:
-            return (False, f"target {target.id} lies at destination {dest.id} but its centre is "
-                    f"{top - centre_z:.3f} m below that one's top: it stands beside it or leans on it, not on it",
-                    target.id)
+            return (False, f"target {thing.id} lies at destination {dest.id} but its centre is "
+                    f"{top - centre_z:.3f} m below that one's top: it stands beside it or leans on it, not on it")
     if inside:
-        return True, f"target {target.id} rests inside destination {dest.id} (moved {moved:.3f} m)", target.id
+        return True, f"target {thing.id} rests inside destination {dest.id} (moved {moved:.3f} m)"
     off = np.maximum(lo - margin_m - c, 0) + np.maximum(c - hi - margin_m, 0)
-    return (False, f"target {target.id} is {float(np.linalg.norm(off)):.3f} m outside destination {dest.id}'s opening",
-            target.id)
+    return False, f"target {thing.id} is {float(np.linalg.norm(off)):.3f} m outside destination {dest.id}'s opening"
 
 
 # ---------------------------------------------------------------- grasp choice
