@@ -109,15 +109,15 @@ def test_verify_success_and_failure():
     rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
     st = _subtask(ids_b, "red", "white")
     rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"red": "white"})
-    ok, reason, target = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    ok, reason, target, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert ok, reason
     assert ids_a[target] == "red"
     rgb_w, wrong, _ = robot_scene(NAMES, seed=3, placed={"red": "black"})
-    ok, reason, _ = verify_placement(st, rgb_b, rgb_w, before, wrong, holding_after=False)
+    ok, reason, _, _ = verify_placement(st, rgb_b, rgb_w, before, wrong, holding_after=False)
     assert not ok and "outside" in reason
-    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=True)
+    ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=True)
     assert not ok and "holding" in reason
-    ok, _, _ = verify_placement(st, rgb_b, rgb_a, before, [o for o in after if ids_a[o.id] != "red"], False)
+    ok, _, _, _ = verify_placement(st, rgb_b, rgb_a, before, [o for o in after if ids_a[o.id] != "red"], False)
     assert not ok
     with pytest.raises(PlanningError):
         verify_placement(Subtask(index=0, desc="x", obj="nope", loc="nada", guide="g"), rgb_b, rgb_a, before, after,
@@ -133,7 +133,7 @@ def test_verify_fails_a_target_perched_on_something_in_the_destination():
     red.top_z = rim + 0.005  # resting inside: its top just above the rim
     assert verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)[0]
     red.top_z = rim + 0.024 + 0.03  # more than its own size above the rim: on top of something
-    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert not ok and "rests on something else" in reason
 
 
@@ -148,7 +148,7 @@ def test_verify_does_not_take_a_thing_far_larger_than_the_target_for_it():
     red.extent = (own * 1.8).tolist()  # seen larger (less occluded, say): still the target
     assert verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)[0]
     red.extent = (own * [6.0, 1.2, 1.2]).tolist()  # a long strip: not the target
-    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert not ok and "not found" in reason
 
 
@@ -168,7 +168,7 @@ def test_verify_does_not_take_a_look_alike_that_was_already_there_for_the_target
     st = _subtask(ids_b, "red", "white")
     rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"blue": "white", "red": "black"})
     rgb_a = paint(rgb_a, after, ids_a)
-    ok, reason, target = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    ok, reason, target, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert not ok and "outside" in reason, reason
     assert ids_a[target] == "red"
 
@@ -182,10 +182,10 @@ def test_verify_accepts_a_target_that_merged_with_what_lies_in_the_destination()
     rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"blue": "white"})
     after = [o for o in after if ids_a[o.id] != "red"]
     blue = next(o for o in after if ids_a[o.id] == "blue")
-    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert not ok and "not found" in reason
     blue.extent = [0.014 + 0.012, 0.014, 0.024]  # grown by more than half a block's footprint
-    ok, reason, target = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    ok, reason, target, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert ok and "merged" in reason and target == blue.id, reason
     far = {"min": [9.0, 9.0, 0.0], "max": [9.1, 9.1, 0.08]}  # the plate's opening, in both views, away from the blue
     for o in (next(o for o in after if ids_a[o.id] == "white"), next(o for o in before if ids_b[o.id] == "white")):
@@ -323,7 +323,7 @@ def test_verify_refinds_the_destination_where_it_stood_though_its_look_changed()
     rgb_a[plate] = (120, 80, 40)  # the white one now looks brown (what stands in it) ...
     rgb_a[rle_to_mask(black.mask)] = white_colour  # ... and the other one, 15 cm away, looks as the white one did
     black.centroid = [white.centroid[0] + 0.15, white.centroid[1], black.centroid[2]]
-    ok, reason, target = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    ok, reason, target, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert ok and ids_a[target] == "red", reason
 
 
@@ -391,11 +391,11 @@ def test_verify_takes_a_fixed_destinations_extent_from_both_views():
     lo, hi = list(white_a.opening.min), list(white_a.opening.max)
     hi[0] = red.centroid[0] - 0.03
     white_a.opening = white_a.opening.model_copy(update={"min": lo, "max": hi})
-    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert ok, reason
     # Seen that small in both views, the block is outside.
     white_b.opening = white_b.opening.model_copy(update={"min": list(white_b.opening.min), "max": hi})
-    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert not ok and "outside" in reason, reason
 
 

@@ -28,7 +28,7 @@ def test_a_target_propped_on_the_wall_half_outside_fails_though_its_centre_is_wi
     p = VerifyParams()
     st, rgb_b, rgb_a, before, after, ids_a, _, _ = _placed_at(0.005)  # 1.4 cm block: 86 % of it beyond the edge
     assert 0.005 < p.margin_m  # the centroid rule alone passes it
-    ok, reason, target = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False, params=p)
+    ok, reason, target, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False, params=p)
     assert not ok and "outside the destination's walls" in reason, reason
     assert ids_a[target] == "red"
 
@@ -36,12 +36,12 @@ def test_a_target_propped_on_the_wall_half_outside_fails_though_its_centre_is_wi
 def test_a_target_flush_against_the_inner_wall_passes():
     for dx in (-0.0075, -0.02):  # its side at the edge, and well inside
         st, rgb_b, rgb_a, before, after, _, _, _ = _placed_at(dx)
-        ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+        ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
         assert ok, (dx, reason)
     # just over the threshold: 4 mm of the 14 mm block (29 %) beyond the wall fails, 2 mm (14 %) passes
     for dx, want in ((-0.003, False), (-0.005, True)):
         st, rgb_b, rgb_a, before, after, _, _, _ = _placed_at(dx)
-        ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+        ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
         assert ok is want, (dx, reason)
 
 
@@ -51,7 +51,7 @@ def test_a_flat_destination_may_be_overhung():
     flat = [o.model_copy(update={"opening": None}) if o.id in (st.loc,) else o for o in before]
     flat_a = [o.model_copy(update={"opening": None}) if ids_a[o.id] == "white" else o
               for o in after]
-    ok, reason, _ = verify_placement(st, rgb_b, rgb_a, flat, flat_a, holding_after=False)
+    ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, flat, flat_a, holding_after=False)
     assert ok, reason
 
 
@@ -103,12 +103,12 @@ def test_a_thing_stacked_on_another_passes_and_one_set_down_beside_it_does_not()
     p = VerifyParams()
     for on in (0.024, 0.016):  # its whole height above the block's top; a little sunk in, as a tilted one
         st, rgb_b, rgb_a, before, after, height = _stacked(on)
-        ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False, params=p)
+        ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False, params=p)
         assert ok, (on, reason)
     assert height == 0.024
     for beside in (0.0, -0.006):  # its top level with the block's, or lower: its centre 12-18 mm below that top
         st, rgb_b, rgb_a, before, after, _ = _stacked(beside)
-        ok, reason, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False, params=p)
+        ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False, params=p)
         assert not ok and "not on it" in reason, (beside, reason)
 
 

@@ -539,7 +539,7 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
     or something there rose above everything before (it rests on that), hidden inside otherwise."""
     # the looks are computed once, here, and shared by the placement and absence checks
     looks_b, looks_a = scene_descriptors(rgb_before, objects_before), scene_descriptors(rgb_after, objects_after)
-    ok, reason, target, entered = placement(subtask, rgb_before, rgb_after, objects_before, objects_after,
+    ok, reason, target, entered = verify_placement(subtask, rgb_before, rgb_after, objects_before, objects_after,
                                             holding_after=False, margin_m=params.margin_m, params=params,
                                             looks=(looks_b, looks_a))
     before = {o.id: o for o in objects_before}
@@ -692,6 +692,14 @@ def _refind_receptacle(dest: SceneObject, look: AppearanceDescriptor, candidates
     return max(near, key=lambda c: similarity(look, looks[c.id]))
 
 
+class Placement(NamedTuple):
+    ok: bool
+    reason: str
+    target: str | None  # the after-object taken for the target
+    entered: bool = False  # it rests in the destination now, did not before (``rests_in``), and moved at least
+    #                        ``VerifyParams.entered_min_move_m``
+
+
 def verify_placement(
     subtask: Subtask,
     rgb_before: np.ndarray | None,
@@ -702,32 +710,9 @@ def verify_placement(
     margin_m: float = 0.02,
     params: VerifyParams = VerifyParams(),
     looks: tuple[dict[str, AppearanceDescriptor], dict[str, AppearanceDescriptor]] | None = None,
-) -> tuple[bool, str, str | None]:
-    """Success when the target, re-found after the motion, rests inside the re-found destination's opening volume."""
-    p = placement(subtask, rgb_before, rgb_after, objects_before, objects_after, holding_after, margin_m, params, looks)
-    return p.ok, p.reason, p.target
-
-
-class Placement(NamedTuple):
-    ok: bool
-    reason: str
-    target: str | None  # the after-object taken for the target
-    entered: bool = False  # it rests in the destination now, did not before (``rests_in``), and moved at least
-    #                        ``VerifyParams.entered_min_move_m``
-
-
-def placement(
-    subtask: Subtask,
-    rgb_before: np.ndarray | None,
-    rgb_after: np.ndarray | None,
-    objects_before: list[SceneObject],
-    objects_after: list[SceneObject],
-    holding_after: bool,
-    margin_m: float = 0.02,
-    params: VerifyParams = VerifyParams(),
-    looks: tuple[dict[str, AppearanceDescriptor], dict[str, AppearanceDescriptor]] | None = None,
 ) -> Placement:
-    """``verify_placement``, with whether the target entered its destination in this motion (``Placement.entered``)."""
+    """Success when the target, re-found after the motion, rests inside the re-found destination's opening volume;
+    with whether it entered the destination in this motion (``Placement.entered``)."""
     before = {o.id: o for o in objects_before}
     if subtask.obj not in before or subtask.loc not in before:
         missing = [x for x in (subtask.obj, subtask.loc) if x not in before]
