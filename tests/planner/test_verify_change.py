@@ -64,9 +64,7 @@ def _points_over(dest, share_inside: float, n: int = 400, top: float = 0.02) -> 
 
 class _Seen:
     """A test double of ``DepthChange``: fixed points that appeared, and the surface before the motion (none in view
-    unless given). It has no image of its own: no mask is of its size, so no segment's own surface is known."""
-
-    shape = (0, 0)
+    unless given)."""
 
     def __init__(self, appeared: np.ndarray, before: np.ndarray | None = None):
         self.appeared = appeared

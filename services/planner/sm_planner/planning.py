@@ -12,7 +12,6 @@ seen (receptacles stay put; an object is where its last verified step put it) is
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -98,10 +97,6 @@ class VerifyParams:
     #   a thing resting inside and leaning out over the wall: a milk carton lying across the bin's wall, its centre
     #   6 mm beyond it, showed 27 % outside, all above the rim, like a bottle leaning out from inside (38 %)
     change_max_height_m: float = 0.35  # what appeared this high above the destination's floor is not on the table, m
-    surface_min_points: int = 50  # the walls' share (``footprint_outside_share``) is measured on a thing's own depth
-    #   points, not its axis-aligned box, when its mask has at least this many valid ones: the box of a bottle lying
-    #   diagonally in a bin reaches past the walls at its corners while the bottle does not (tidy_up 2404, 2406:
-    #   30 % of the box outside, a false failure, then a retry that moved the wrong thing)
     footprint_outside_share: float = 0.2  # a re-found target rests in its destination only when at most this share of
     #   its footprint (x/y box) lies outside a walled destination's outer footprint (walls included): a thing in a
     #   walled receptacle lies within its walls, one propped on the wall half outside does not, though its centroid
@@ -544,17 +539,9 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
     or something there rose above everything before (it rests on that), hidden inside otherwise."""
     # the looks are computed once, here, and shared by the placement and absence checks
     looks_b, looks_a = scene_descriptors(rgb_before, objects_before), scene_descriptors(rgb_after, objects_after)
-    change = functools.cache(change) if change is not None else None  # decoded once, and only when asked for
-
-    def surface(o: SceneObject, after: bool) -> np.ndarray | None:
-        seen = change() if change is not None else None
-        if seen is None or tuple(o.mask.size) != seen.shape:
-            return None
-        return seen.surface(rle_to_mask(o.mask), after=after)
-
     ok, reason, target, entered = verify_placement(subtask, rgb_before, rgb_after, objects_before, objects_after,
-                                                   holding_after=False, margin_m=params.margin_m, params=params,
-                                                   looks=(looks_b, looks_a), surface=surface)
+                                            holding_after=False, margin_m=params.margin_m, params=params,
+                                            looks=(looks_b, looks_a))
     before = {o.id: o for o in objects_before}
     checks = motion_checks(execution, before[subtask.loc], holding_after, params)
     checks.append(absence_check(before[subtask.obj], looks_b[subtask.obj], objects_after, looks_a, params,
@@ -685,24 +672,6 @@ def outer_footprint(dest_before: SceneObject, dest_after: SceneObject,
     return _both_views(footprint, dest_before, dest_after, target)
 
 
-def walls_share(o: SceneObject, lo: np.ndarray, hi: np.ndarray,
-                surface: Callable[[SceneObject], np.ndarray | None] | None, params: VerifyParams) -> tuple[float, str]:
-    """The share of ``o`` lying outside the x/y box (lo, hi) (a destination's outer footprint), and what it was
-    measured on: its axis-aligned footprint, or, when that share is over ``params.footprint_outside_share`` and
-    ``surface`` gives at least ``params.surface_min_points`` of its own depth points, those points. Its box is the
-    box of those same points, so the points' share is never the larger: they differ where the thing lies at a slant to
-    the axes."""
-    share = outside_share(o, lo, hi)
-    if share <= params.footprint_outside_share or surface is None:
-        return share, "footprint"
-    pts = surface(o)
-    if pts is None or len(pts) < params.surface_min_points:
-        return share, "footprint"
-    xy = np.asarray(pts, float)[:, :2]
-    out = np.any((xy < lo[:2]) | (xy > hi[:2]), axis=1)
-    return float(out.mean()), f"surface ({len(pts)} depth points)"
-
-
 def outside_share(o: SceneObject, lo: np.ndarray, hi: np.ndarray) -> float:
     """The share of ``o``'s footprint area lying outside the x/y box (lo, hi)."""
     t_lo, t_hi = footprint(o)
@@ -741,11 +710,9 @@ def verify_placement(
     margin_m: float = 0.02,
     params: VerifyParams = VerifyParams(),
     looks: tuple[dict[str, AppearanceDescriptor], dict[str, AppearanceDescriptor]] | None = None,
-    surface: Callable[[SceneObject, bool], np.ndarray | None] | None = None,
 ) -> Placement:
     """Success when the target, re-found after the motion, rests inside the re-found destination's opening volume;
-    with whether it entered the destination in this motion (``Placement.entered``). ``surface(thing, after)`` gives a
-    segmented thing's own depth points after the motion (or before it), None without usable depth."""
+    with whether it entered the destination in this motion (``Placement.entered``)."""
     before = {o.id: o for o in objects_before}
     if subtask.obj not in before or subtask.loc not in before:
         missing = [x for x in (subtask.obj, subtask.loc) if x not in before]
@@ -796,8 +763,7 @@ def verify_placement(
                 return Placement(True, f"target merged with {cid} inside destination {dest.id}: its footprint grew "
                                  f"by {grown / t_area:.0%} of the target's", cid)
         return Placement(False, NOT_FOUND, None)
-    ok, reason = rests_in(target, subtask, dest, objects_before, lo, hi, margin_m, params,
-                          surface=(lambda o: surface(o, True)) if surface is not None else None)
+    ok, reason = rests_in(target, subtask, dest, objects_before, lo, hi, margin_m, params)
     was = before[subtask.obj]
     if not ok or float(np.linalg.norm(np.subtract(target.centroid, was.centroid))) < params.entered_min_move_m:
         return Placement(ok, reason, target.id)
@@ -805,18 +771,16 @@ def verify_placement(
     # cube a failed attempt left propped on the tray's wall, now pushed in) leaves the target itself near its old
     # place, and the absence check must not take it for the target left behind.
     w_lo, w_hi = fixed_destination_volume(before[subtask.loc], dest, params.flat_band_m, was)
-    rested_before, _ = rests_in(was, subtask, dest, objects_before, w_lo, w_hi, margin_m, params,
-                                surface=(lambda o: surface(o, False)) if surface is not None else None)
+    rested_before, _ = rests_in(was, subtask, dest, objects_before, w_lo, w_hi, margin_m, params)
     return Placement(ok, reason, target.id, entered=not rested_before)
 
 
 def rests_in(thing: SceneObject, subtask: Subtask, dest: SceneObject, objects_before: list[SceneObject],
-             lo: np.ndarray, hi: np.ndarray, margin_m: float, params: VerifyParams,
-             surface: Callable[[SceneObject], np.ndarray | None] | None = None) -> tuple[bool, str]:
+             lo: np.ndarray, hi: np.ndarray, margin_m: float, params: VerifyParams) -> tuple[bool, str]:
     """Whether ``thing`` (the target, as seen after the motion or before it) rests in ``subtask``'s destination:
     its centre inside the volume (``lo``, ``hi``) grown by ``margin_m``, not perched on what lay there, within a walled
     destination's walls, and on top of a stacking destination. ``dest`` is the destination re-found after the
-    motion; ``surface`` gives ``thing``'s own depth points in that view (``walls_share``)."""
+    motion."""
     before = {o.id: o for o in objects_before}
     c = np.asarray(thing.centroid, float)
     inside = bool(np.all(c >= lo - margin_m) and np.all(c <= hi + margin_m))
@@ -830,10 +794,9 @@ def rests_in(thing: SceneObject, subtask: Subtask, dest: SceneObject, objects_be
     if inside and before[subtask.loc].opening is not None:
         # walled: what rests in it lies within its walls (a flat destination or a block stacked on may overhang)
         o_lo, o_hi = outer_footprint(before[subtask.loc], dest, thing)
-        share, what = walls_share(thing, o_lo, o_hi, surface, params)
-        if share > params.footprint_outside_share:
+        if (share := outside_share(thing, o_lo, o_hi)) > params.footprint_outside_share:
             return (False, f"target {thing.id}'s centre lies in destination {dest.id}, but {share:.0%} of its "
-                    f"{what} lies outside the destination's walls: it is propped on the wall, half outside")
+                    f"footprint lies outside the destination's walls: it is propped on the wall, half outside")
     if inside and is_stack_destination(before[subtask.loc]):
         # Stacked: its centre above the thing's top, as that was seen before (the after view may merge the two).
         # A segment's box reaches down to the table, so its centre is no centre of a stacked thing: the centre is

@@ -59,11 +59,6 @@ class DepthChange:
             raise ValueError(f"depth images differ in size: {self._b.shape} before, {self._a.shape} after")
         self._K, self._T, self._params = K, T_base_cam, params
 
-    @property
-    def shape(self) -> tuple[int, ...]:
-        """The depth images' size (H, W)."""
-        return self._a.shape
-
     @cached_property
     def appeared(self) -> np.ndarray:
         return appeared_points(self._b, self._a, self._K, self._T, self._params)
@@ -71,15 +66,6 @@ class DepthChange:
     @cached_property
     def before(self) -> np.ndarray:
         return depth_to_points(self._b, self._K, self._T)[0]
-
-    def surface(self, mask: np.ndarray, after: bool = True) -> np.ndarray:
-        """Base-frame points (N, 3) of the valid pixels under ``mask`` (H x W, this camera's image size) in the depth
-        image after the motion, or before it: a segmented thing's own visible surface."""
-        d = self._a if after else self._b
-        m = np.asarray(mask, dtype=bool)
-        if m.shape != d.shape:
-            raise ValueError(f"mask of {m.shape} for a depth image of {d.shape}")
-        return depth_to_points(np.where(m, d, 0.0), self._K, self._T)[0]
 
 
 def surface_top(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, percentile: float = 98.0) -> float | None:
