@@ -80,3 +80,34 @@ def test_a_split_stands_only_when_its_parts_lie_side_by_side():
     near, far = bin_[bin_[:, 1] < -0.27], bin_[bin_[:, 1] >= -0.31]  # two overlapping pieces of one bin
     assert not _side_by_side([near, far], TabletopParams().split_max_overlap)
     assert not _side_by_side([first], TabletopParams().split_max_overlap)
+
+
+def test_a_tray_whose_floor_what_stands_in_it_mostly_covers_keeps_its_walls():
+    """irregular_traversal 2803, step 6: the white tray held a cube and a cylinder touching its walls (one cluster with
+    it and with the empty black tray beside it). Its only hole was the floor they left uncovered, small and
+    off-centre, and the black tray's hole was the nearer seed for most of its walls: the two came out as one
+    receptacle 33 cm wide, or parts that overlap. What stands higher than the rims is taken for an occluder then, and
+    each part is one tray, with the things in it."""
+    from sm_perception.algorithms.table import _split_by_holes
+
+    first, second = _rim(0.32, 0.49, 0.19, 0.35), _rim(0.485, 0.655, 0.13, 0.30)
+    p = TabletopParams()
+    layouts = {"one box over most of the floor": [_square(0.33, 0.47, 0.20, 0.30)],
+               "a cube, a cylinder and a box": [_square(0.335, 0.395, 0.20, 0.26), _disc(0.43, 0.29, 0.03),
+                                                _square(0.40, 0.48, 0.25, 0.34)]}
+    for name, things in layouts.items():
+        pts = np.concatenate([first, second, *things])
+        n1, n2 = len(first), len(second)
+        members = np.arange(len(pts))
+        wide = [np.ptp(pts[q, :2], axis=0).max() for q in _split_by_holes(members, pts, p)]
+        # the holes alone leave a part wider than any one receptacle, or parts that overlap
+        assert max(wide) > p.max_footprint or len(wide) > 2, (name, wide)
+        parts = _split_wide(members, pts, p)
+        assert len(parts) == 2, (name, [len(q) for q in parts])
+        assert np.array_equal(np.sort(np.concatenate(parts)), members), name  # every point in exactly one part
+        second_share = [np.isin(q, np.arange(n1, n1 + n2)).mean() for q in parts]
+        tray_two = parts[int(np.argmax(second_share))]
+        tray_one = parts[1 - int(np.argmax(second_share))]
+        assert np.isin(np.arange(n1 + n2, len(pts)), tray_one).all(), name  # the things go with the tray they stand in
+        assert np.isin(tray_two, np.arange(n1, n1 + n2)).mean() > 0.85, name
+        assert np.ptp(pts[tray_one, :2], axis=0).max() < 0.19 and np.ptp(pts[tray_two, :2], axis=0).max() < 0.19, name

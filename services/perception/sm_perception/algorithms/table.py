@@ -305,6 +305,50 @@ def rim_around(xy: np.ndarray, hgt: np.ndarray, centre: np.ndarray, extent: np.n
 
 def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: float = 0.005,
                 occluders: list[np.ndarray] | None = None) -> list[np.ndarray]:
+    """Split a cluster wider than ``max_footprint`` into touching receptacles (``_split_by_holes``). A split that
+    leaves a part still wider than that, or parts that overlap (``_side_by_side``), has not separated them. That
+    happens when what stands in a tray covers most of its floor: the tray's seed is the little floor left uncovered,
+    off-centre, and the tray beside it, emptied, is the nearer seed for most of its walls. The two then came out as
+    one receptacle that looked like neither (irregular_traversal 2803, step 6: the black tray, and the white one
+    holding a cube and a cylinder). The split is then tried again with what stands higher than the rims (by
+    ``contents_height``) taken for occluders: it stands on a floor, so the cells under it belong to the hole it stands
+    in. Each thing standing there then goes whole to the part most of its points lie nearest. The second split
+    stands only when its parts lie side by side and none is wider than ``max_footprint``."""
+    parts = _split_by_holes(members, pts, p, cell, occluders)
+
+    def separated(qs: list[np.ndarray]) -> bool:
+        return all(np.ptp(pts[q, :2], axis=0).max() <= p.max_footprint for q in qs) and \
+            (len(qs) < 2 or _side_by_side([pts[q, :2] for q in qs], p.split_max_overlap))
+
+    if separated(parts):
+        return parts
+    # the rims' height: the lower quarter of the footprint's cells, each at its highest point (rims cover more of a
+    # tray cluster's footprint than what stands in the trays; a bin's cells are mostly its walls' tops)
+    ij = np.floor((pts[members, :2] - pts[members, :2].min(axis=0)) / cell).astype(int)
+    flat = ij[:, 0] * (ij[:, 1].max() + 1) + ij[:, 1]
+    top = np.full(flat.max() + 1, -np.inf)
+    np.maximum.at(top, flat, pts[members, 2])
+    rim = float(np.percentile(top[np.isfinite(top)], 25))
+    standing = pts[members, 2] > rim + p.contents_height
+    if standing.sum() < p.min_points or (~standing).sum() < p.min_points:
+        return parts
+    rims = _split_by_holes(members[~standing], pts, p, cell, [*(occluders or []), members[standing]])
+    if len(rims) < 2 or not separated(rims):
+        return parts
+    # each thing standing there goes whole to the part most of its points lie nearest (a thing by the wall two trays
+    # share is not cut in two)
+    up = members[standing]
+    owner = np.concatenate([np.full(len(q), k) for k, q in enumerate(rims)])
+    _, nn = cKDTree(pts[np.concatenate(rims), :2]).query(pts[up, :2])
+    placed = owner[nn]
+    blobs = dbscan(pts[up], p.contents_eps, 1)
+    for b in np.unique(blobs):
+        placed[blobs == b] = np.bincount(placed[blobs == b], minlength=len(rims)).argmax()
+    return [np.concatenate([q, up[placed == k]]) for k, q in enumerate(rims)]
+
+
+def _split_by_holes(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: float = 0.005,
+                    occluders: list[np.ndarray] | None = None) -> list[np.ndarray]:
     """Split a cluster wider than ``max_footprint`` into touching receptacles. Rasterise its footprint on the table at
     ``cell`` metres and find one seed per receptacle: the holes a bin, bowl or tray leaves in it (its floor sits below
     ``min_height``), at least 4 x 4 cm each, closing gaps in the rims up to 4 cm first; or, for flat plates, which leave no hole, the cores that eroding the
