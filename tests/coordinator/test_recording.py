@@ -251,3 +251,54 @@ def test_a_finished_recording_leaves_no_thread_behind(tmp_path):
     while threads() > before and time.monotonic() < settled:
         time.sleep(0.05)
     assert threads() <= before
+
+
+def test_two_jobs_of_one_worker_never_enter_rerun_s_registry_at_once(tmp_path, monkeypatch):
+    """Two jobs of one worker process, each on its own event-loop thread, once hung for good: one in rerun's
+    ``new_blueprint``, the other in ``flush_and_cleanup_orphaned_recordings``. Every call that enters rerun's
+    process-wide registry of recordings (a new stream, a blueprint, the clean-up) holds ``RERUN_REGISTRY``: two
+    threads recording jobs side by side are never inside two of those calls at once."""
+    import threading
+
+    import rerun_bindings
+    from sm_coordinator import recording
+
+    inside, most, lock = [0], [0], threading.Lock()
+
+    def counted(fn):
+        def call(*args, **kwargs):
+            with lock:
+                inside[0] += 1
+                most[0] = max(most[0], inside[0])
+            try:
+                time.sleep(0.002)  # long enough for the other thread to arrive
+                return fn(*args, **kwargs)
+            finally:
+                with lock:
+                    inside[0] -= 1
+        return call
+
+    for name in ("new_blueprint", "flush_and_cleanup_orphaned_recordings"):
+        monkeypatch.setattr(rerun_bindings, name, counted(getattr(rerun_bindings, name)))
+    errors: list[BaseException] = []
+
+    def jobs(k: int) -> None:
+        try:
+            for i in range(6):
+                spool = tmp_path / f"w{k}-job{i}"
+                spool.mkdir()
+                rec = recording.JobRecording(f"w{k}-job{i}", spool)
+                for a in range(3):
+                    recording.send_blueprint(rec.stream, recording.blueprint([f"s{j}a1" for j in range(a + 1)]))
+                assert rec.finish()
+        except BaseException as exc:  # noqa: BLE001 (re-raised below, in the test's thread)
+            errors.append(exc)
+
+    workers = [threading.Thread(target=jobs, args=(k,), daemon=True) for k in (0, 1)]
+    for t in workers:
+        t.start()
+    for t in workers:
+        t.join(timeout=120)
+    assert not errors, errors
+    assert not any(t.is_alive() for t in workers), "a recording thread hung"
+    assert most[0] == 1, most[0]

@@ -46,6 +46,7 @@ import math
 import re
 import shutil
 import tempfile
+import threading
 import time
 import warnings
 from collections.abc import Callable
@@ -369,7 +370,8 @@ class JobRecording:
         from rerun.chunk import RrdReader
 
         self.path = spool / RECORDING
-        self.stream = rr.RecordingStream(APPLICATION_ID, recording_id=job_id)
+        with RERUN_REGISTRY:
+            self.stream = rr.RecordingStream(APPLICATION_ID, recording_id=job_id)
         self.stream.save(self.path)
         self.stream.send_recording_name(f"job {job_id}")
         if previous:
@@ -402,9 +404,18 @@ class JobRecording:
         stream = self.__dict__.pop("stream", None)
         if stream is None:
             return
-        stream.disconnect()
-        del stream  # the last reference: the recording is orphaned now
-        drop_orphaned_streams()
+        with RERUN_REGISTRY:
+            stream.disconnect()
+            del stream  # the last reference: the recording is orphaned now
+            drop_orphaned_streams()
+
+
+# Rerun's process-wide registry of recordings is entered by creating a stream, sending a blueprint (which makes a
+# stream of its own) and cleaning up orphaned streams. Two jobs of one worker process, each on its own event-loop
+# thread, once hung for good with one thread in ``new_blueprint`` and the other in
+# ``flush_and_cleanup_orphaned_recordings`` (py-spy, tests/coordinator/test_robot_leases.py, two robots). These
+# calls hold this lock, one thread at a time; logging into a job's own stream does not take it.
+RERUN_REGISTRY = threading.RLock()
 
 
 def send_blueprint(stream: Any, layout: Any) -> None:
@@ -418,15 +429,16 @@ def send_blueprint(stream: Any, layout: Any) -> None:
     import rerun_bindings
     from rerun.recording_stream import RecordingStream, get_application_id
 
-    holder = RecordingStream._from_native(rerun_bindings.new_blueprint(
-        application_id=get_application_id(recording=stream), make_default=False, make_thread_default=False,
-        default_enabled=True))
-    try:
-        _send_layout(holder, layout, stream)
-    finally:
-        holder.disconnect()
-        del holder
-        drop_orphaned_streams()
+    with RERUN_REGISTRY:
+        holder = RecordingStream._from_native(rerun_bindings.new_blueprint(
+            application_id=get_application_id(recording=stream), make_default=False, make_thread_default=False,
+            default_enabled=True))
+        try:
+            _send_layout(holder, layout, stream)
+        finally:
+            holder.disconnect()
+            del holder
+            drop_orphaned_streams()
 
 
 def _send_layout(holder: Any, layout: Any, stream: Any) -> None:
@@ -444,7 +456,8 @@ def drop_orphaned_streams() -> None:
     opens one stream per job, so it does it after each one: else every job leaves two threads behind."""
     import rerun_bindings  # the SDK's native module, installed with rerun-sdk
 
-    rerun_bindings.flush_and_cleanup_orphaned_recordings()
+    with RERUN_REGISTRY:
+        rerun_bindings.flush_and_cleanup_orphaned_recordings()
 
 
 class Recorder:
