@@ -15,7 +15,6 @@ import yaml
 from supermimic.stack import DEMO_CACHE
 
 REPO = Path(__file__).resolve().parents[2]
-CACHE = DEMO_CACHE
 SEED = 7
 DEMO_CONTEXT = 1  # the coordinator's default ``demo_context``
 
@@ -32,7 +31,7 @@ def meal_prep_two(tmp_path_factory):
     spec["name"], spec["sequence"] = "meal_prep_two", spec["sequence"][:2]
     task = tmp_path_factory.mktemp("tasks") / "meal_prep_two.yaml"
     task.write_text(yaml.safe_dump(spec))  # the same content as the file, so the cached render is reused
-    return cached_demo(str(task), SEED, CACHE)
+    return cached_demo(str(task), SEED, DEMO_CACHE)
 
 
 @pytest.fixture(scope="session")

@@ -13,7 +13,6 @@ import pytest
 from supermimic.stack import DEMO_CACHE
 
 REPO = Path(__file__).resolve().parents[2]
-CACHE = DEMO_CACHE
 TASKS = REPO / "tests" / "tasks"
 SEED = 6000  # outside the bench's demo seeds (5000-5019 on the tuning block)
 RELEASE_TOLERANCE = 8  # frames
@@ -35,7 +34,7 @@ def parse(task: str, seed: int = SEED):
     from supermimic.codec import decode_video
     from supermimic.contracts import HandFrame
 
-    info = cached_demo(str(TASKS / f"{task}.yaml"), seed, CACHE)
+    info = cached_demo(str(TASKS / f"{task}.yaml"), seed, DEMO_CACHE)
     frames, fps = decode_video(Path(info.video_path).read_bytes())
     hands = [HandFrame(index=i, detected=p is not None, wrist_px=p) for i, p in enumerate(info.wrist_px)]
     s = Settings()

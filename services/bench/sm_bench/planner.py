@@ -1,7 +1,7 @@
 """Planner benchmark: keyframes, sequence recovery, endpoint latency and VLM request sizes.
 
     .venv/bin/python -m sm_bench.planner [--tasks meal_prep tidy_up irregular_traversal] [--seeds 3]
-        [--cache-dir /tmp/supermimic_demos] [--hands sidecar|mediapipe] [--json out.json]
+        [--cache-dir .cache/demos] [--hands sidecar|mediapipe] [--json out.json]
 
 Per (task, seed): the demo renderer's video (``sm_robot.demo.render.cached_demo``), the wrist track (the sidecar's
 ground-truth wrist, standing in for an ideal hand tracker, or MediaPipe through ``sm_perception``), keyframes,
@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from supermimic.codec import decode_video, depth_blob, image_blob, rle_to_mask
 from supermimic.contracts import HandFrame, SceneObject
+from supermimic.stack import DEMO_CACHE
 
 from sm_bench import mask_iou
 
@@ -325,7 +326,7 @@ def main() -> None:
     ap.add_argument("--tasks", nargs="+", default=list(TASKS))
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--first-seed", type=int, default=0)
-    ap.add_argument("--cache-dir", default=os.environ.get("SUPERMIMIC_DEMO_CACHE", "/tmp/supermimic_demos"))
+    ap.add_argument("--cache-dir", default=str(DEMO_CACHE))  # the checkout's one demo cache (SUPERMIMIC_DEMO_CACHE)
     ap.add_argument("--hands", choices=["sidecar", "mediapipe"], default="sidecar")
     ap.add_argument("--skip-demos", action="store_true", help="only latency and VLM request sizes")
     ap.add_argument("--json", default=None)

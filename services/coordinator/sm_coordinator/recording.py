@@ -361,6 +361,14 @@ def _strips(points: list[list[float] | None]) -> list[np.ndarray]:
 # ================================================================ the stream and its file
 
 
+# Rerun's process-wide registry of recordings is entered by creating a stream, sending a blueprint (which makes a
+# stream of its own) and cleaning up orphaned streams. Two jobs of one worker process, each on its own event-loop
+# thread, once hung for good with one thread in ``new_blueprint`` and the other in
+# ``flush_and_cleanup_orphaned_recordings`` (py-spy, tests/coordinator/test_robot_leases.py, two robots). These
+# calls hold this lock, one thread at a time; logging into a job's own stream does not take it.
+RERUN_REGISTRY = threading.RLock()
+
+
 class JobRecording:
     """One job's Rerun stream, written to ``<spool>/recording.rrd`` as it is logged. ``previous``: the recording a
     reclaimed job had stored, streamed in first, so the new file holds everything."""
@@ -408,14 +416,6 @@ class JobRecording:
             stream.disconnect()
             del stream  # the last reference: the recording is orphaned now
             drop_orphaned_streams()
-
-
-# Rerun's process-wide registry of recordings is entered by creating a stream, sending a blueprint (which makes a
-# stream of its own) and cleaning up orphaned streams. Two jobs of one worker process, each on its own event-loop
-# thread, once hung for good with one thread in ``new_blueprint`` and the other in
-# ``flush_and_cleanup_orphaned_recordings`` (py-spy, tests/coordinator/test_robot_leases.py, two robots). These
-# calls hold this lock, one thread at a time; logging into a job's own stream does not take it.
-RERUN_REGISTRY = threading.RLock()
 
 
 def send_blueprint(stream: Any, layout: Any) -> None:

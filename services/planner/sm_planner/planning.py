@@ -540,8 +540,8 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
     # the looks are computed once, here, and shared by the placement and absence checks
     looks_b, looks_a = scene_descriptors(rgb_before, objects_before), scene_descriptors(rgb_after, objects_after)
     ok, reason, target, entered = verify_placement(subtask, rgb_before, rgb_after, objects_before, objects_after,
-                                            holding_after=False, margin_m=params.margin_m, params=params,
-                                            looks=(looks_b, looks_a))
+                                                   holding_after=False, margin_m=params.margin_m, params=params,
+                                                   looks=(looks_b, looks_a))
     before = {o.id: o for o in objects_before}
     checks = motion_checks(execution, before[subtask.loc], holding_after, params)
     checks.append(absence_check(before[subtask.obj], looks_b[subtask.obj], objects_after, looks_a, params,
