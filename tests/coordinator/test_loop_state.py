@@ -6,7 +6,8 @@ import json
 
 import redis
 from sm_coordinator.pipeline import LOOP_KEY, AttemptId, LoopState, first_scene, object_queries, plan_key
-from supermimic.contracts import BaselinePlan, ObjectDescriptor, PlanStep
+from supermimic import codec
+from supermimic.contracts import BaselinePlan, MaskRLE, ObjectDescriptor, PlanStep
 
 
 def test_attempt_ids_make_every_key_seed_and_command_id():
@@ -35,6 +36,20 @@ def test_the_scene_is_segmented_for_what_the_baseline_names(coordinator, demo_mp
     done = coordinator.wait(coordinator.submit(demo_mp4).json()["id"])
     assert done["status"] == "succeeded", done["error"]
     assert world.object_queries and all(q == ["thing 0", "bowl", "thing 1"] for q in world.object_queries)
+
+
+def test_grasps_are_asked_with_the_scene_s_receptacles(coordinator, demo_mp4, world):
+    """Perception's grasp sampler must not take a tray's walls for what the target stands on: every /v1/grasps call
+    carries the masks of the segmentation's receptacles (the doubles' bowl), never the target's own."""
+    from doubles import LOC_BOX, OBJ_BOX, _box_mask
+
+    done = coordinator.wait(coordinator.submit(demo_mp4).json()["id"])
+    assert done["status"] == "succeeded", done["error"]
+    assert world.grasp_receptacles
+    for masks in world.grasp_receptacles:
+        decoded = [codec.rle_to_mask(MaskRLE.model_validate(m)) for m in masks]
+        assert len(decoded) == 1 and (decoded[0] == _box_mask(LOC_BOX)).all()
+        assert not (decoded[0] & _box_mask(OBJ_BOX)).any()
 
 
 def test_object_queries_skip_blank_texts_and_need_a_baseline():

@@ -83,6 +83,9 @@ def test_grasps_endpoint_and_insufficient_points(client, scene):
     assert r.status_code == 422 and r.json()["code"] == "insufficient_points"
     r = client.post("/v1/grasps", json={"observation": obs, "mask": mask_to_rle(np.zeros((10, 10), bool)).model_dump()})
     assert r.status_code == 422 and r.json()["code"] == "mask_size_mismatch"
+    r = client.post("/v1/grasps", json={"observation": obs, "mask": mask_to_rle(mask).model_dump(),
+                                        "receptacles": [mask_to_rle(np.zeros((10, 10), bool)).model_dump()]})
+    assert r.status_code == 422 and r.json()["code"] == "mask_size_mismatch" and "receptacles[0]" in r.json()["message"]
 
 
 def test_track_and_depth_endpoints(client, motion):

@@ -1,6 +1,7 @@
 """The grasp sampler measures the grip height from what the object stands on: a cube stacked on a block is gripped
 above the block's top, so the fingers do not close on the block too (tower_and_basket: 9 to 11 of 20 trials carried
-the block off with the cube); a thing whose lower part a wall hides, or a ball, still stands on the table."""
+the block off with the cube); a thing whose lower part a wall hides, or a ball, still stands on the table; a thing
+propped on a tray's walls does not stand on them when the caller names the tray a receptacle."""
 
 from __future__ import annotations
 
@@ -109,3 +110,42 @@ def test_the_fingers_of_a_stacked_grasp_stay_above_the_support(scene):
         assert top_down
         for c in top_down:
             assert abs(c.position[2] - base - GripperGeometry().min_grip_height) < 0.003
+
+
+def _turned(size, centre, yaw_deg):
+    import open3d as o3d
+
+    m = _box(size, centre)
+    m.rotate(o3d.geometry.get_rotation_matrix_from_xyz((0, 0, np.deg2rad(yaw_deg))), center=np.asarray(centre))
+    return m
+
+
+def _tray(cx, cy, sx=0.20, sy=0.15, wall=0.01, height=0.02, floor=0.005):
+    return [
+        _box((sx, sy, floor), (cx, cy, floor / 2)),
+        _box((wall, sy, height), (cx - sx / 2 + wall / 2, cy, height / 2)),
+        _box((wall, sy, height), (cx + sx / 2 - wall / 2, cy, height / 2)),
+        _box((sx, wall, height), (cx, cy - sy / 2 + wall / 2, height / 2)),
+        _box((sx, wall, height), (cx, cy + sy / 2 - wall / 2, height / 2)),
+    ]
+
+
+def test_a_tray_s_walls_are_no_support_when_the_caller_names_the_tray():
+    """Held-out irregular_traversal 2800: a cube a failed release left turned across a tray's corner, its lowest seen
+    points on the two walls' tops. Those tops surround its seen side, so it was taken to stand on them, and its
+    2.5 cm above them left the fingertips no room: no candidate was collision-free, twice. Told which pixels are the
+    tray, the sampler measures from the table, and the walls stay obstacles for the collision check."""
+    size, height, hd = 0.05, 0.026, 0.05 / np.sqrt(2)
+    centre = (0.60 - (0.10 - hd + 0.01), -0.15 - (0.075 - hd + 0.01), 0.02 + height / 2)  # over the near corner
+    scene = render_parts({"tray": _tray(0.60, -0.15), "box": [_turned((size, size, height), centre, 45)]}, ["tray"],
+                         480, 640, 0.0, 0)
+    obj, border, table_z, mask = _clouds(scene, "box")
+    tray = scene.seg == scene.names.index("tray")
+    assert resting_height(obj, border, table_z) > table_z + 0.015  # the walls' tops, without the tray's pixels
+    outside = border_cloud(scene.depth, scene.K, scene.T_base_cam, mask, exclude=tray)
+    assert resting_height(obj, outside, table_z) == table_z
+    backend = AntipodalGrasps(Settings())
+    blind = backend.grasps(scene.rgb, scene.depth, scene.K, scene.T_base_cam, mask, 16).candidates
+    told = backend.grasps(scene.rgb, scene.depth, scene.K, scene.T_base_cam, mask, 16, receptacles=tray).candidates
+    assert not any(c.collision_free for c in blind)
+    assert any(c.collision_free for c in told)

@@ -415,7 +415,7 @@ async def _attempt(ctx: JobContext, aid: AttemptId, sub: Subtask, before: Observ
         depth_video = await estimate_depth(ctx, p, video, before, track, timings)
         depth, depth_indices = _decode_depth(depth_video)
     # 3. choose a grasp
-    grasp = await choose_grasp(ctx, p, before, obj, sub, timings)
+    grasp = await choose_grasp(ctx, p, before, obj, sub, timings, objects)
     if grasp is None:
         return Attempt(success=False, reason="execution failure: no grasp candidate"), None
     # 4. the 3D path: RDP -> lift -> base frame -> refine
@@ -632,10 +632,13 @@ async def estimate_depth(ctx: JobContext, p: str, video: ImaginedVideo, obs: Obs
 
 
 async def choose_grasp(ctx: JobContext, p: str, obs: Observation, obj: SceneObject, sub: Subtask,
-                       timings: dict[str, float]) -> GraspCandidate | None:
+                       timings: dict[str, float], objects: Sequence[SceneObject] = ()) -> GraspCandidate | None:
+    """Perception's candidates for ``obj``, told which of ``objects`` (the same segmentation) are receptacles; the
+    planner's choice among them."""
+    receptacles = [o.mask for o in objects if o.is_receptacle and o.id != obj.id]
     grasps = await ctx.stage(f"{p}-grasps", "grasp", GraspsResponse, lambda: ctx.call(
-        "perception", "POST", "/v1/grasps", GraspsRequest(observation=obs, mask=obj.mask), GraspsResponse,
-        key=f"{p}-grasps"), timings)
+        "perception", "POST", "/v1/grasps", GraspsRequest(observation=obs, mask=obj.mask, receptacles=receptacles),
+        GraspsResponse, key=f"{p}-grasps"), timings)
     if not grasps.candidates:
         return None
     choice = await ctx.stage(f"{p}-select", "grasp", SelectGraspResponse, lambda: ctx.call(

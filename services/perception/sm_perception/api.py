@@ -92,7 +92,14 @@ async def depth(req: DepthRequest, p: PerceptionDep, request: Request) -> DepthV
 async def grasps(req: GraspsRequest, p: PerceptionDep, request: Request) -> GraspsResponse:
     rgb, depth, K, T = decode_observation(req.observation)
     mask = decode_mask(req.mask, depth.shape, "mask")
+    receptacles = None
+    for i, rle in enumerate(req.receptacles):
+        r = decode_mask(rle, depth.shape, f"receptacles[{i}]")
+        receptacles = r if receptacles is None else receptacles | r
+    if receptacles is not None:
+        receptacles &= ~mask
     ee_quat = req.observation.robot_state.ee_quat
-    return await run_abandonable(request, p.grasps.grasps, rgb, depth, K, T, mask, req.max_candidates, ee_quat)
+    return await run_abandonable(request, p.grasps.grasps, rgb, depth, K, T, mask, req.max_candidates, ee_quat,
+                                 receptacles)
 
 

@@ -141,6 +141,12 @@ class GraspsRequest(Contract):
     observation: Observation
     mask: MaskRLE
     max_candidates: int = Field(default=16, ge=1, le=256)
+    receptacles: list[MaskRLE] = Field(
+        default_factory=list, max_length=64,
+        description="masks of the scene's receptacles, when the caller knows them (the target's own mask left out): "
+                    "the target stands on a receptacle's floor, never on its walls' tops, so what it meets on them is "
+                    "no support to grip above (a cube in a tray's corner meets two walls' tops level with its lowest "
+                    "seen points). Each must have the observation's size (422 mask_size_mismatch)")
 
 
 class GraspCandidate(Contract):

@@ -99,6 +99,7 @@ class World:
     results: dict[str, ExecuteResult] = field(default_factory=dict)
     calls: dict[str, int] = field(default_factory=dict)
     object_queries: list[list[str] | None] = field(default_factory=list)  # the queries of every /v1/objects call
+    grasp_receptacles: list[list[dict]] = field(default_factory=list)  # the receptacle masks of every /v1/grasps call
     generations: dict[str, Generation] = field(default_factory=dict)
     cancelled_generations: list[str] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -125,6 +126,7 @@ class World:
             self.results.clear()
             self.calls.clear()
             self.object_queries.clear()
+            self.grasp_receptacles.clear()
             self.generations.clear()
             self.cancelled_generations.clear()
 
@@ -218,8 +220,10 @@ def perception_app(world: World) -> FastAPI:
 
     @app.post("/v1/grasps")
     async def grasps(request: Request) -> Response:
-        await request.body()
+        body = await request.json()
         world.count("grasps")
+        with world.lock:
+            world.grasp_receptacles.append(body.get("receptacles", []))
         if world.reject_grasps:
             return JSONResponse(status_code=422, content={
                 "code": world.reject_grasps, "message": "object mask has fewer than 50 valid depth points",

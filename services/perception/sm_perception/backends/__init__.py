@@ -87,8 +87,10 @@ class GraspsBackend(Protocol):
         mask: np.ndarray,
         max_candidates: int,
         ee_quat: list[float] | None = None,
+        receptacles: np.ndarray | None = None,
     ) -> GraspsResponse:
-        """Candidates best first; ``ee_quat`` is the gripper's orientation now (x, y, z, w), base frame."""
+        """Candidates best first; ``ee_quat`` is the gripper's orientation now (x, y, z, w), base frame;
+        ``receptacles`` (H, W bool), the pixels of the scene's receptacles, when the caller knows them."""
         ...
 
 

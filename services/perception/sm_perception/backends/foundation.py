@@ -553,7 +553,8 @@ class AnyGraspAdapter:
     def warmup(self) -> None:
         pass
 
-    def grasps(self, rgb, depth, K, T_base_cam, mask, max_candidates, ee_quat=None) -> GraspsResponse:
+    def grasps(self, rgb, depth, K, T_base_cam, mask, max_candidates, ee_quat=None, receptacles=None) -> GraspsResponse:
+        # ``receptacles`` is unused: the network scores collisions on the whole cloud and has no support rule
         pts, pix = backproject(depth, K)
         if mask[pix[:, 0], pix[:, 1]].sum() < 50:
             raise ServiceError(422, PerceptionCode.INSUFFICIENT_POINTS, "the mask has too few pixels with valid depth")

@@ -245,11 +245,14 @@ def object_and_scene_clouds(depth, K, T_base_cam, mask, stride: int = 2):
     return to_frame(obj_cam, T_base_cam), to_frame(scene_cam, T_base_cam)
 
 
-def border_cloud(depth, K, T_base_cam, mask, band_px: int = 5):
+def border_cloud(depth, K, T_base_cam, mask, band_px: int = 5, exclude=None):
     """Base-frame points of the pixels within ``band_px`` of the mask, outside it: what the object meets in the
-    image (``algorithms.grasps.resting_height`` reads what it stands on from them)."""
+    image (``algorithms.grasps.resting_height`` reads what it stands on from them). Pixels of ``exclude`` (H, W bool:
+    the scene's receptacles, whose walls' tops are no support) are left out."""
     size = 2 * band_px + 1
     band = cv2.dilate(mask.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool) & ~mask
+    if exclude is not None:
+        band &= ~exclude
     points, _ = backproject(depth, K, band)
     return to_frame(points, T_base_cam)
 
@@ -284,7 +287,7 @@ class AntipodalGrasps(_NoLoad):
         self.gripper = GripperGeometry(max_opening=settings.gripper_max_opening_m)
         self.min_points = settings.min_grasp_points
 
-    def grasps(self, rgb, depth, K, T_base_cam, mask, max_candidates, ee_quat=None) -> GraspsResponse:
+    def grasps(self, rgb, depth, K, T_base_cam, mask, max_candidates, ee_quat=None, receptacles=None) -> GraspsResponse:
         obj, scene = object_and_scene_clouds(depth, K, T_base_cam, mask)
         if len(obj) < self.min_points:
             raise ServiceError(422, PerceptionCode.INSUFFICIENT_POINTS,
@@ -302,8 +305,10 @@ class AntipodalGrasps(_NoLoad):
         viewpoint = np.asarray(T_base_cam)[:3, 3]
         closing = None if ee_quat is None else Rotation.from_quat(ee_quat).as_matrix()[:, 1]
         # a thing stacked on another stands on that one's top, not on the table: the grip height and the
-        # fingertips' clearance are measured from there, or the fingers close on the support too
-        rest_z = resting_height(obj, border_cloud(depth, K, T_base_cam, mask), table_z)
+        # fingertips' clearance are measured from there, or the fingers close on the support too. A receptacle's
+        # walls are never that support: a cube in a tray's corner meets two walls' tops level with its lowest seen
+        # points, all round its seen side (held-out irregular_traversal 2800: no grasp was left collision-free)
+        rest_z = resting_height(obj, border_cloud(depth, K, T_base_cam, mask, exclude=receptacles), table_z)
         grasps = sample_antipodal_grasps(obj, scene, rest_z, viewpoint, self.gripper, max_candidates=max_candidates,
                                          current_closing=closing)
         return grasp_message(grasps, max_candidates)
