@@ -110,6 +110,28 @@ def test_objects_mid_task_splits_touching_trays_and_touching_objects(sim_worlds,
         assert res.objects[best[n]].is_receptacle == (n in world.receptacle_names), n
 
 
+@pytest.mark.parametrize("seed", [1000, 1001, 1002])
+def test_three_touching_things_of_three_hues_are_three(sim_worlds, settings, seed):
+    """A green cylinder, a blue and a red cube touching in one tray (held-out irregular_traversal 2800 before step 6):
+    a single two-way split by colour made the red cube and the other two, and the plan found no green object."""
+    from sm_perception.backends.reference import TabletopObjects
+
+    world = sim_worlds("irregular_traversal")
+    world.reset(seed)
+    c, _ = world.object_pose("white_plate")
+    for name, off in [("green_cylinder", (-0.035, -0.015)), ("blue_cube", (0.02, -0.03)), ("red_cube", (0.005, 0.035))]:
+        world.set_object_pose(name, [c[0] + off[0], c[1] + off[1], c[2] + 0.04])
+        world.settle(0.6)
+    rgb, depth, K, T = _observe(world)
+    truth = world.segmentation()
+    masks = [rle_to_mask(o.mask) for o in TabletopObjects(settings).objects(rgb, depth, K, T, None).objects]
+    best = {n: max(range(len(masks)), key=lambda i: iou(masks[i], truth[n]))
+            for n in ("green_cylinder", "blue_cube", "red_cube")}
+    assert len(set(best.values())) == 3, best
+    for n, i in best.items():
+        assert iou(masks[i], truth[n]) >= 0.6, (n, iou(masks[i], truth[n]))
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_top_grasp_fits_and_is_collision_free(sim_worlds, settings, task):
     from sm_perception.backends.reference import AntipodalGrasps

@@ -229,31 +229,45 @@ def _split_contents(
 
 
 def _split_by_colour(members: np.ndarray, pts: np.ndarray, lab: np.ndarray, p: TabletopParams) -> list[np.ndarray]:
-    """Two things placed side by side (in one receptacle, say) touch, and cluster as one: split them when the points fall
-    into two colour groups (2-means on Lab a*b*) whose hues differ (a shaded face of one thing keeps its hue and only
-    loses chroma) and which each form a blob of their own (few points have a neighbour of the other group, unlike a
-    textured object)."""
-    if len(members) < 2 * p.min_contents_points:
+    """Two things placed side by side (in one receptacle, say) touch, and cluster as one: split them when their
+    colourful points (chroma at least ``colour_split_chroma``) fall into two colour groups (2-means on Lab a*b*) whose
+    hues differ (a shaded face of one thing keeps its hue and only loses chroma) and which each form a blob of their
+    own (few points have a neighbour of the other group, unlike a textured object). Points too grey to have a hue (a
+    face in shadow, a white label) go to the group of the nearest colourful point: by colour alone, a near-black face
+    of a blue cube lay nearer the green centre than the blue one.
+
+    Each group is split again by the same tests: three things of three hues touching in one tray (held-out
+    irregular_traversal 2800: a green cylinder, a blue and a red cube) first split into the red one and the other
+    two, which stayed one thing."""
+    ab = lab[:, 1:] - 128.0
+    hued = np.linalg.norm(ab, axis=1) >= p.colour_split_chroma
+    if hued.sum() < 2 * p.min_contents_points:
         return [members]
-    ab = np.ascontiguousarray(lab[:, 1:])
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
-    _, lab2, centres = cv2.kmeans(ab, 2, None, crit, 2, cv2.KMEANS_PP_CENTERS)
+    # k-means++ draws its first centres from OpenCV's process-wide generator: seeded here, a segmentation does not
+    # depend on what the process segmented before (the segmentation bench split a cube in one run and not another)
+    cv2.setRNGSeed(0)
+    _, lab2, centres = cv2.kmeans(np.ascontiguousarray(ab[hued], np.float32), 2, None, crit, 2, cv2.KMEANS_PP_CENTERS)
     lab2 = lab2.ravel()
-    ab0 = centres - 128.0
-    chroma = np.linalg.norm(ab0, axis=1)
-    hue = np.degrees(np.arctan2(ab0[:, 1], ab0[:, 0]))
+    chroma = np.linalg.norm(centres, axis=1)
+    hue = np.degrees(np.arctan2(centres[:, 1], centres[:, 0]))
     dhue = abs((hue[0] - hue[1] + 180.0) % 360.0 - 180.0)
     if chroma.min() < p.colour_split_chroma or dhue < p.colour_split_hue:
         return [members]
-    groups = [np.flatnonzero(lab2 == k) for k in (0, 1)]
-    if min(len(g) for g in groups) < p.min_contents_points:
+    if min(np.sum(lab2 == k) for k in (0, 1)) < p.min_contents_points:
         return [members]
-    cp = pts[members]
-    _, nn = cKDTree(cp).query(cp, k=9)
+    cp = pts[members[hued]]
+    tree = cKDTree(cp)
+    _, nn = tree.query(cp, k=9)
     mixing = float(np.mean(np.any(lab2[nn[:, 1:]] != lab2[:, None], axis=1)))
     if mixing > p.colour_split_mixing:
         return [members]
-    return [members[g] for g in groups]
+    group = np.empty(len(members), int)
+    group[hued] = lab2
+    if (~hued).any():
+        group[~hued] = lab2[tree.query(pts[members[~hued]], k=1)[1]]
+    parts = [np.flatnonzero(group == k) for k in (0, 1)]
+    return [part for g in parts for part in _split_by_colour(members[g], pts, lab[g], p)]
 
 
 def _describe(mask: np.ndarray, cp: np.ndarray, hgt: np.ndarray, table_z: float | None, p: TabletopParams,
