@@ -132,6 +132,29 @@ def test_three_touching_things_of_three_hues_are_three(sim_worlds, settings, see
         assert iou(masks[i], truth[n]) >= 0.6, (n, iou(masks[i], truth[n]))
 
 
+@pytest.mark.parametrize("side", [(1, 0), (-1, 0), (0, 1), (0, -1)])
+def test_a_cube_against_a_tray_s_wall_keeps_its_lower_part(sim_worlds, settings, side):
+    """The split of a receptacle from its contents gives the receptacle what lies in the walls' band below the rim: a
+    red cube against a white tray's wall lost the lower part of its faces (IoU 0.71-0.75 with its true mask; tuning
+    irregular_traversal 1009, where the imagined video then left that part behind and the track was lost). Grown back
+    by colour, the cube's segment covers it."""
+    from sm_perception.backends.reference import TabletopObjects
+
+    world = sim_worlds("irregular_traversal")
+    world.reset(1000)
+    box = world.receptacle_volume("white_plate", margin_xy=0.0)
+    lo, hi = np.asarray(box.min), np.asarray(box.max)
+    c, half = (lo + hi) / 2, (hi - lo) / 2
+    world.set_object_pose("red_cube", [c[0] + side[0] * (half[0] - 0.036), c[1] + side[1] * (half[1] - 0.036),
+                                       hi[2] + 0.01])
+    world.settle(0.8)
+    rgb, depth, K, T = _observe(world)
+    truth = world.segmentation()["red_cube"]
+    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
+    best = max(res.objects, key=lambda o: iou(rle_to_mask(o.mask), truth))
+    assert not best.is_receptacle and iou(rle_to_mask(best.mask), truth) >= 0.85
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_top_grasp_fits_and_is_collision_free(sim_worlds, settings, task):
     from sm_perception.backends.reference import AntipodalGrasps

@@ -60,6 +60,19 @@ class TabletopParams:
     colour_split_mixing: float = 0.15  # at most this share of points with a neighbour of the other colour
     split_max_overlap: float = 0.25  # of the smaller part's x/y box: touching receptacles split with the help of the
     #                                  things standing in them overlap at most this much (they lie side by side)
+    # A thing in a receptacle keeps the points of its lower part that the split gave the receptacle (within the walls'
+    # band, below the rim): each content part grows, ``grow_rounds`` times, over the receptacle's points within
+    # ``contents_eps`` of it whose colour lies nearer the part's median colour than the receptacle's, by the factor
+    # ``grow_colour_ratio`` (Lab distance, L weighted by ``grow_lightness_weight``: a face in shadow keeps its hue and
+    # loses lightness). A part whose colour lies within ``grow_min_contrast`` of the receptacle's takes nothing (a
+    # white thing in a white tray). The receptacle's median mixes its lit and shaded faces: a white tray's is mid-grey,
+    # and a red cube's shaded lower face lay 0.71 of the way to it. A red cube propped on a white
+    # tray's corner (irregular_traversal 1009) lost the lower third of its visible height to the tray: the imagined
+    # video left that part behind, and the track was lost.
+    grow_rounds: int = 12
+    grow_lightness_weight: float = 0.3
+    grow_colour_ratio: float = 0.8
+    grow_min_contrast: float = 30.0
 
 
 @dataclass
@@ -175,6 +188,8 @@ def segment_tabletop(
     for members in groups:
         things, inside = [members], False
         container, contents = _split_contents(members, pts, height, p)
+        if contents and lab is not None:
+            container, contents = _grow_contents(container, contents, pts, lab[pix[:, 0], pix[:, 1]], p)
         if contents:
             rest = describe(container, held=True)
             if rest.is_receptacle:  # only a receptacle holds things; otherwise keep the cluster whole
@@ -226,6 +241,35 @@ def _split_contents(
     # every content point leaves the receptacle, those too few to be a thing included: a stray few left on its floor
     # would lie in its middle, as high as what stood there (meal_prep 0: the cereal box's slivers in the bin)
     return members[~content], [members[part] for part in parts]
+
+
+def _grow_contents(container: np.ndarray, contents: list[np.ndarray], pts: np.ndarray, lab: np.ndarray,
+                   p: TabletopParams) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Give each content part back the receptacle's points next to it that look like it (see
+    ``TabletopParams.grow_rounds``). ``lab`` holds every cloud point's Lab colour."""
+    w = np.array([p.grow_lightness_weight, 1.0, 1.0], np.float32)
+    rec_colour = np.median(lab[container], axis=0) * w
+    parts = [c.copy() for c in contents]
+    free = np.ones(len(container), bool)
+    tree = cKDTree(pts[container])
+    for k, part in enumerate(parts):
+        colour = np.median(lab[part], axis=0) * w
+        if float(np.linalg.norm(colour - rec_colour)) < p.grow_min_contrast:
+            continue
+        frontier = part
+        for _ in range(p.grow_rounds):
+            near = {j for hits in tree.query_ball_point(pts[frontier], p.contents_eps) for j in hits}
+            cand = np.array(sorted(j for j in near if free[j]), int)
+            if len(cand) == 0:
+                break
+            c = lab[container[cand]] * w
+            take = cand[np.linalg.norm(c - colour, axis=1) < p.grow_colour_ratio * np.linalg.norm(c - rec_colour, axis=1)]
+            if len(take) == 0:
+                break
+            free[take] = False
+            frontier = container[take]
+            parts[k] = np.concatenate([parts[k], frontier])
+    return container[free], parts
 
 
 def _split_by_colour(members: np.ndarray, pts: np.ndarray, lab: np.ndarray, p: TabletopParams) -> list[np.ndarray]:
