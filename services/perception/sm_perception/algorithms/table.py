@@ -184,12 +184,13 @@ def segment_tabletop(
         return _describe(mask, pts[members], height[members], table_z, p, holds, held)
 
     lab = cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB).astype(np.float32) if rgb is not None else None
+    point_lab = lab[pix[:, 0], pix[:, 1]] if lab is not None else None  # every cloud point's colour
     segments: list[Segment] = []
     for members in groups:
         things, inside = [members], False
         container, contents = _split_contents(members, pts, height, p)
-        if contents and lab is not None:
-            container, contents = _grow_contents(container, contents, pts, lab[pix[:, 0], pix[:, 1]], p)
+        if contents and point_lab is not None:
+            container, contents = _grow_contents(container, contents, pts, point_lab, p)
         if contents:
             rest = describe(container, held=True)
             if rest.is_receptacle:  # only a receptacle holds things; otherwise keep the cluster whole
@@ -199,7 +200,7 @@ def segment_tabletop(
             # What lies in a receptacle is a thing, never a receptacle itself (nesting is beyond this segmenter): two
             # things touching in a bin, a bottle lying against a can, are no concave thing, and are told apart by colour
             seg = describe(thing, holds=not inside)
-            parts = [thing] if seg.is_receptacle or lab is None else _split_by_colour(thing, pts, lab[pix[thing, 0], pix[thing, 1]], p)
+            parts = [thing] if seg.is_receptacle or point_lab is None else _split_by_colour(thing, pts, point_lab[thing], p)
             segments.extend([seg] if len(parts) == 1 else [describe(part, holds=not inside) for part in parts])
     _resolve_overlaps(segments)
     return segments, table_z
