@@ -17,13 +17,14 @@ from .scenes import _box, render_parts
 BLOCK_TOP = 0.05
 
 
-def _bin(cx, cy, size=0.16, wall=0.01, height=0.08):
+def _bin(cx, cy, sx=0.16, sy=0.16, wall=0.01, height=0.08, floor=0.01):
+    """A walled receptacle: a floor ``floor`` thick and four walls, ``sx`` by ``sy`` outside."""
     return [
-        _box((size, size, wall), (cx, cy, wall / 2)),
-        _box((wall, size, height), (cx - size / 2 + wall / 2, cy, height / 2)),
-        _box((wall, size, height), (cx + size / 2 - wall / 2, cy, height / 2)),
-        _box((size, wall, height), (cx, cy - size / 2 + wall / 2, height / 2)),
-        _box((size, wall, height), (cx, cy + size / 2 - wall / 2, height / 2)),
+        _box((sx, sy, floor), (cx, cy, floor / 2)),
+        _box((wall, sy, height), (cx - sx / 2 + wall / 2, cy, height / 2)),
+        _box((wall, sy, height), (cx + sx / 2 - wall / 2, cy, height / 2)),
+        _box((sx, wall, height), (cx, cy - sy / 2 + wall / 2, height / 2)),
+        _box((sx, wall, height), (cx, cy + sy / 2 - wall / 2, height / 2)),
     ]
 
 
@@ -120,16 +121,6 @@ def _turned(size, centre, yaw_deg):
     return m
 
 
-def _tray(cx, cy, sx=0.20, sy=0.15, wall=0.01, height=0.02, floor=0.005):
-    return [
-        _box((sx, sy, floor), (cx, cy, floor / 2)),
-        _box((wall, sy, height), (cx - sx / 2 + wall / 2, cy, height / 2)),
-        _box((wall, sy, height), (cx + sx / 2 - wall / 2, cy, height / 2)),
-        _box((sx, wall, height), (cx, cy - sy / 2 + wall / 2, height / 2)),
-        _box((sx, wall, height), (cx, cy + sy / 2 - wall / 2, height / 2)),
-    ]
-
-
 def test_a_tray_s_walls_are_no_support_when_the_caller_names_the_tray():
     """Held-out irregular_traversal 2800: a cube a failed release left turned across a tray's corner, its lowest seen
     points on the two walls' tops. Those tops surround its seen side, so it was taken to stand on them, and its
@@ -137,7 +128,7 @@ def test_a_tray_s_walls_are_no_support_when_the_caller_names_the_tray():
     tray, the sampler measures from the table, and the walls stay obstacles for the collision check."""
     size, height, hd = 0.05, 0.026, 0.05 / np.sqrt(2)
     centre = (0.60 - (0.10 - hd + 0.01), -0.15 - (0.075 - hd + 0.01), 0.02 + height / 2)  # over the near corner
-    scene = render_parts({"tray": _tray(0.60, -0.15), "box": [_turned((size, size, height), centre, 45)]}, ["tray"],
+    scene = render_parts({"tray": _bin(0.60, -0.15, 0.20, 0.15, height=0.02, floor=0.005), "box": [_turned((size, size, height), centre, 45)]}, ["tray"],
                          480, 640, 0.0, 0)
     obj, border, table_z, mask = _clouds(scene, "box")
     tray = scene.seg == scene.names.index("tray")
