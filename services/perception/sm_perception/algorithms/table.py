@@ -66,9 +66,9 @@ class TabletopParams:
     # ``grow_colour_ratio`` (Lab distance, L weighted by ``grow_lightness_weight``: a face in shadow keeps its hue and
     # loses lightness). A part whose colour lies within ``grow_min_contrast`` of the receptacle's takes nothing (a
     # white thing in a white tray). The receptacle's median mixes its lit and shaded faces: a white tray's is mid-grey,
-    # and a red cube's shaded lower face lay 0.71 of the way to it. A red cube propped on a white
-    # tray's corner (irregular_traversal 1009) lost the lower third of its visible height to the tray: the imagined
-    # video left that part behind, and the track was lost.
+    # and a red cube's shaded lower face lay 0.71 of the way to it. A red cube propped on a white tray's corner
+    # (irregular_traversal 1009) lost the lower third of its visible height to the tray: the imagined video left that
+    # part behind, and the track was lost.
     grow_rounds: int = 12
     grow_lightness_weight: float = 0.3
     grow_colour_ratio: float = 0.8
