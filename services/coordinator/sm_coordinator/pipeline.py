@@ -632,7 +632,7 @@ async def estimate_depth(ctx: JobContext, p: str, video: ImaginedVideo, obs: Obs
 
 
 async def choose_grasp(ctx: JobContext, p: str, obs: Observation, obj: SceneObject, sub: Subtask,
-                       timings: dict[str, float], objects: Sequence[SceneObject] = ()) -> GraspCandidate | None:
+                       timings: dict[str, float], objects: Sequence[SceneObject]) -> GraspCandidate | None:
     """Perception's candidates for ``obj``, told which of ``objects`` (the same segmentation) are receptacles; the
     planner's choice among them."""
     receptacles = [o.mask for o in objects if o.is_receptacle and o.id != obj.id]

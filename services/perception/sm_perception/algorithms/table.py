@@ -250,7 +250,7 @@ def _grow_contents(container: np.ndarray, contents: list[np.ndarray], pts: np.nd
     ``TabletopParams.grow_rounds``). ``lab`` holds every cloud point's Lab colour."""
     w = np.array([p.grow_lightness_weight, 1.0, 1.0], np.float32)
     rec_colour = np.median(lab[container], axis=0) * w
-    parts = [c.copy() for c in contents]
+    parts = list(contents)
     free = np.ones(len(container), bool)
     tree = cKDTree(pts[container])
     for k, part in enumerate(parts):
@@ -259,8 +259,9 @@ def _grow_contents(container: np.ndarray, contents: list[np.ndarray], pts: np.nd
             continue
         frontier = part
         for _ in range(p.grow_rounds):
-            near = {j for hits in tree.query_ball_point(pts[frontier], p.contents_eps) for j in hits}
-            cand = np.array(sorted(j for j in near if free[j]), int)
+            hits = tree.query_ball_point(pts[frontier], p.contents_eps, return_sorted=False)
+            near = np.unique(np.concatenate([np.asarray(h, int) for h in hits]))
+            cand = near[free[near]]
             if len(cand) == 0:
                 break
             c = lab[container[cand]] * w
