@@ -26,15 +26,19 @@ def _observe(world):
     return rgb, depth, world.camera.K.matrix(), np.asarray(world.camera.T_base_cam, float)
 
 
-def _assert_found_in(world, settings, thing: str, receptacle: str) -> None:
-    """Segmenting ``world`` now finds ``thing`` as an object of its own (IoU >= 0.5 with its true mask, not a
-    receptacle), and the segment most like ``receptacle`` is a receptacle."""
+def _segment(world, settings):
+    """The reference segmentation of ``world`` now: (its objects, their masks, the simulator's true masks)."""
     from sm_perception.backends.reference import TabletopObjects
 
     rgb, depth, K, T = _observe(world)
-    truth = world.segmentation()
     res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
-    masks = [rle_to_mask(o.mask) for o in res.objects]
+    return res, [rle_to_mask(o.mask) for o in res.objects], world.segmentation()
+
+
+def _assert_found_in(world, settings, thing: str, receptacle: str) -> None:
+    """Segmenting ``world`` now finds ``thing`` as an object of its own (IoU >= 0.5 with its true mask, not a
+    receptacle), and the segment most like ``receptacle`` is a receptacle."""
+    res, masks, truth = _segment(world, settings)
     found = [iou(m, truth[thing]) for m in masks]
     best = int(np.argmax(found))
     assert found[best] >= 0.5 and not res.objects[best].is_receptacle, (found[best], res.objects[best].is_receptacle)
@@ -43,14 +47,9 @@ def _assert_found_in(world, settings, thing: str, receptacle: str) -> None:
 
 @pytest.mark.parametrize("task", TASKS)
 def test_objects_finds_every_object_once(sim_worlds, settings, task):
-    from sm_perception.backends.reference import TabletopObjects
-
     world = sim_worlds(task)
     world.reset(0)
-    rgb, depth, K, T = _observe(world)
-    truth = world.segmentation()
-    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
-    masks = [rle_to_mask(o.mask) for o in res.objects]
+    res, masks, truth = _segment(world, settings)
     names = world.object_names + world.receptacle_names
     assert len(res.objects) == len(names), [o.centroid for o in res.objects]
     assert res.table_z == pytest.approx(world.table_z, abs=0.003)
@@ -70,14 +69,10 @@ def test_objects_finds_every_object_once(sim_worlds, settings, task):
 def test_a_printed_box_is_one_object(sim_worlds, settings):
     """The cereal box's print (red and yellow regions, each a blob of its own) is no two things touching (meal_prep,
     robot seed 2401: a split on hue alone, tried in 40cecbe, cut it in two)."""
-    from sm_perception.backends.reference import TabletopObjects
-
     world = sim_worlds("meal_prep")
     world.reset(2401)
-    rgb, depth, K, T = _observe(world)
-    truth = world.segmentation()
-    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
-    on_box = [o for o in res.objects if (rle_to_mask(o.mask) & truth["cereal"]).sum() > 0.5 * rle_to_mask(o.mask).sum()]
+    res, masks, truth = _segment(world, settings)
+    on_box = [o for o, m in zip(res.objects, masks) if (m & truth["cereal"]).sum() > 0.5 * m.sum()]
     assert len(on_box) == 1, [(o.centroid, o.extent) for o in on_box]
     assert len(res.objects) == len(world.object_names + world.receptacle_names)
 
@@ -86,8 +81,6 @@ def test_objects_mid_task_splits_touching_trays_and_touching_objects(sim_worlds,
     """Irregular Traversal after six moves (robot seed 1000): a cylinder standing in a tray hides part of its rim (the
     tray's hole leaks and two trays cluster as one), and a cube placed beside it touches it. Every thing is still found
     once, and the shaded faces of a single cube are not split by colour."""
-    from sm_perception.backends.reference import TabletopObjects
-
     world = sim_worlds("irregular_traversal")
     world.reset(1000)
     moves = [("red_cube", "white_plate"), ("blue_cube", "black_plate"), ("red_cube", "cyan_plate"),
@@ -97,11 +90,8 @@ def test_objects_mid_task_splits_touching_trays_and_touching_objects(sim_worlds,
         off = np.random.default_rng(k).uniform(-0.03, 0.03, 2)
         world.set_object_pose(obj, [c[0] + off[0], c[1] + off[1], c[2] + 0.04])
         world.settle(0.6)
-    rgb, depth, K, T = _observe(world)
-    truth = world.segmentation()
-    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
+    res, masks, truth = _segment(world, settings)
     names = world.object_names + world.receptacle_names
-    masks = [rle_to_mask(o.mask) for o in res.objects]
     best = {n: int(np.argmax([iou(m, truth[n]) for m in masks])) for n in names}
     assert len(res.objects) == len(names), sorted(best.items())
     assert len(set(best.values())) == len(names), best
@@ -114,17 +104,13 @@ def test_objects_mid_task_splits_touching_trays_and_touching_objects(sim_worlds,
 def test_three_touching_things_of_three_hues_are_three(sim_worlds, settings, seed):
     """A green cylinder, a blue and a red cube touching in one tray (held-out irregular_traversal 2800 before step 6):
     a single two-way split by colour made the red cube and the other two, and the plan found no green object."""
-    from sm_perception.backends.reference import TabletopObjects
-
     world = sim_worlds("irregular_traversal")
     world.reset(seed)
     c, _ = world.object_pose("white_plate")
     for name, off in [("green_cylinder", (-0.035, -0.015)), ("blue_cube", (0.02, -0.03)), ("red_cube", (0.005, 0.035))]:
         world.set_object_pose(name, [c[0] + off[0], c[1] + off[1], c[2] + 0.04])
         world.settle(0.6)
-    rgb, depth, K, T = _observe(world)
-    truth = world.segmentation()
-    masks = [rle_to_mask(o.mask) for o in TabletopObjects(settings).objects(rgb, depth, K, T, None).objects]
+    _, masks, truth = _segment(world, settings)
     best = {n: max(range(len(masks)), key=lambda i: iou(masks[i], truth[n]))
             for n in ("green_cylinder", "blue_cube", "red_cube")}
     assert len(set(best.values())) == 3, best
@@ -138,8 +124,6 @@ def test_a_cube_against_a_tray_s_wall_keeps_its_lower_part(sim_worlds, settings,
     red cube against a white tray's wall lost the lower part of its faces (IoU 0.71-0.75 with its true mask; tuning
     irregular_traversal 1009, where the imagined video then left that part behind and the track was lost). Grown back
     by colour, the cube's segment covers it."""
-    from sm_perception.backends.reference import TabletopObjects
-
     world = sim_worlds("irregular_traversal")
     world.reset(1000)
     box = world.receptacle_volume("white_plate", margin_xy=0.0)
@@ -148,11 +132,9 @@ def test_a_cube_against_a_tray_s_wall_keeps_its_lower_part(sim_worlds, settings,
     world.set_object_pose("red_cube", [c[0] + side[0] * (half[0] - 0.036), c[1] + side[1] * (half[1] - 0.036),
                                        hi[2] + 0.01])
     world.settle(0.8)
-    rgb, depth, K, T = _observe(world)
-    truth = world.segmentation()["red_cube"]
-    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
-    best = max(res.objects, key=lambda o: iou(rle_to_mask(o.mask), truth))
-    assert not best.is_receptacle and iou(rle_to_mask(best.mask), truth) >= 0.85
+    res, masks, truth = _segment(world, settings)
+    best = max(range(len(masks)), key=lambda i: iou(masks[i], truth["red_cube"]))
+    assert not res.objects[best].is_receptacle and iou(masks[best], truth["red_cube"]) >= 0.85
 
 
 @pytest.mark.parametrize("task", TASKS)
@@ -212,8 +194,6 @@ def test_hands_on_a_rendered_demo(tmp_path_factory, settings):
 @pytest.mark.parametrize("task", ["meal_prep", "tidy_up"])
 def test_object_placed_in_a_receptacle_is_its_own_object(sim_worlds, settings, task):
     """Verification needs the placed object back: it touches the receptacle, yet must not merge with it."""
-    from sm_perception.backends.reference import TabletopObjects
-
     world = sim_worlds(task)
     world.reset(0)
     step = world.task.sequence[0]
@@ -221,10 +201,7 @@ def test_object_placed_in_a_receptacle_is_its_own_object(sim_worlds, settings, t
     centre = (np.asarray(box.min) + np.asarray(box.max)) / 2
     world.set_object_pose(step.object, [centre[0], centre[1], box.min[2] + 0.06])
     world.settle(0.8)
-    rgb, depth, K, T = _observe(world)
-    truth = world.segmentation()
-    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
-    masks = [rle_to_mask(o.mask) for o in res.objects]
+    res, masks, truth = _segment(world, settings)
     scores = [iou(m, truth[step.object]) for m in masks]
     best = int(np.argmax(scores))
     assert scores[best] >= 0.5, max(scores)
@@ -241,7 +218,6 @@ def test_a_bottle_leaning_in_a_bin_beside_a_can_is_its_own_object_and_the_bin_a_
     are all contents, not a floor at their 10th percentile (tidy_up 1000: the bottle, above that 'floor', stayed with
     the bin, which was then no longer concave, no receptacle at all; the next step found no bin to put the milk in).
     These poses lost the bottle (IoU 0.09-0.18) before ``floor_min_share``."""
-
     world = sim_worlds("tidy_up")
     world.reset(0)
     box = world.receptacle_volume("trash_bin")
@@ -261,7 +237,6 @@ def test_a_thing_lying_tilted_in_or_across_a_bin_is_an_object_not_a_receptacle(s
     what lies in a bin is a thing, never a receptacle. tidy_up 1016: the bottle lying diagonally against the can in
     the bin segmented with it as a 'container'; 1001: the milk carton lying across the bin's wall, as one. No step can
     pick up a receptacle, so each retry found no object to move."""
-
     world = sim_worlds("tidy_up")
     world.reset(0)
     box = world.receptacle_volume("trash_bin")
@@ -284,7 +259,6 @@ def test_a_box_standing_at_a_bins_wall_leaves_the_bin_a_receptacle(sim_worlds, s
     seen past the wall) would stay on the bin's floor, in its middle, as high as the box, and the bin would not be
     concave (meal_prep 0, the cereal box standing at the snack bin's far wall, set by a random drop). Before, the bin
     and the box were one 'container', so no step could find the box."""
-
     world = sim_worlds("meal_prep")
     world.reset(0)
     (bx, by, bz), _ = world.object_pose("snack_bin")
@@ -298,8 +272,6 @@ def test_trays_a_centimetre_apart_keep_their_own_walls(sim_worlds, settings):
     its far wall hides the floor behind it, so the white tray's floor lay nearer to part of that wall, and the wall went
     to the white tray: 5 cm wider than it is, a cube perched on its near wall seemed inside it (irregular_traversal
     2313, the job ended `succeeded` with that step not done). Each tray's segment now spans that tray alone."""
-    from sm_perception.backends.reference import TabletopObjects
-
     world = sim_worlds("irregular_traversal")
     world.reset(2313)
     z = world.object_pose("white_plate")[0][2] + 0.04
@@ -307,10 +279,7 @@ def test_trays_a_centimetre_apart_keep_their_own_walls(sim_worlds, settings):
                     ("red_cube", (0.376, -0.311)), ("orange_cube", (0.585, -0.224))):
         world.set_object_pose(obj, [xy[0], xy[1], z])
         world.settle(0.6)
-    rgb, depth, K, T = _observe(world)
-    truth = world.segmentation()
-    res = TabletopObjects(settings).objects(rgb, depth, K, T, None)
-    masks = [rle_to_mask(o.mask) for o in res.objects]
+    res, masks, truth = _segment(world, settings)
     for tray in ("white_plate", "black_plate"):
         seg = res.objects[int(np.argmax([iou(m, truth[tray]) for m in masks]))]
         assert seg.is_receptacle, tray
