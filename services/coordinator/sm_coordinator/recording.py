@@ -453,11 +453,12 @@ def _send_layout(holder: Any, layout: Any, stream: Any) -> None:
 def drop_orphaned_streams() -> None:
     """Rerun keeps a dropped ``RecordingStream``'s native side (its batcher and sink threads) until it is told to
     clean up orphaned recordings (rerun-io/rerun#2116; ``rr.init`` does it for the recordings it replaces). A worker
-    opens one stream per job, so it does it after each one: else every job leaves two threads behind."""
+    opens one stream per job, so it does it after each one: else every job leaves two threads behind. The caller
+    holds ``RERUN_REGISTRY`` (the clean-up enters rerun's registry of recordings, like dropping the stream before
+    it)."""
     import rerun_bindings  # the SDK's native module, installed with rerun-sdk
 
-    with RERUN_REGISTRY:
-        rerun_bindings.flush_and_cleanup_orphaned_recordings()
+    rerun_bindings.flush_and_cleanup_orphaned_recordings()
 
 
 class Recorder:
