@@ -96,6 +96,24 @@ def test_a_bare_arm_mask_frees_the_block_beside_the_wrist():
     assert trimmed[arm].all() and trimmed[rect(110, 165, 145, 178)].all()  # the arm and the palm stay masked
 
 
+def test_fingers_the_landmarks_fall_short_of_are_masked_and_the_table_is_not():
+    """While the hand moves, MediaPipe's landmarks may lag or shrink, and the real fingers stick out of the mask into
+    every composite the hand passes through (irregular_traversal demo 5013: skin in the before state hid the red
+    cube's source). Palm-like pixels touching a bare hand, out to ``skin_reach``, are the hand; the table, which
+    lies within ``forearm_skin_diff`` of a pale palm in summed RGB, is not (its chromaticity differs)."""
+    img, hand, block = _arm_scene(SKIN)
+    img[img[..., 0] == 170] = (110, 112, 100)  # a grey-green table, 111 from the palm in summed RGB
+    fingers = rect(45, 100, 140, 182)  # the real fingers, beyond the landmarks' reach
+    img[fingers] = SKIN
+    wide = hand_mask((H, W), hand)
+    assert wide[fingers].mean() < 0.8  # the landmarks' mask leaves the fingertips out
+    trimmed = hand_mask((H, W), hand, image=img)
+    assert trimmed[fingers].all()
+    assert trimmed[block].mean() < 0.3 and not trimmed[rect(0, 30, 0, 60)].any()
+    table = (img == (110, 112, 100)).all(axis=-1)
+    assert trimmed[table].mean() < 0.25
+
+
 def test_a_sleeve_keeps_the_whole_mask():
     img, hand, block = _arm_scene(np.array([30, 40, 120], np.uint8))  # a blue sleeve: nothing looks like the palm
     assert np.array_equal(hand_mask((H, W), hand, image=img), hand_mask((H, W), hand))
@@ -111,3 +129,50 @@ def test_a_thing_carried_back_from_where_the_hand_ends_to_where_it_starts_is_no_
     assert carried_backwards(np.array([216.0, 125.0]), np.array([104.0, 98.0]), grasp, release)
     # a short carry whose source lies past the release, seen from the grasp, is still carried forwards
     assert not carried_backwards(np.array([230.0, 110.0]), np.array([225.0, 121.0]), grasp, release)
+
+
+def test_a_cube_carried_from_right_behind_a_block_onto_it_is_one_change_split_in_two():
+    """The yellow cube stood right behind the blue block it was stacked on: where it vanished and where it appeared
+    touch, so the change is one component, and its centre moved less than ``min_carry`` (stack_and_sort demos 8402
+    and 8414 lost their stacking step). The colour the component shows both before and after splits it; the carry
+    is a move because the cube's centre left its own footprint (``min_carry_radii``)."""
+    block = rect(116, 150, 140, 180)
+    src_a, land_a = rect(60, 90, 40, 70), rect(165, 195, 230, 260)  # a first step, far away
+    src_b, land_b = rect(100, 116, 152, 168), rect(116, 132, 152, 168)  # behind the block, then on its top
+    assert float(np.linalg.norm(centre(src_b) - centre(land_b))) < DEFAULT.min_carry * float(np.hypot(H, W))
+    stops = [(0, FAR), (10, FAR), (G1, centre(src_a)), (R1, centre(land_a)), (G2, centre(src_b)),
+             (R2, centre(land_b)), (100, FAR)]
+    draw = drawer([(block, (30, 60, 220))],
+                  [(src_a, land_a, (200, 30, 30), G1, R1), (src_b, land_b, (240, 200, 20), G2, R2)])
+    frames = demo(draw, lambda t: path(t, stops), lambda t: None)
+    events = find_events(frames, [G1, R1, G2, R2])
+    assert [(e.grasp, e.release) for e in events] == [(G1, R1), (G2, R2)]
+    ev = events[1]
+    assert (ev.dest_mask & land_b).sum() > 0.8 * land_b.sum() and not (ev.dest_mask & src_b).any()
+    assert (ev.source_mask & src_b).sum() > 0.8 * src_b.sum() and not (ev.source_mask & land_b).any()
+
+
+def test_the_split_takes_every_shade_of_the_object_and_refuses_a_carry_backwards():
+    from sm_planner.abstraction import _split_merged_move
+
+    before = np.full((H, W, 3), FLOOR, np.uint8)
+    after = before.copy()
+    src, land = rect(100, 120, 150, 170), rect(120, 140, 150, 170)
+    for img, m in ((before, src), (after, land)):  # a lit top half and a shaded front, 275 apart
+        top = m.copy()
+        top[np.nonzero(m)[0].min() + 8:] = False
+        img[m] = (110, 90, 10)
+        img[top] = (250, 210, 25)
+    before[land] = (30, 60, 220)  # the block's top, under where the cube lands
+    comp = src | land
+    g, r = centre(src), centre(land)
+    got = _split_merged_move(before, after, comp, g, r, 20, DEFAULT)
+    assert got is not None
+    s, l_ = got
+    assert np.array_equal(s, src) and np.array_equal(l_, land)
+    assert _split_merged_move(before, after, comp, r, g, 20, DEFAULT) is None  # the hand went the other way
+    appeared_only = after.copy()
+    appeared_only[src] = FLOOR
+    plain = before.copy()
+    plain[src] = FLOOR  # nothing stood behind the block: a thing appeared, none vanished
+    assert _split_merged_move(plain, appeared_only, land, g, r, 20, DEFAULT) is None

@@ -152,6 +152,29 @@ def test_a_cube_set_on_the_block_the_hand_hid_is_what_differs_from_the_block():
     assert len(out) == 1 and (out[0] & cube).sum() > 0.9 * cube.sum() and not (out[0] & block & ~cube).any()
 
 
+def test_a_cube_rising_well_above_the_hidden_block_keeps_its_part_over_the_block():
+    """As above, but the cube rises far enough above the block's outline that the part left outside the cut is a
+    thing of its own: the cube's landing still takes in its pixels over the block's top, which are unlike the block
+    (tower_and_basket demos 8404 and 8405: a 200 px strip of a 1250 px cube was taken for the landing, and the
+    stacking step read as the cube set on the spot under the block)."""
+    h, w = 240, 320
+    before = np.full((h, w, 3), 170, np.uint8)
+    block = box(h, w, 100, 160, 100, 160)
+    cube = box(h, w, 75, 130, 110, 150)  # 25 rows above the block's outline, 30 rows over its top
+    after = before.copy()
+    after[block] = (40, 150, 50)
+    after[cube] = (200, 30, 30)
+    look = describe_region(after, block)
+    known_b = np.ones((h, w), bool)
+    known_b[60:170, 90:170] = False
+    known_a = np.ones((h, w), bool)
+    cut = _reseen([(block, look)], before, known_b, float(np.hypot(h, w)), P)
+    sliver = _without_reseen([block | cube], cut, after, known_a, 300, P)  # no colours: only what rises above
+    assert len(sliver) == 1 and sliver[0].sum() < 0.6 * cube.sum()
+    out = _without_reseen([block | cube], cut, after, known_a, 300, P, [look.mean_rgb])
+    assert len(out) == 1 and (out[0] & cube).sum() > 0.9 * cube.sum() and not (out[0] & block & ~cube).any()
+
+
 def _scene(i: int, colour: tuple[int, int, int], xy: tuple[float, float], receptacle: bool) -> SceneObject:
     img = np.zeros((40, 40, 3), np.uint8)
     img[:] = colour

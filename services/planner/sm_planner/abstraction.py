@@ -55,6 +55,12 @@ class AbstractionParams:
     forearm_skin_diff: float = 90.0  # summed |dRGB| from the palm's median colour: a pixel that looks like the hand
     forearm_skin_share: float = 0.3  # of the mask's pixels around the hull looking like the palm: the arm is bare
     forearm_edge: float = 0.1  # of the hand's size: a bare arm's mask is its palm-like pixels grown by this
+    skin_reach: float = 1.0  # of the hand's size, from the landmarks' hull: palm-like pixels touching a bare hand
+    #                          this far out are the hand too (fingers MediaPipe's landmarks left out while the hand
+    #                          moves: up to 0.7 of it, irregular_traversal demo 5013)
+    skin_chroma: float = 0.03  # distance in (r, g) chromaticity (each channel over R+G+B) from the palm's median
+    #                            within which a pixel beyond the mask looks like the palm (a grey-green table: 0.08)
+    skin_min_light: float = 0.6  # of the palm's R+G+B: ... and at least this bright (a finger's shaded side: 0.63)
 
     # -- hand-free scene states (median composites over the frames between keyframes)
     composite_samples: int = 7  # free samples per pixel in a composite (the median needs over half of them clean)
@@ -84,13 +90,23 @@ class AbstractionParams:
     landing_min_share: float = 0.2
     source_seen_radius: float = 0.5  # hand sizes: around the grasp point, the area whose visibility is measured
     min_source_seen: float = 0.6  # seen fraction of that area above which the source must be found for an event
-    min_carry: float = 0.05  # diag: a source and a landing closer than this are one thing at rest
+    min_carry: float = 0.05  # diag: a source and a landing closer than this ...
+    min_carry_radii: float = 1.0  # ... and than this many of the larger one's radii are one thing at rest (a thing
+    #                               whose centre left its own footprint's middle moved; a small cube stacked on the
+    #                               block right in front of it moves 0.043-0.050 diag, 2.0-2.1 radii:
+    #                               stack_and_sort demos 8402 and 8414, whose stacking step was lost)
     overlap_at_rest: float = 0.5  # of the smaller: a source and a landing sharing this much are one thing at rest
     relanded_iou: float = 0.5  # IoU with an earlier landing above which an "appeared" thing is that earlier object
     reseen_grow: float = 0.005  # diag: an earlier landing seen again is grown by this (its rim) when cut out of a change
     reseen_colour_dist: float = 120.0  # summed |ΔRGB| from an earlier landing's mean colour beyond which a pixel of a
     #                                    change is not that object (a green block's lit and shaded faces lie within
     #                                    about 60 of its mean, a red cube on it some 250 away)
+    merged_bin: int = 32  # RGB levels per bin of the colour one moved object shows before and after in one change
+    merged_colour_dist: float = 120.0  # summed |ΔRGB| from that colour within which a pixel shows the object (a
+    #                                    cube's lit and shaded faces lie within about 70 of its mean)
+    merged_bins_tried: int = 4  # the colours tried, most shared first (the table behind a landing can be one)
+    merged_max_overlap: float = 0.1  # of the smaller: a colour's pixels after and before sharing more are no move
+    #                                  (a grey carton's shaded faces after and before: 0.03; the table: 0.37)
     part_spread_min: float = 30.0  # summed |ΔRGB|: the least colour spread of the source when cutting its part out
     part_spread_pct: float = 80.0  # percentile of the source's colour distances taken as its spread
     part_area_range: tuple[float, float] = (0.3, 3.0)  # of the source's area: the part cut out must be in this range
@@ -250,7 +266,8 @@ def _trim_to_skin(image: np.ndarray, palm: np.ndarray, dist: np.ndarray, mask: n
     the next grasp, and the scene state there is taken from before it arrived. When the mask's pixels within
     ``p.forearm_look_len`` hand sizes of the hull look like the palm's median colour (within ``p.forearm_skin_diff``)
     in at least ``p.forearm_skin_share`` of them, the arm is bare, and the mask keeps the hull grown by
-    ``p.hand_core`` (the fingers' thickness) and its palm-like pixels grown by ``p.forearm_edge`` hand sizes. Else (a
+    ``p.hand_core`` (the fingers' thickness) and its palm-like pixels grown by ``p.forearm_edge`` hand sizes, with
+    the palm-like pixels beyond it that touch them, out to ``p.skin_reach``. Else (a
     sleeve, a glove unlike the palm, a hand too small to read) it stays whole: masking too much costs samples, masking
     too little puts the arm in the scene. ``palm`` is the landmarks' hull, ``dist`` each pixel's distance from it."""
     import cv2
@@ -264,10 +281,23 @@ def _trim_to_skin(image: np.ndarray, palm: np.ndarray, dist: np.ndarray, mask: n
     around = inside & (dist > 0) & (dist <= p.forearm_look_len * size)
     if not around.any() or float(like[around].mean()) < p.forearm_skin_share:
         return mask
+    # The landmarks may fall short of the hand (a fast approach: MediaPipe's fingertips lag or shrink, and the real
+    # fingers stick out of the mask, into every composite the hand passes through). Palm-like pixels beyond the
+    # mask, out to ``p.skin_reach`` hand sizes from the hull, that touch the palm-like pixels inside it are the hand.
+    # There, the colour test is the palm's chromaticity and brightness: a grey-green table lies within
+    # ``p.forearm_skin_diff`` of a pale palm, but not within ``p.skin_chroma`` of its chromaticity.
+    reach = (dist <= p.skin_reach * size) & ~inside
+    px = image[reach].astype(np.float32)
+    total = px.sum(axis=1, keepdims=True)
+    chroma = np.linalg.norm(px[:, :2] / np.maximum(total, 1.0) - skin[:2] / max(float(skin.sum()), 1.0), axis=1)
+    like[reach] = (chroma <= p.skin_chroma) & (total[:, 0] >= p.skin_min_light * float(skin.sum()))
+    beyond = _connected_to(like & inside, like) & reach
     r = max(1, int(round(p.forearm_edge * size)))
-    grown = cv2.dilate(like.astype(np.uint8), cv2.getStructuringElement(
-        cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
-    return ((dist <= p.hand_core * size) | grown) & inside
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    grown = cv2.dilate((like & inside).astype(np.uint8), disc).astype(bool) & inside
+    if beyond.any():
+        grown |= cv2.dilate(beyond.astype(np.uint8), disc).astype(bool) & reach
+    return ((dist <= p.hand_core * size) & inside) | grown
 
 
 def _mask_of(f: DemoImage, p: AbstractionParams = DEFAULT) -> np.ndarray:
@@ -542,16 +572,28 @@ def _without_reseen(appeared: list[np.ndarray], cut: np.ndarray | None, after: n
             continue
         rest = _components(c & ~cut, min_area=min_area)
         part = max(rest, key=lambda r: int(r.sum())) if rest else None
-        if (part is None or not _stands_out(after, part, known_a, p)) and colours:
-            # A thing set on the earlier landing (stacking) covers that landing's pixels, so cutting them out leaves
-            # too little of it: keep instead its part unlike every hidden earlier object's mean colour
-            if unlike is None:
-                unlike = np.min([rgb_distance(after, rgb) for rgb in colours], axis=0) > p.reseen_colour_dist
+        if colours and unlike is None:
+            unlike = np.min([rgb_distance(after, rgb) for rgb in colours], axis=0) > p.reseen_colour_dist
+        if part is not None and unlike is not None and _stands_out(after, part, known_a, p):
+            # A thing set on the earlier landing (stacking) covers that landing's pixels: what is left outside the
+            # cut is only its part that rises above the landing's outline. The thing goes on into the cut where
+            # its pixels are unlike every hidden earlier object's mean colour (connected to that part).
+            part = _connected_to(part, c & (~cut | unlike))
+        elif unlike is not None:
+            # ... or it leaves too little of it: keep instead its part unlike every hidden earlier object's colour
             rest = _components(c & unlike, min_area=min_area)
             part = max(rest, key=lambda r: int(r.sum())) if rest else None
         if part is not None and _stands_out(after, part, known_a, p):
             out.append(part)
     return out
+
+
+def _connected_to(seed: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """The pixels of ``region`` 8-connected to ``seed`` (a part of it)."""
+    import cv2
+
+    _, labels = cv2.connectedComponents((region | seed).astype(np.uint8), connectivity=8)
+    return np.isin(labels, np.unique(labels[seed]))
 
 
 def _grown_into_unseen(landing: np.ndarray, after: np.ndarray, change: np.ndarray, unseen: np.ndarray,
@@ -560,13 +602,10 @@ def _grown_into_unseen(landing: np.ndarray, after: np.ndarray, change: np.ndarra
     the start and hid it through the carry): the change is a sliver of the thing. The thing is the landing with the
     pixels connected to it, ``unseen`` before or changed, whose colour after lies within ``p.unseen_colour_dist`` of
     the landing's mean."""
-    import cv2
-
     if not unseen.any():
         return landing
     like = (unseen | change) & (rgb_distance(after, after[landing].mean(axis=0)) <= p.unseen_colour_dist)
-    _, labels = cv2.connectedComponents((like | landing).astype(np.uint8), connectivity=8)
-    return np.isin(labels, np.unique(labels[landing]))
+    return _connected_to(landing, like)
 
 
 def _carried_pair(before: np.ndarray, after: np.ndarray, comps: list[np.ndarray], g_pt: np.ndarray, r_pt: np.ndarray,
@@ -590,6 +629,52 @@ def _carried_pair(before: np.ndarray, after: np.ndarray, comps: list[np.ndarray]
             if float(np.hypot(us.mean() - ul.mean(), vs.mean() - vl.mean())) >= p.min_carry * diag:
                 return src, land
     return None
+
+
+def _split_merged_move(before: np.ndarray, after: np.ndarray, comp: np.ndarray, g_pt: np.ndarray, r_pt: np.ndarray,
+                       min_area: int, p: AbstractionParams = DEFAULT) -> tuple[np.ndarray, np.ndarray] | None:
+    """(source, landing) within one changed component, or None: an object carried a short way, from right behind the
+    thing it was set on (a cube behind the block it was stacked on), leaves one change where it vanished and
+    appeared. The object's colours are the ones the component shows both before (at the source) and after (at the
+    landing): of the ``p.merged_bins_tried`` ``p.merged_bin`` colour bins shared most, those whose pixels after and
+    before (within ``p.merged_colour_dist``) lie apart (``p.merged_max_overlap``), the former nearer the release (the table a landing covers,
+    seen where the source was, is shared too, but lies the other way). The landing is the largest part showing one
+    of them after, the source the largest showing one before; they are one object moved when they look
+    alike (``detect_event`` tests the carry)."""
+    q = max(1, p.merged_bin)
+    a_px, b_px = after[comp].astype(np.int32), before[comp].astype(np.int32)
+    n = 256 // q + 1
+
+    def bins(x: np.ndarray) -> np.ndarray:
+        return (x[:, 0] // q * n + x[:, 1] // q) * n + x[:, 2] // q
+
+    def centre(m: np.ndarray) -> np.ndarray:
+        vs, us = np.nonzero(m)
+        return np.array([us.mean(), vs.mean()])
+
+    a_bin, b_bin = bins(a_px), bins(b_px)
+    shared = np.minimum(np.bincount(a_bin, minlength=n ** 3), np.bincount(b_bin, minlength=n ** 3))
+    land_px, src_px = np.zeros_like(comp), np.zeros_like(comp)
+    for b in np.argsort(shared)[::-1][: p.merged_bins_tried]:
+        if shared[b] < min_area:
+            break
+        colour = a_px[a_bin == b].mean(axis=0)
+        land = comp & (rgb_distance(after, colour) <= p.merged_colour_dist)
+        src = comp & (rgb_distance(before, colour) <= p.merged_colour_dist)
+        if land.any() and src.any() and (land & src).sum() <= p.merged_max_overlap * min(land.sum(), src.sum()) and \
+                not carried_backwards(centre(src), centre(land), g_pt, r_pt):
+            land_px |= land
+            src_px |= src
+    parts = [_components(m, min_area=min_area) for m in (src_px, land_px)]
+    if not parts[0] or not parts[1]:
+        return None
+    src, land = (max(c, key=lambda r: int(r.sum())) for c in parts)
+    src, land = src & ~land, land & ~src  # the few pixels both show belong to neither
+    if not src.any() or not land.any():
+        return None
+    if similarity(describe_region(before, src), describe_region(after, land)) < p.min_same_object:
+        return None
+    return src, land
 
 
 def detect_event(
@@ -652,6 +737,11 @@ def detect_event(
         # the object, moved.
         carried = _carried_pair(before, after, comps, g_pt, r_pt, radius, p)
         if carried is None:
+            # ... or, carried a short way, it vanished and appeared in one change (a carton from right in front of
+            # the plate onto it)
+            carried = next((pair for i in _by_distance(comps, r_pt, radius)
+                            if (pair := _split_merged_move(before, after, comps[i], g_pt, r_pt, min_area, p))), None)
+        if carried is None:
             return None
         dest_mask = carried[1]
     else:
@@ -691,6 +781,12 @@ def detect_event(
                 dest_mask, rest, src = part, [vanished[i]], 0
                 obj_desc = describe_region(after, dest_mask)
                 break
+    if src is None and carried is None and dst is not None:
+        # The object vanished and appeared in one change (carried a short way, onto the thing in front of it)
+        split = _split_merged_move(before, after, appeared[dst], g_pt, r_pt, min_area, p)
+        if split is not None:
+            dest_mask, rest, src = split[1], [split[0]], 0
+            obj_desc = describe_region(after, dest_mask)
     # An earlier landing the before state does not show, seen again after, hides in the after state what lay
     # there (a ball picked from behind the bin that the previous step set a cereal box in): no evidence either way.
     seen = known_b & known_a & ~carried_b & ~carried_a
@@ -707,7 +803,8 @@ def detect_event(
     if source_mask.any():
         vs2, us2 = np.nonzero(source_mask)
         source_px = np.array([us2.mean() + 0.5, vs2.mean() + 0.5])
-        if np.linalg.norm(source_px - dest_px) < p.min_carry * diag or \
+        size = float(np.sqrt(max(source_mask.sum(), dest_mask.sum()) / np.pi))
+        if np.linalg.norm(source_px - dest_px) < min(p.min_carry * diag, p.min_carry_radii * size) or \
                 (source_mask & dest_mask).sum() > p.overlap_at_rest * min(source_mask.sum(), dest_mask.sum()):
             # "vanished" and "appeared" at one place: the hand lingered over an object at rest (a pause after a
             # release, half hiding it in one state), not a pick-and-place
