@@ -170,3 +170,46 @@ def test_the_release_rises_when_the_hand_meets_a_tall_thing_beside_it() -> None:
     np.testing.assert_allclose(carried[-1], path[-1] + [0.0, 0.0, record["release_raised_m"]])
     np.testing.assert_allclose(command.waypoints[-1], carried[-1])  # the robot releases there
     np.testing.assert_allclose(carried[0], path[0])  # the object's rest does not move
+
+
+def test_a_tall_held_object_raises_the_carry_over_a_can_the_hand_clears() -> None:
+    """The object's centre keeps the refinement's phi from the obstacles and the hand clears a short can beside the
+    carry, but the held carton reaches 8 cm below its centre and would sweep through the can (tidy_up 1011 and
+    1012: the milk carton touched the can, the can the bottle). The held object's box raises the carry over it; it
+    never refuses the carry."""
+    from supermimic.contracts import GraspCandidate
+    from supermimic.geometry import TrajectoryParams
+    from supermimic.geometry.collision import CollisionChecker, CollisionModel
+    from supermimic.geometry.pick_place import plan_pick_and_place
+    from supermimic.geometry.pipeline import carry_poses, carry_refusal, clear_the_hand
+
+    grasp = GraspCandidate(position=[0.3, 0.0, 0.13], quat=[1.0, 0.0, 0.0, 0.0], width=0.05, quality=1.0,
+                           approach=[0.0, 0.0, -1.0], collision_free=True)
+    half = np.array([0.03, 0.03, 0.08])  # the carton: its centre 13 cm up, its grip at its top's height
+    path = np.array([[0.3, 0.0, 0.08], [0.4, 0.0, 0.16], [0.5, 0.0, 0.08]])
+    # the can: 10 cm tall, under the middle of the carry
+    xs, ys, zs = np.meshgrid(np.arange(0.38, 0.421, 0.01), np.arange(-0.02, 0.021, 0.01), np.arange(0.0, 0.101, 0.01))
+    cloud = np.stack([xs.ravel(), ys.ravel(), zs.ravel()], axis=1)
+    offset = np.asarray(grasp.position) - path[0]
+
+    def command_for(p: np.ndarray):
+        return plan_pick_and_place(grasp, p, p[-1] + offset, 0.10, 0.12, command_id="c", object_point=path[0])
+
+    checker = CollisionChecker(cloud, CollisionModel())
+    assert checker.box_clearance(path[1], half).clearance < 0  # the carton, where it passes the can
+    params = TrajectoryParams()
+    _, carried, record = clear_the_hand(command_for, path, cloud, grasp, 0.4, params)
+    assert record["rounds"] == 0 and record["held_contact"] is None  # without the box: the hand alone is clear
+    command, carried, record = clear_the_hand(command_for, path, cloud, grasp, 0.4, params, half)
+    assert carry_refusal(record) is None
+    assert record["rounds"] > 0 and record["held_contact"]["clearance"] >= 0, record
+    for q in carry_poses(command, 0.01):
+        c = checker.box_clearance(q - offset, half)
+        assert c is None or c.clearance >= 0
+    np.testing.assert_allclose(carried[0], path[0])
+    np.testing.assert_allclose(carried[-1], path[-1])
+    # a carton wedged against a taller box at its rest cannot clear it: the carry goes on, it is not refused
+    wall = cloud + [-0.08 - 0.02, 0.0, 0.0]  # the can moved against the carton's rest, and made 20 cm tall
+    wall = np.vstack([wall, wall + [0.0, 0.0, 0.1]])
+    _, _, record = clear_the_hand(command_for, path, wall, grasp, 0.4, params, half)
+    assert carry_refusal(record) is None and record["held_contact"]["clearance"] < 0

@@ -231,6 +231,22 @@ class CollisionChecker:
                     best = Contact(d, name, 0, self.points[idx[k]].tolist())
         return best
 
+    def box_clearance(self, centre: np.ndarray, half: np.ndarray, part: str = "held_object") -> Contact | None:
+        """The clearance of an axis-aligned box (base frame: ``centre``, ``half`` extents), grown by the model's margin
+        on every side, from the obstacles; None when nothing is in reach. The object the gripper holds during the
+        carry is such a box: the grip point's offset from its centre stays fixed, and a tall carton hangs well below
+        the fingers."""
+        if self.tree is None:
+            return None
+        c, h = np.asarray(centre, float), np.asarray(half, float)
+        idx = np.asarray(self.tree.query_ball_point(c, float(np.linalg.norm(h)) + self.model.margin), dtype=int)
+        if not len(idx):
+            return None
+        m = self.model.margin
+        d = _box_distance(self.points[idx], c - h - m, c + h + m)
+        k = int(np.argmin(d))
+        return Contact(float(d[k]), part, 0, self.points[idx[k]].tolist())
+
     def sweep(self, positions: np.ndarray, rotation: np.ndarray, width: float,
               exclude: np.ndarray | None = None) -> Contact | None:
         """The worst clearance over a sequence of grip positions (one orientation, one opening)."""

@@ -86,6 +86,10 @@ class TrajectoryParams:
     # m the release may then rise, by ``hand_lift_step``, when the hand still meets something at the release itself
     # (the palm on a box standing beside the spot in a small bin): the object drops that much further
     release_rise_max: float = 0.06
+    # the carried object's box (its perceived extent, with the model's margin) is checked at every pose of the carry
+    # and raises it as the hand does (tidy_up 1011 and 1012 at 2f423ab: the held milk carton, which hangs below the
+    # fingers, touched the can and the can the bottle; the refinement keeps only the object's centre phi clear)
+    check_held_object: bool = True
 
 
 @dataclass
@@ -359,7 +363,8 @@ def trajectory_from_imagination(
             max_gripper_width=None if limits is None else limits.max_gripper_width, simplify_m=p.simplify_m,
         )
 
-    command, carried, contact = clear_the_hand(command_for, result.path, cloud, grasp, hi[2], p)
+    held = np.asarray(obj.extent, dtype=float) / 2 if p.check_held_object else None
+    command, carried, contact = clear_the_hand(command_for, result.path, cloud, grasp, hi[2], p, held)
     art["hand_collision"] = contact
     art["command"] = command.model_dump()  # refused or not: a refusal's contact pose indexes this command's carry
     if carried is not result.path:
@@ -402,7 +407,7 @@ def carry_poses(command: ExecuteCommand, step: float) -> np.ndarray:
 
 
 def clear_the_hand(command_for: Any, path: np.ndarray, cloud: np.ndarray, grasp: GraspCandidate, top: float,
-                   p: TrajectoryParams) -> tuple[ExecuteCommand, np.ndarray, dict[str, Any]]:
+                   p: TrajectoryParams, held: np.ndarray | None = None) -> tuple[ExecuteCommand, np.ndarray, dict[str, Any]]:
     """Check the gripper (closed on the object at the grasp's width) and the wrist and forearm at every pose of the
     carry against ``cloud`` (the observation's obstacles: neither the target, carried with the hand, nor the
     destination's interior under the release), and raise the object path's interior points within
@@ -410,8 +415,13 @@ def clear_the_hand(command_for: Any, path: np.ndarray, cloud: np.ndarray, grasp:
     ``hand_lift_rounds`` times. Where the carry's interior can rise no more and the hand still meets something near
     the release (the path's last point), the release itself rises by the same step, up to ``release_rise_max``: the
     object drops further, and the palm is not driven into a box standing beside the spot. The obstacles are voxel
-    centres, so half a voxel is added to the model's margin. Returns the command, the object path it was made from
-    and a record (the worst contact, the rounds, how far the release rose)."""
+    centres, so half a voxel is added to the model's margin.
+
+    ``held``: the half extents of the object the gripper carries (base frame), a box around the object's path point
+    at each pose (the grip keeps its offset from it). Its contacts raise the carry as the hand's do, but never
+    refuse it: the perceived extent is a bound, not the object's shape, and a tall thing touching the object's rest
+    would otherwise refuse every grasp of it. Returns the command, the object path it was made from and a record
+    (the worst contact of the hand, the worst of the held object, the rounds, how far the release rose)."""
     from scipy.spatial.transform import Rotation
 
     model = p.collision
@@ -431,6 +441,13 @@ def clear_the_hand(command_for: Any, path: np.ndarray, cloud: np.ndarray, grasp:
         worst: Contact | None = min((c for c in contacts if c is not None), key=lambda c: c.clearance, default=None)
         if worst is not None:
             worst.pose = contacts.index(worst)
+        held_worst: Contact | None = None
+        if held is not None:
+            boxes = [checker.box_clearance(q - offset, held) for q in poses]
+            bad = sorted(set(bad) | {i for i, c in enumerate(boxes) if collides(c)})
+            held_worst = min((c for c in boxes if c is not None), key=lambda c: c.clearance, default=None)
+            if held_worst is not None:
+                held_worst.pose = boxes.index(held_worst)
         if not bad:
             break
         grip = path + offset
@@ -451,7 +468,8 @@ def clear_the_hand(command_for: Any, path: np.ndarray, cloud: np.ndarray, grasp:
         else:
             break
     record = {"rounds": rounds, "release_raised_m": round(rises * p.hand_lift_step, 6), "poses": int(len(poses)),
-              "colliding_poses": len(bad), "margin": model.margin, "contact": None if worst is None else asdict(worst)}
+              "colliding_poses": len(bad), "margin": model.margin, "contact": None if worst is None else asdict(worst),
+              "held_contact": None if held_worst is None else asdict(held_worst)}
     return command, path, record
 
 
