@@ -287,6 +287,34 @@ def test_verify_step_fails_a_target_still_lying_where_it_was():
     assert not v.success and v.reason.startswith("absence:"), v.reason
 
 
+def test_a_look_alike_neighbour_near_the_targets_old_place_is_that_neighbour_not_the_target():
+    """A thing 28 mm from where the target lay, looking like it, that lay 7 mm from there before the motion as an
+    object of its own, is that neighbour still where it lay (its segment shifts as the target beside it leaves), not
+    the target left behind (irregular_traversal 2901 failed a done step on a look-alike 30 mm away). The target's
+    own segment, still at its old place, keeps failing the step."""
+    from sm_planner.planning import verify_step
+
+    rgb_b, before, ids_b = robot_scene(NAMES, seed=3)
+    st = _subtask(ids_b, "red", "white")
+    rgb_a, after, ids_a = robot_scene(NAMES, seed=3, placed={"red": "white"})
+    red_before = next(o for o in before if ids_b[o.id] == "red")
+    at = np.asarray(red_before.centroid)
+    neighbour = red_before.model_copy(update={"id": "neighbour", "centroid": (at + [0.035, 0.0, 0.0]).tolist()})
+    shifted = red_before.model_copy(update={"id": "neighbour-after", "centroid": (at + [0.028, 0.0, 0.0]).tolist()})
+    report = _report(ids_b, before, "white")
+    v = verify_step(st, rgb_b, rgb_b, before + [neighbour], after + [shifted], holding_after=False, execution=report)
+    absence = next(c for c in v.checks if c.name == "absence")
+    assert absence.passed and "neighbour" in absence.detail, absence.detail
+    # without the neighbour in the scene before, the same thing is a look-alike at the target's place: failed
+    v = verify_step(st, rgb_b, rgb_b, before, after + [shifted], holding_after=False, execution=report)
+    assert not v.success and v.reason.startswith("absence:"), v.reason
+    # the target itself still there, beside the neighbour: failed
+    stay = red_before.model_copy(update={"id": "still-there"})
+    v = verify_step(st, rgb_b, rgb_b, before + [neighbour], after + [shifted, stay], holding_after=False,
+                    execution=report)
+    assert not v.success and v.reason.startswith("absence:"), v.reason
+
+
 def test_verify_step_takes_a_target_hidden_in_the_destination_only_on_the_robots_evidence():
     """Not re-found after the motion: with the grip held through the carry and the release over the opening, it lies
     hidden in the destination; without that evidence (the fingers closed on nothing) it is not verified."""

@@ -397,11 +397,16 @@ def motion_checks(execution: ExecuteResult | None, dest: SceneObject, holding_af
 
 def absence_check(target: SceneObject, look: AppearanceDescriptor, objects_after: list[SceneObject],
                   looks_after: dict[str, AppearanceDescriptor], params: VerifyParams,
-                  entered: str | None = None) -> VerifyCheck:
+                  entered: str | None = None, others_before: list[SceneObject] | None = None,
+                  looks_before: dict[str, AppearanceDescriptor] | None = None) -> VerifyCheck:
     """The target is gone from where it was: nothing that looks like it lies at its old place. ``entered`` is the
     after-object that is the target itself, moved into its destination from outside it (``Placement.entered``): near
-    its old place after a short move, it is no evidence that the target stayed."""
+    its old place after a short move, it is no evidence that the target stayed. A thing that lies nearer another
+    object of the scene before the motion (``others_before``, with ``looks_before``) than the target's old place,
+    and looks like that object, is that object, still where it lay: a look-alike neighbour, not the target left
+    behind (irregular_traversal 2901: a cube 30 mm from the target's old place failed a done step)."""
     itself = ""
+    others = [o for o in others_before or [] if o.id != target.id and not o.is_receptacle and o.opening is None]
     for c in objects_after:
         if c.is_receptacle or c.opening is not None:
             continue
@@ -412,6 +417,12 @@ def absence_check(target: SceneObject, look: AppearanceDescriptor, objects_after
             continue
         sim = similarity(look, looks_after[c.id])
         if dist <= params.still_m and sim >= params.absent_similarity:
+            other = next((o for o in others if looks_before is not None
+                          and float(np.linalg.norm(np.subtract(c.centroid, o.centroid))) < dist
+                          and similarity(looks_before[o.id], looks_after[c.id]) >= params.absent_similarity), None)
+            if other is not None:
+                itself += f"; {c.id} near it is {other.id}, which lay there before"
+                continue
             return VerifyCheck(name="absence", passed=False, detail=(
                 f"{c.id} lies where the target lay ({dist * 1000:.0f} mm away) and looks like it ({sim:.2f})"))
     return VerifyCheck(name="absence", passed=True, detail=f"nothing like the target lies where it was{itself}")
@@ -545,7 +556,8 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
     before = {o.id: o for o in objects_before}
     checks = motion_checks(execution, before[subtask.loc], holding_after, params)
     checks.append(absence_check(before[subtask.obj], looks_b[subtask.obj], objects_after, looks_a, params,
-                                entered=target if entered else None))
+                                entered=target if entered else None, others_before=objects_before,
+                                looks_before=looks_b))
     if not ok and reason == NOT_FOUND and execution is not None and all(c.passed for c in checks) and \
             {c.name for c in checks} >= {"execution", "grip", "release"}:
         if (seen := change() if change is not None else None) is not None:
