@@ -228,3 +228,24 @@ def test_pick_demonstrating_hand_keeps_the_hand_from_a_stale_spurious_track():
             assert c is None
         else:
             assert c is not None and abs(c.landmarks[0, 0] - (100 + 8 * t)) < 1e-9, t
+
+
+def _sized(u: float, v: float, size: float, label: str) -> Detection:
+    """A hand whose landmarks span a box ``size`` px across (its diagonal), wrist at (u, v)."""
+    pts = np.tile([u, v], (21, 1)).astype(float)
+    pts[1:] += np.linspace(0.0, size / np.sqrt(2.0), 20)[:, None]
+    return Detection(pts, label, 0.9)
+
+
+def test_a_hand_passing_over_a_small_still_false_hand_keeps_its_track():
+    """A still, small false hand (a picture on a box, 43 px) seen beside the real one (115 px) for the whole second
+    half: the real hand's path crosses it, and by wrist distance alone the two tracks swapped there, so the chosen
+    track was the false hand before the crossing (meal_prep demo 7209 lost its first two steps). Hands of such
+    different sizes are not linked."""
+    frames: list[list[Detection]] = []
+    for t in range(80):
+        hand = _sized(100 + 5 * t, 270, 115 + 30 * (t % 20 > 10), "Left")  # opening and closing as it goes
+        frames.append([hand, _sized(300, 272, 43, "Right")] if t >= 30 else [hand])
+    chosen = pick_demonstrating_hand(frames)
+    for t, c in enumerate(chosen):
+        assert c is not None and abs(c.landmarks[0, 0] - (100 + 5 * t)) < 1e-9, t

@@ -2,7 +2,8 @@
 
 Two hands rule: MediaPipe may see both hands. Detections are linked into tracks frame to frame by nearest wrist (a
 detection joins the track whose last wrist is closest, within ``link_px`` times the square root of the frames since
-that track was last seen; pairs are taken nearest first, one detection per track), and the demonstrating hand is the
+that track was last seen and within ``link_size_ratio`` of its hand's size; pairs are taken nearest first, one
+detection per track), and the demonstrating hand is the
 track whose wrist travels the longest path in pixels: the hand that moves the objects moves most. Ties go to the track
 seen in more frames; tracks seen in fewer than a quarter of the frames with any hand are spurious and never chosen.
 Frames where only the other hand is seen count as "no hand". Tracks never seen together with the chosen one are
@@ -30,6 +31,12 @@ class _Track:
     last_t: int
     frames: dict[int, Detection] = field(default_factory=dict)
     path: float = 0.0
+    size: float = 0.0  # the hand's size (its landmarks' box diagonal, px) where last seen
+
+
+def _size(det: Detection) -> float:
+    lm = np.asarray(det.landmarks, float)
+    return float(np.linalg.norm(lm.max(axis=0) - lm.min(axis=0)))
 
 
 class MediaPipeHands:
@@ -101,8 +108,13 @@ def _detections(res, shape) -> list[Detection]:
     return dets
 
 
-def pick_demonstrating_hand(detections: list[list[Detection]], link_px: float = 80.0) -> list[Detection | None]:
-    """One detection (or None) per frame: the hand that moves most. See the module docstring for the rule."""
+def pick_demonstrating_hand(detections: list[list[Detection]], link_px: float = 80.0,
+                            link_size_ratio: float = 2.0) -> list[Detection | None]:
+    """One detection (or None) per frame: the hand that moves most. See the module docstring for the rule.
+    ``link_size_ratio``: a detection joins a track only when its hand's size is within this ratio of the track's
+    last (a fist and the open hand differ by about 1.6): a hand passing over a small, still false detection (a
+    picture on a box, 43 px against the hand's 115) does not swap tracks with it (meal_prep demo 7209: the chosen
+    track was the false hand up to frame 252 and the real one after, and the first half of the demo had no hand)."""
     detections = [_dedupe(d) for d in detections]
     if all(len(d) <= 1 for d in detections):  # one hand only: nothing to choose, keep every detection
         return [d[0] if d else None for d in detections]
@@ -113,7 +125,9 @@ def pick_demonstrating_hand(detections: list[list[Detection]], link_px: float = 
         # age never takes a detection from the track that followed the hand up to the frame before
         pairs = sorted((float(np.linalg.norm(tr.last - det.landmarks[0])), k, j)
                        for k, tr in enumerate(tracks) for j, det in enumerate(dets))
-        pairs = [(d, k, j) for d, k, j in pairs if d < link_px * max(1, t - tracks[k].last_t) ** 0.5]
+        pairs = [(d, k, j) for d, k, j in pairs if d < link_px * max(1, t - tracks[k].last_t) ** 0.5
+                 and max(tracks[k].size, _size(dets[j])) <= link_size_ratio * max(min(tracks[k].size, _size(dets[j])),
+                                                                                  1e-6)]
         taken_tracks: set[int] = set()
         taken_dets: set[int] = set()
         for d, k, j in pairs:
@@ -123,11 +137,11 @@ def pick_demonstrating_hand(detections: list[list[Detection]], link_px: float = 
             taken_dets.add(j)
             tr = tracks[k]
             tr.path += d
-            tr.last, tr.last_t = dets[j].landmarks[0], t
+            tr.last, tr.last_t, tr.size = dets[j].landmarks[0], t, _size(dets[j])
             tr.frames[t] = dets[j]
         for j, det in enumerate(dets):
             if j not in taken_dets:
-                tracks.append(_Track(det.landmarks[0], t, {t: det}))
+                tracks.append(_Track(det.landmarks[0], t, {t: det}, size=_size(det)))
     if not tracks:
         return [None] * len(detections)
     seen = sum(1 for d in detections if d)
