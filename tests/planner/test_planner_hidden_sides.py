@@ -114,6 +114,22 @@ def test_fingers_the_landmarks_fall_short_of_are_masked_and_the_table_is_not():
     assert trimmed[table].mean() < 0.25
 
 
+def test_a_thin_bare_forearm_frees_the_mask_though_the_ring_is_mostly_table():
+    """Around a big open hand the mask's ring is mostly table, so the share of palm-like pixels in it stays under
+    ``forearm_skin_share`` however bare the arm (0.24-0.28 at irregular_traversal 7207's end, whose last destination
+    stayed hidden under the untrimmed mask to the last frame). The middle of a forearm band, a palm wide, that looks
+    like the palm says the arm is bare; without that rule the mask stays whole."""
+    from dataclasses import replace
+
+    img, hand, block = _arm_scene(SKIN)
+    img[rect(172, H, 145, 177)] = (170, 165, 155)
+    img[rect(172, H, 153, 169)] = SKIN  # a thin bare forearm
+    trimmed = hand_mask((H, W), hand, image=img)
+    assert trimmed[block].mean() < 0.3 and trimmed[rect(180, H, 155, 167)].all()
+    whole = hand_mask((H, W), hand, image=img, p=replace(DEFAULT, forearm_band_share=1.01))
+    assert np.array_equal(whole, hand_mask((H, W), hand))
+
+
 def test_a_sleeve_keeps_the_whole_mask():
     img, hand, block = _arm_scene(np.array([30, 40, 120], np.uint8))  # a blue sleeve: nothing looks like the palm
     assert np.array_equal(hand_mask((H, W), hand, image=img), hand_mask((H, W), hand))

@@ -55,6 +55,10 @@ class AbstractionParams:
     forearm_skin_diff: float = 90.0  # summed |dRGB| from the palm's median colour: a pixel that looks like the hand
     forearm_skin_share: float = 0.3  # of the mask's pixels around the hull looking like the palm: the arm is bare
     forearm_edge: float = 0.1  # of the hand's size: a bare arm's mask is its palm-like pixels grown by this
+    forearm_band_share: float = 0.5  # of one forearm band's middle (a palm wide) beyond the grown hull, within
+    #   ``forearm_look_len``, looking like the palm: the arm is bare, however little of the rest of the ring does (a
+    #   big open hand at a demo's end, its ring mostly table: 0.24-0.28 overall, and the last destination stayed
+    #   hidden under the untrimmed mask to the last frame: irregular_traversal 7207, 7208, 7213)
     skin_reach: float = 1.0  # of the hand's size, from the landmarks' hull: palm-like pixels touching a bare hand
     #                          this far out are the hand too (fingers MediaPipe's landmarks left out while the hand
     #                          moves: up to 0.7 of it, irregular_traversal demo 5013)
@@ -239,13 +243,18 @@ def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float | No
         wrist, mcp = lm[0], lm[9]
         width = max(3, int(round(np.linalg.norm(lm[5] - lm[17]) + 2 * pad)))
         # the forearm: along the hand's axis away from the fingers, and towards the assumed shoulder (a bent wrist)
+        bands = []
         for direction in (wrist - mcp, -_away_from_shoulder(wrist, (h, w), p)):
             norm = float(np.linalg.norm(direction))
             if norm > 1e-6:
                 far = wrist + direction / norm * float(np.hypot(h, w))
                 cv2.line(mask, tuple(int(x) for x in wrist), tuple(int(x) for x in far), 1, thickness=width)
+                core = np.zeros((h, w), np.uint8)  # the band's middle, a palm wide: where a bare forearm would be
+                cv2.line(core, tuple(int(x) for x in wrist), tuple(int(x) for x in far), 1,
+                         thickness=max(3, int(round(np.linalg.norm(lm[5] - lm[17])))))
+                bands.append(core.astype(bool) & (dist > pad))
         if image is not None:
-            mask = _trim_to_skin(image, palm, dist, mask, size, p)
+            mask = _trim_to_skin(image, palm, dist, mask, size, p, bands)
     elif hand.wrist_px:
         wrist = np.asarray(hand.wrist_px, dtype=float)
         diag = float(np.hypot(h, w))
@@ -259,13 +268,14 @@ def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float | No
 
 
 def _trim_to_skin(image: np.ndarray, palm: np.ndarray, dist: np.ndarray, mask: np.ndarray, size: float,
-                  p: AbstractionParams = DEFAULT) -> np.ndarray:
+                  p: AbstractionParams = DEFAULT, bands: list[np.ndarray] | None = None) -> np.ndarray:
     """Cut a bare hand's mask to the pixels that look like it. The mask drawn from the landmarks alone is wide: the
     hull grown by ``p.hand_margin`` and both candidate forearm bands, palm-wide plus that margin. It also hides the
     scene around the hand, so a block the hand has just set down beside its wrist stays hidden in every frame until
     the next grasp, and the scene state there is taken from before it arrived. When the mask's pixels within
     ``p.forearm_look_len`` hand sizes of the hull look like the palm's median colour (within ``p.forearm_skin_diff``)
-    in at least ``p.forearm_skin_share`` of them, the arm is bare, and the mask keeps the hull grown by
+    in at least ``p.forearm_skin_share`` of them, or one forearm band's middle (a palm wide, beyond the grown hull:
+    ``bands``) within that reach in at least ``p.forearm_band_share``, the arm is bare, and the mask keeps the hull grown by
     ``p.hand_core`` (the fingers' thickness) and its palm-like pixels grown by ``p.forearm_edge`` hand sizes, with
     the palm-like pixels beyond it that touch them, out to ``p.skin_reach``. Else (a
     sleeve, a glove unlike the palm, a hand too small to read) it stays whole: masking too much costs samples, masking
@@ -279,7 +289,9 @@ def _trim_to_skin(image: np.ndarray, palm: np.ndarray, dist: np.ndarray, mask: n
     like = np.zeros_like(inside)  # only the mask's pixels are read: the trimmed mask lies within it
     like[inside] = rgb_distance(image[inside], skin) <= p.forearm_skin_diff
     around = inside & (dist > 0) & (dist <= p.forearm_look_len * size)
-    if not around.any() or float(like[around].mean()) < p.forearm_skin_share:
+    near_bands = [b & (dist <= p.forearm_look_len * size) for b in bands or []]
+    bare_band = any(b.any() and float(like[b].mean()) >= p.forearm_band_share for b in near_bands)
+    if not around.any() or (float(like[around].mean()) < p.forearm_skin_share and not bare_band):
         return mask
     # The landmarks may fall short of the hand (a fast approach: MediaPipe's fingertips lag or shrink, and the real
     # fingers stick out of the mask, into every composite the hand passes through). Palm-like pixels beyond the
