@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from supermimic.appearance import colour_name, describe_region, similarity
 from supermimic.contracts import AppearanceDescriptor, BaselinePlan, HandFrame, ObjectDescriptor, PlanCoverage, PlanStep
+from supermimic.hands import hand_size
 
 from sm_planner.keyframes import grip_aperture, landmark_array
 
@@ -191,8 +192,8 @@ def rgb_distance(pixels: np.ndarray, rgb) -> np.ndarray:
 
 
 def hand_size_px(hand: HandFrame) -> float:
-    lm = np.asarray(hand.landmarks_px, dtype=float)
-    return float(np.linalg.norm(lm.max(axis=0) - lm.min(axis=0)))
+    assert hand.landmarks_px is not None
+    return hand_size(hand.landmarks_px)
 
 
 def _away_from_shoulder(wrist: np.ndarray, shape: tuple[int, int], p: AbstractionParams = DEFAULT) -> np.ndarray:
@@ -241,18 +242,19 @@ def hand_mask(shape: tuple[int, int], hand: HandFrame | None, margin: float | No
         dist = cv2.distanceTransform((1 - mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         mask = (dist <= pad).astype(np.uint8)
         wrist, mcp = lm[0], lm[9]
-        width = max(3, int(round(np.linalg.norm(lm[5] - lm[17]) + 2 * pad)))
+        palm_width = float(np.linalg.norm(lm[5] - lm[17]))
+        width = max(3, int(round(palm_width + 2 * pad)))
         # the forearm: along the hand's axis away from the fingers, and towards the assumed shoulder (a bent wrist)
-        bands = []
+        bands = []  # each band's middle, a palm wide: where a bare forearm would be (read by ``_trim_to_skin`` only)
         for direction in (wrist - mcp, -_away_from_shoulder(wrist, (h, w), p)):
             norm = float(np.linalg.norm(direction))
             if norm > 1e-6:
-                far = wrist + direction / norm * float(np.hypot(h, w))
-                cv2.line(mask, tuple(int(x) for x in wrist), tuple(int(x) for x in far), 1, thickness=width)
-                core = np.zeros((h, w), np.uint8)  # the band's middle, a palm wide: where a bare forearm would be
-                cv2.line(core, tuple(int(x) for x in wrist), tuple(int(x) for x in far), 1,
-                         thickness=max(3, int(round(np.linalg.norm(lm[5] - lm[17])))))
-                bands.append(core.astype(bool) & (dist > pad))
+                ends = tuple(int(x) for x in wrist), tuple(int(x) for x in wrist + direction / norm * float(np.hypot(h, w)))
+                cv2.line(mask, *ends, 1, thickness=width)
+                if image is not None:
+                    core = np.zeros((h, w), np.uint8)
+                    cv2.line(core, *ends, 1, thickness=max(3, int(round(palm_width))))
+                    bands.append(core.astype(bool) & (dist > pad))
         if image is not None:
             mask = _trim_to_skin(image, palm, dist, mask, size, p, bands)
     elif hand.wrist_px:
@@ -636,11 +638,15 @@ def _carried_pair(before: np.ndarray, after: np.ndarray, comps: list[np.ndarray]
             src = comps[j]
             if similarity(describe_region(before, src), look_after) < p.min_same_object:
                 continue
-            vs, us = np.nonzero(src)
-            vl, ul = np.nonzero(land)
-            if float(np.hypot(us.mean() - ul.mean(), vs.mean() - vl.mean())) >= p.min_carry * diag:
+            if float(np.linalg.norm(_centre(src) - _centre(land))) >= p.min_carry * diag:
                 return src, land
     return None
+
+
+def _centre(m: np.ndarray) -> np.ndarray:
+    """The (u, v) centre of a mask's pixels, in pixel coordinates (a pixel's centre is at +0.5)."""
+    vs, us = np.nonzero(m)
+    return np.array([us.mean() + 0.5, vs.mean() + 0.5])
 
 
 def _split_merged_move(before: np.ndarray, after: np.ndarray, comp: np.ndarray, g_pt: np.ndarray, r_pt: np.ndarray,
@@ -660,10 +666,6 @@ def _split_merged_move(before: np.ndarray, after: np.ndarray, comp: np.ndarray, 
     def bins(x: np.ndarray) -> np.ndarray:
         return (x[:, 0] // q * n + x[:, 1] // q) * n + x[:, 2] // q
 
-    def centre(m: np.ndarray) -> np.ndarray:
-        vs, us = np.nonzero(m)
-        return np.array([us.mean(), vs.mean()])
-
     a_bin, b_bin = bins(a_px), bins(b_px)
     shared = np.minimum(np.bincount(a_bin, minlength=n ** 3), np.bincount(b_bin, minlength=n ** 3))
     land_px, src_px = np.zeros_like(comp), np.zeros_like(comp)
@@ -674,7 +676,7 @@ def _split_merged_move(before: np.ndarray, after: np.ndarray, comp: np.ndarray, 
         land = comp & (rgb_distance(after, colour) <= p.merged_colour_dist)
         src = comp & (rgb_distance(before, colour) <= p.merged_colour_dist)
         if land.any() and src.any() and (land & src).sum() <= p.merged_max_overlap * min(land.sum(), src.sum()) and \
-                not carried_backwards(centre(src), centre(land), g_pt, r_pt):
+                not carried_backwards(_centre(src), _centre(land), g_pt, r_pt):
             land_px |= land
             src_px |= src
     parts = [_components(m, min_area=min_area) for m in (src_px, land_px)]
@@ -810,11 +812,9 @@ def detect_event(
         # state (e.g. the previous step's object, still covered by the lingering hand), not this step's object.
         return None
     source_mask = rest[src] if src is not None else np.zeros_like(dest_mask)
-    vs, us = np.nonzero(dest_mask)
-    dest_px = np.array([us.mean() + 0.5, vs.mean() + 0.5])
+    dest_px = _centre(dest_mask)
     if source_mask.any():
-        vs2, us2 = np.nonzero(source_mask)
-        source_px = np.array([us2.mean() + 0.5, vs2.mean() + 0.5])
+        source_px = _centre(source_mask)
         size = float(np.sqrt(max(source_mask.sum(), dest_mask.sum()) / np.pi))
         if np.linalg.norm(source_px - dest_px) < min(p.min_carry * diag, p.min_carry_radii * size) or \
                 (source_mask & dest_mask).sum() > p.overlap_at_rest * min(source_mask.sum(), dest_mask.sum()):

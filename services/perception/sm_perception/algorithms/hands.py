@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from supermimic.abandon import check_abandoned
+from supermimic.hands import hand_size
 
 
 @dataclass
@@ -32,11 +33,6 @@ class _Track:
     frames: dict[int, Detection] = field(default_factory=dict)
     path: float = 0.0
     size: float = 0.0  # the hand's size (its landmarks' box diagonal, px) where last seen
-
-
-def _size(det: Detection) -> float:
-    lm = np.asarray(det.landmarks, float)
-    return float(np.linalg.norm(lm.max(axis=0) - lm.min(axis=0)))
 
 
 class MediaPipeHands:
@@ -123,11 +119,11 @@ def pick_demonstrating_hand(detections: list[list[Detection]], link_px: float = 
         # every (track, detection) pair inside the track's gate, nearest first: a detection joins the nearest track
         # that will have it, so a stale track (a spurious hand seen once, long ago) whose gate has grown with its
         # age never takes a detection from the track that followed the hand up to the frame before
+        sizes = [hand_size(det.landmarks) for det in dets]
         pairs = sorted((float(np.linalg.norm(tr.last - det.landmarks[0])), k, j)
                        for k, tr in enumerate(tracks) for j, det in enumerate(dets))
         pairs = [(d, k, j) for d, k, j in pairs if d < link_px * max(1, t - tracks[k].last_t) ** 0.5
-                 and max(tracks[k].size, _size(dets[j])) <= link_size_ratio * max(min(tracks[k].size, _size(dets[j])),
-                                                                                  1e-6)]
+                 and max(tracks[k].size, sizes[j]) <= link_size_ratio * max(min(tracks[k].size, sizes[j]), 1e-6)]
         taken_tracks: set[int] = set()
         taken_dets: set[int] = set()
         for d, k, j in pairs:
@@ -137,11 +133,11 @@ def pick_demonstrating_hand(detections: list[list[Detection]], link_px: float = 
             taken_dets.add(j)
             tr = tracks[k]
             tr.path += d
-            tr.last, tr.last_t, tr.size = dets[j].landmarks[0], t, _size(dets[j])
+            tr.last, tr.last_t, tr.size = dets[j].landmarks[0], t, sizes[j]
             tr.frames[t] = dets[j]
         for j, det in enumerate(dets):
             if j not in taken_dets:
-                tracks.append(_Track(det.landmarks[0], t, {t: det}, size=_size(det)))
+                tracks.append(_Track(det.landmarks[0], t, {t: det}, size=sizes[j]))
     if not tracks:
         return [None] * len(detections)
     seen = sum(1 for d in detections if d)
