@@ -406,6 +406,14 @@ def carry_poses(command: ExecuteCommand, step: float) -> np.ndarray:
     return segment_points(np.vstack([g + [0.0, 0.0, command.lift_height], np.asarray(command.waypoints, float)]), step)
 
 
+def _worst(contacts: list[Contact | None]) -> Contact | None:
+    """The contact of least clearance among one per pose (None where nothing was in reach), its ``pose`` set."""
+    worst = min((c for c in contacts if c is not None), key=lambda c: c.clearance, default=None)
+    if worst is not None:
+        worst.pose = contacts.index(worst)
+    return worst
+
+
 def clear_the_hand(command_for: Any, path: np.ndarray, cloud: np.ndarray, grasp: GraspCandidate, top: float,
                    p: TrajectoryParams, held: np.ndarray | None = None) -> tuple[ExecuteCommand, np.ndarray, dict[str, Any]]:
     """Check the gripper (closed on the object at the grasp's width) and the wrist and forearm at every pose of the
@@ -438,16 +446,12 @@ def clear_the_hand(command_for: Any, path: np.ndarray, cloud: np.ndarray, grasp:
         poses = carry_poses(command, p.hand_check_step)
         contacts = [checker.clearance(q, R, width) for q in poses]
         bad = [i for i, c in enumerate(contacts) if collides(c)]
-        worst: Contact | None = min((c for c in contacts if c is not None), key=lambda c: c.clearance, default=None)
-        if worst is not None:
-            worst.pose = contacts.index(worst)
+        worst = _worst(contacts)
         held_worst: Contact | None = None
         if held is not None:
             boxes = [checker.box_clearance(q - offset, held) for q in poses]
             bad = sorted(set(bad) | {i for i, c in enumerate(boxes) if collides(c)})
-            held_worst = min((c for c in boxes if c is not None), key=lambda c: c.clearance, default=None)
-            if held_worst is not None:
-                held_worst.pose = boxes.index(held_worst)
+            held_worst = _worst(boxes)
         if not bad:
             break
         grip = path + offset
