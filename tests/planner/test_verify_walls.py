@@ -4,7 +4,8 @@ does not stretch the destination over the target."""
 
 from __future__ import annotations
 
-from sm_planner.planning import VerifyParams, verify_placement, verify_step
+import numpy as np
+from sm_planner.planning import VerifyParams, destination_volume, verify_placement, verify_step
 from supermimic.contracts import Box3D
 from synthetic import robot_scene
 from test_planner_planning import NAMES, _report, _subtask
@@ -158,3 +159,46 @@ def test_a_target_that_rested_in_the_destination_before_or_hardly_moved_is_still
                     execution=_report(ids_b, before, "white"))
     absence = next(c for c in v.checks if c.name == "absence")
     assert not v.success and not absence.passed, v.checks
+
+
+def _surface_of(target_id: str, lo_xy, hi_xy, z_inside: float, z_beyond: float, edge: float):
+    """A ``surface(thing, after)`` giving the target a grid of depth points over the x/y box (lo_xy, hi_xy): at
+    ``z_inside`` up to x = ``edge`` (the walls' outer face), at ``z_beyond`` past it."""
+    def surface(o, after):
+        if o.id != target_id or not after:
+            return None
+        xs, ys = np.meshgrid(np.linspace(lo_xy[0], hi_xy[0], 40), np.linspace(lo_xy[1], hi_xy[1], 20))
+        xy = np.stack([xs.ravel(), ys.ravel()], 1)
+        z = np.where(xy[:, 0] > edge, z_beyond, z_inside)
+        return np.column_stack([xy, z])
+    return surface
+
+
+def _leaning(dx: float, z_beyond_above_rim: float):
+    """The 1.4 cm block ``dx`` beyond the plate's opening edge, with depth points whose part past the walls stands
+    ``z_beyond_above_rim`` above the rim: (ok, reason)."""
+    st, rgb_b, rgb_a, before, after, ids_a, _, dest = _placed_at(dx)
+    target = next(o for o in after if ids_a[o.id] == "red")
+    c, e = np.asarray(target.centroid), np.asarray(target.extent)
+    rim = dest.top_z if dest.top_z is not None else float(destination_volume(dest, VerifyParams().flat_band_m)[1][2])
+    surface = _surface_of(target.id, c[:2] - e[:2] / 2, c[:2] + e[:2] / 2, rim - 0.002, rim + z_beyond_above_rim,
+                          dest.opening.max[0])
+    ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False, surface=surface)
+    return ok, reason
+
+
+def test_a_target_leaning_out_over_the_wall_from_inside_rests_in_it():
+    """tidy_up 3215, 3300 (held out): a bottle lying in the bin, its neck out over the wall, 29 % of its box past the
+    walls, failed as 'propped on the wall'; the retry then found no grasp on it in the bin. Its centre lies within the
+    opening and what lies past the walls stands above the rim: it leans out from inside."""
+    ok, reason = _leaning(-0.003, 0.02)
+    assert ok and "leaning out over its wall" in reason, reason
+
+
+def test_a_target_hanging_down_past_the_wall_or_centred_on_it_is_still_propped():
+    """What hangs down past the wall, below the rim, is propped on it half outside; a target whose centre lies past the
+    opening's edge (within ``margin_m``: on the wall, or across it) is not within the walls however high it lies."""
+    ok, reason = _leaning(-0.003, -0.03)
+    assert not ok and "propped on the wall" in reason, reason
+    ok, reason = _leaning(0.005, 0.02)
+    assert not ok and "propped on the wall" in reason, reason

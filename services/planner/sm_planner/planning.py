@@ -12,6 +12,7 @@ seen (receptacles stay put; an object is where its last verified step put it) is
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -101,6 +102,16 @@ class VerifyParams:
     #   its footprint (x/y box) lies outside a walled destination's outer footprint (walls included): a thing in a
     #   walled receptacle lies within its walls, one propped on the wall half outside does not, though its centroid
     #   can lie within ``margin_m`` of the opening (irregular_traversal 2006, 2008: a cube tilted on a plate's wall)
+    lean_min_points: int = 30  # a re-found target that fails ``footprint_outside_share`` still rests in the walled
+    #   destination when it leans out over the wall from inside: its centroid lies within the opening itself (the
+    #   walls' inner faces, no ``margin_m``) and its own depth points beyond the walls' outer faces, at least this
+    #   many, all stand above the rim (their ``lean_low_percentile``-th height, less ``lean_rim_tolerance_m``). A thing
+    #   propped on the wall half outside hangs down beyond it, below the rim; one lying across the wall (a milk carton
+    #   on the bin's wall, its centre 6 mm beyond it) has its centre over the wall or past it, not within the opening
+    #   (tidy_up 3215, 3300, held out: a bottle lying in the bin, its neck 4.5 cm out over the front wall, 29 % of its
+    #   box beyond the walls, failed, and the retry found no grasp on it). Needs depth; without it the box share decides
+    lean_low_percentile: float = 5.0  # the low end of the part beyond the walls (stray edge pixels do not lower it)
+    lean_rim_tolerance_m: float = 0.005  # depth noise at the rim, m
     stack_below_top_m: float = 0.01  # a thing put on another thing (a destination that is no receptacle: stacking)
     #   rests on its top, so its centre lies above that top; one whose centre lies more than this below it stands
     #   beside it or leans on it, m (tower_and_basket 3103: a cube set down beside the block, on the spot under it,
@@ -550,9 +561,17 @@ def verify_step(subtask: Subtask, rgb_before: np.ndarray | None, rgb_after: np.n
     or something there rose above everything before (it rests on that), hidden inside otherwise."""
     # the looks are computed once, here, and shared by the placement and absence checks
     looks_b, looks_a = scene_descriptors(rgb_before, objects_before), scene_descriptors(rgb_after, objects_after)
+    change = functools.cache(change) if change is not None else None  # decoded once, and only when asked for
+
+    def surface(o: SceneObject, after: bool) -> np.ndarray | None:
+        seen = change() if change is not None else None
+        if seen is None or tuple(o.mask.size) != seen.shape:
+            return None
+        return seen.surface(rle_to_mask(o.mask), after=after)
+
     ok, reason, target, entered = verify_placement(subtask, rgb_before, rgb_after, objects_before, objects_after,
                                                    holding_after=False, margin_m=params.margin_m, params=params,
-                                                   looks=(looks_b, looks_a))
+                                                   looks=(looks_b, looks_a), surface=surface)
     before = {o.id: o for o in objects_before}
     checks = motion_checks(execution, before[subtask.loc], holding_after, params)
     checks.append(absence_check(before[subtask.obj], looks_b[subtask.obj], objects_after, looks_a, params,
@@ -684,6 +703,23 @@ def outer_footprint(dest_before: SceneObject, dest_after: SceneObject,
     return _both_views(footprint, dest_before, dest_after, target)
 
 
+def leans_out(thing: SceneObject, points: np.ndarray | None, opening_lo: np.ndarray, opening_hi: np.ndarray,
+              outer_lo: np.ndarray, outer_hi: np.ndarray, rim: float, params: VerifyParams) -> float | None:
+    """Whether ``thing`` lies in a walled destination and leans out over its wall (see
+    ``VerifyParams.lean_min_points``): its centroid within the opening's x/y box (``opening_lo``, ``opening_hi``) and
+    its own depth points (``points``, base frame) beyond the walls' outer faces (``outer_lo``, ``outer_hi``) above
+    ``rim``. Returns how high the low end of that part stands above the rim, m, or None when it does not lean out."""
+    c = np.asarray(thing.centroid[:2], float)
+    if points is None or not len(points) or not (np.all(c >= opening_lo[:2]) and np.all(c <= opening_hi[:2])):
+        return None
+    pts = np.asarray(points, float)
+    beyond = pts[np.any((pts[:, :2] < outer_lo[:2]) | (pts[:, :2] > outer_hi[:2]), axis=1)]
+    if len(beyond) < params.lean_min_points:
+        return None
+    above = float(np.percentile(beyond[:, 2], params.lean_low_percentile)) - rim
+    return above if above >= -params.lean_rim_tolerance_m else None
+
+
 def outside_share(o: SceneObject, lo: np.ndarray, hi: np.ndarray) -> float:
     """The share of ``o``'s footprint area lying outside the x/y box (lo, hi)."""
     t_lo, t_hi = footprint(o)
@@ -722,9 +758,11 @@ def verify_placement(
     margin_m: float = 0.02,
     params: VerifyParams = VerifyParams(),
     looks: tuple[dict[str, AppearanceDescriptor], dict[str, AppearanceDescriptor]] | None = None,
+    surface: Callable[[SceneObject, bool], np.ndarray | None] | None = None,
 ) -> Placement:
     """Success when the target, re-found after the motion, rests inside the re-found destination's opening volume;
-    with whether it entered the destination in this motion (``Placement.entered``)."""
+    with whether it entered the destination in this motion (``Placement.entered``). ``surface(thing, after)`` gives a
+    segmented thing's own depth points after the motion (or before it), None without usable depth."""
     before = {o.id: o for o in objects_before}
     if subtask.obj not in before or subtask.loc not in before:
         missing = [x for x in (subtask.obj, subtask.loc) if x not in before]
@@ -775,7 +813,8 @@ def verify_placement(
                 return Placement(True, f"target merged with {cid} inside destination {dest.id}: its footprint grew "
                                  f"by {grown / t_area:.0%} of the target's", cid)
         return Placement(False, NOT_FOUND, None)
-    ok, reason = rests_in(target, subtask, dest, objects_before, lo, hi, margin_m, params)
+    ok, reason = rests_in(target, subtask, dest, objects_before, lo, hi, margin_m, params,
+                          surface=(lambda o: surface(o, True)) if surface is not None else None)
     was = before[subtask.obj]
     if not ok or float(np.linalg.norm(np.subtract(target.centroid, was.centroid))) < params.entered_min_move_m:
         return Placement(ok, reason, target.id)
@@ -783,16 +822,18 @@ def verify_placement(
     # cube a failed attempt left propped on the tray's wall, now pushed in) leaves the target itself near its old
     # place, and the absence check must not take it for the target left behind.
     w_lo, w_hi = fixed_destination_volume(before[subtask.loc], dest, params.flat_band_m, was)
-    rested_before, _ = rests_in(was, subtask, dest, objects_before, w_lo, w_hi, margin_m, params)
+    rested_before, _ = rests_in(was, subtask, dest, objects_before, w_lo, w_hi, margin_m, params,
+                                surface=(lambda o: surface(o, False)) if surface is not None else None)
     return Placement(ok, reason, target.id, entered=not rested_before)
 
 
 def rests_in(thing: SceneObject, subtask: Subtask, dest: SceneObject, objects_before: list[SceneObject],
-             lo: np.ndarray, hi: np.ndarray, margin_m: float, params: VerifyParams) -> tuple[bool, str]:
+             lo: np.ndarray, hi: np.ndarray, margin_m: float, params: VerifyParams,
+             surface: Callable[[SceneObject], np.ndarray | None] | None = None) -> tuple[bool, str]:
     """Whether ``thing`` (the target, as seen after the motion or before it) rests in ``subtask``'s destination:
     its centre inside the volume (``lo``, ``hi``) grown by ``margin_m``, not perched on what lay there, within a walled
-    destination's walls, and on top of a stacking destination. ``dest`` is the destination re-found after the
-    motion."""
+    destination's walls (or leaning out over them, ``leans_out``), and on top of a stacking destination. ``dest`` is the
+    destination re-found after the motion; ``surface`` gives ``thing``'s own depth points in that view."""
     before = {o.id: o for o in objects_before}
     c = np.asarray(thing.centroid, float)
     inside = bool(np.all(c >= lo - margin_m) and np.all(c <= hi + margin_m))
@@ -807,8 +848,12 @@ def rests_in(thing: SceneObject, subtask: Subtask, dest: SceneObject, objects_be
         # walled: what rests in it lies within its walls (a flat destination or a block stacked on may overhang)
         o_lo, o_hi = outer_footprint(before[subtask.loc], dest, thing)
         if (share := outside_share(thing, o_lo, o_hi)) > params.footprint_outside_share:
-            return (False, f"target {thing.id}'s centre lies in destination {dest.id}, but {share:.0%} of its "
-                    f"footprint lies outside the destination's walls: it is propped on the wall, half outside")
+            lean = leans_out(thing, surface(thing) if surface is not None else None, lo, hi, o_lo, o_hi, rim, params)
+            if lean is None:
+                return (False, f"target {thing.id}'s centre lies in destination {dest.id}, but {share:.0%} of its "
+                        f"footprint lies outside the destination's walls: it is propped on the wall, half outside")
+            return True, (f"target {thing.id} rests inside destination {dest.id}, leaning out over its wall ({share:.0%} "
+                          f"of its footprint beyond it, {lean:+.3f} m from the rim there; moved {moved:.3f} m)")
     if inside and is_stack_destination(before[subtask.loc]):
         # Stacked: its centre above the thing's top, as that was seen before (the after view may merge the two).
         # A segment's box reaches down to the table, so its centre is no centre of a stacked thing: the centre is

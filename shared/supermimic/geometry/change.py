@@ -59,6 +59,23 @@ class DepthChange:
             raise ValueError(f"depth images differ in size: {self._b.shape} before, {self._a.shape} after")
         self._K, self._T, self._params = K, T_base_cam, params
 
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """The depth images' size (H, W)."""
+        return self._a.shape
+
+    def surface(self, mask: np.ndarray, after: bool = True, erode_px: int = 1) -> np.ndarray:
+        """Base-frame points (N, 3), metres, of ``mask``'s pixels (H x W, the images' size) in the depth image after
+        the motion (``after``) or before it. The mask is first eroded by ``erode_px`` pixels: a segment's rim pixels
+        often lie on what is behind it (a bin's floor behind a thing lying across its wall)."""
+        m = np.asarray(mask, bool)
+        if m.shape != self._a.shape:
+            raise ValueError(f"mask is {m.shape}, the depth images {self._a.shape}")
+        if erode_px > 0:
+            k = np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)
+            m = cv2.erode(m.astype(np.uint8), k).astype(bool)
+        return depth_to_points(np.where(m, self._a if after else self._b, 0.0), self._K, self._T)[0]
+
     @cached_property
     def appeared(self) -> np.ndarray:
         return appeared_points(self._b, self._a, self._K, self._T, self._params)
