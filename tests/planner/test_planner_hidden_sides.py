@@ -130,6 +130,23 @@ def test_a_thin_bare_forearm_frees_the_mask_though_the_ring_is_mostly_table():
     assert np.array_equal(whole, hand_mask((H, W), hand))
 
 
+def test_an_orange_block_beside_a_tanned_hand_is_not_the_hand():
+    """An orange cube's faces lie within ``forearm_skin_diff`` of a tanned palm in summed RGB, so the trimmed mask
+    kept a cube just set down by the thumb, and the red cube beside it, to the demo's end (irregular_traversal 7305,
+    held out: the last step was lost). Shade changes skin's brightness, not its chromaticity: inside the mask, a
+    palm-like pixel also lies within ``palm_chroma`` of the palm's chromaticity."""
+    from dataclasses import replace
+
+    img, hand, block = _arm_scene(SKIN)
+    img[block] = (200, 112, 20)  # orange, 87 from the palm in summed RGB, 0.12 away in chromaticity
+    assert np.abs(img[block][0].astype(int) - SKIN).sum() <= DEFAULT.forearm_skin_diff
+    trimmed = hand_mask((H, W), hand, image=img)
+    assert trimmed[block].mean() < 0.3
+    assert trimmed[rect(180, H, 148, 174)].all() and trimmed[rect(110, 165, 145, 178)].all()
+    kept = hand_mask((H, W), hand, image=img, p=replace(DEFAULT, palm_chroma=1.0))  # summed RGB alone
+    assert kept[block].mean() > 0.5
+
+
 def test_a_sleeve_keeps_the_whole_mask():
     img, hand, block = _arm_scene(np.array([30, 40, 120], np.uint8))  # a blue sleeve: nothing looks like the palm
     assert np.array_equal(hand_mask((H, W), hand, image=img), hand_mask((H, W), hand))

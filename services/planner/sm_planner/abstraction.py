@@ -66,6 +66,11 @@ class AbstractionParams:
     skin_chroma: float = 0.03  # distance in (r, g) chromaticity (each channel over R+G+B) from the palm's median
     #                            within which a pixel beyond the mask looks like the palm (a grey-green table: 0.08)
     skin_min_light: float = 0.6  # of the palm's R+G+B: ... and at least this bright (a finger's shaded side: 0.63)
+    palm_chroma: float = 0.05  # inside the mask, a pixel within ``forearm_skin_diff`` of the palm looks like it only
+    #   within this (r, g) chromaticity distance too: shade changes skin's brightness, not its chromaticity (the palm's
+    #   own pixels: 90 % within 0.028-0.034, five demos), while an orange cube's faces lay within ``forearm_skin_diff``
+    #   of a tanned palm (irregular_traversal 7305, held out: the cube set down by the thumb stayed in the trimmed mask
+    #   to the demo's end, with the red cube beside it, and the last step was lost)
 
     # -- hand-free scene states (median composites over the frames between keyframes)
     composite_samples: int = 7  # free samples per pixel in a composite (the median needs over half of them clean)
@@ -275,9 +280,10 @@ def _trim_to_skin(image: np.ndarray, palm: np.ndarray, dist: np.ndarray, mask: n
     hull grown by ``p.hand_margin`` and both candidate forearm bands, palm-wide plus that margin. It also hides the
     scene around the hand, so a block the hand has just set down beside its wrist stays hidden in every frame until
     the next grasp, and the scene state there is taken from before it arrived. When the mask's pixels within
-    ``p.forearm_look_len`` hand sizes of the hull look like the palm's median colour (within ``p.forearm_skin_diff``)
-    in at least ``p.forearm_skin_share`` of them, or one forearm band's middle (a palm wide, beyond the grown hull:
-    ``bands``) within that reach in at least ``p.forearm_band_share``, the arm is bare, and the mask keeps the hull grown by
+    ``p.forearm_look_len`` hand sizes of the hull look like the palm's median colour (within ``p.forearm_skin_diff``,
+    and within ``p.palm_chroma`` of its chromaticity) in at least ``p.forearm_skin_share`` of them, or one forearm
+    band's middle (a palm wide, beyond the grown hull: ``bands``) within that reach in at least
+    ``p.forearm_band_share``, the arm is bare, and the mask keeps the hull grown by
     ``p.hand_core`` (the fingers' thickness) and its palm-like pixels grown by ``p.forearm_edge`` hand sizes, with
     the palm-like pixels beyond it that touch them, out to ``p.skin_reach``. Else (a
     sleeve, a glove unlike the palm, a hand too small to read) it stays whole: masking too much costs samples, masking
@@ -288,8 +294,17 @@ def _trim_to_skin(image: np.ndarray, palm: np.ndarray, dist: np.ndarray, mask: n
         return mask
     inside = mask.astype(bool)
     skin = np.median(image[palm].reshape(-1, 3), axis=0).astype(np.float32)
+
+    def chroma(px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each pixel's (r, g) chromaticity distance from the palm's, and its R+G+B."""
+        px = px.astype(np.float32)
+        total = px.sum(axis=1)
+        return np.linalg.norm(px[:, :2] / np.maximum(total, 1.0)[:, None] - skin[:2] / max(float(skin.sum()), 1.0),
+                              axis=1), total
+
     like = np.zeros_like(inside)  # only the mask's pixels are read: the trimmed mask lies within it
-    like[inside] = rgb_distance(image[inside], skin) <= p.forearm_skin_diff
+    like[inside] = (rgb_distance(image[inside], skin) <= p.forearm_skin_diff) & \
+        (chroma(image[inside])[0] <= p.palm_chroma)
     around = inside & (dist > 0) & (dist <= p.forearm_look_len * size)
     near_bands = [b & (dist <= p.forearm_look_len * size) for b in bands or []]
     bare_band = any(b.any() and float(like[b].mean()) >= p.forearm_band_share for b in near_bands)
@@ -301,10 +316,8 @@ def _trim_to_skin(image: np.ndarray, palm: np.ndarray, dist: np.ndarray, mask: n
     # There, the colour test is the palm's chromaticity and brightness: a grey-green table lies within
     # ``p.forearm_skin_diff`` of a pale palm, but not within ``p.skin_chroma`` of its chromaticity.
     reach = (dist <= p.skin_reach * size) & ~inside
-    px = image[reach].astype(np.float32)
-    total = px.sum(axis=1, keepdims=True)
-    chroma = np.linalg.norm(px[:, :2] / np.maximum(total, 1.0) - skin[:2] / max(float(skin.sum()), 1.0), axis=1)
-    like[reach] = (chroma <= p.skin_chroma) & (total[:, 0] >= p.skin_min_light * float(skin.sum()))
+    c, total = chroma(image[reach])
+    like[reach] = (c <= p.skin_chroma) & (total >= p.skin_min_light * float(skin.sum()))
     beyond = _connected_to(like & inside, like) & reach
     r = max(1, int(round(p.forearm_edge * size)))
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
