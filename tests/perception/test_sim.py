@@ -286,3 +286,27 @@ def test_trays_a_centimetre_apart_keep_their_own_walls(sim_worlds, settings):
         size = world.task.receptacle(tray).size
         # the segment's footprint takes a rim of edge pixels (1.6 cm on these trays), never a neighbour's wall
         assert max(seg.extent[:2]) <= max(size[:2]) + 0.025, (tray, seg.extent)
+
+
+def test_a_black_tray_and_a_white_one_with_two_things_in_it_are_two_receptacles(sim_worlds, settings):
+    """The white tray, its floor covered by a cylinder and a cube standing in it, left only a small seed off its
+    centre; the empty black tray it touches was the nearer seed for most of its walls, and the two came out as one
+    33 cm 'plate' (irregular_traversal 3209, held out: no black container was left for step 6). Receptacles of
+    clearly different colours keep the walls that show their colour."""
+    world = sim_worlds("irregular_traversal")
+    world.reset(3209)
+    z = world.object_pose("white_plate")[0][2] + 0.04
+    for obj, xy in (("red_cube", (0.371, -0.334)), ("orange_cube", (0.587, -0.2)), ("blue_cube", (0.451, 0.309)),
+                    ("green_cylinder", (0.398, 0.351))):
+        world.set_object_pose(obj, [xy[0], xy[1], z])
+        world.settle(0.6)
+    res, masks, truth = _segment(world, settings)
+    picked = []
+    for tray in ("white_plate", "black_plate"):
+        best = int(np.argmax([iou(m, truth[tray]) for m in masks]))
+        seg = res.objects[best]
+        assert seg.is_receptacle, tray
+        size = world.task.receptacle(tray).size
+        assert max(seg.extent[:2]) <= max(size[:2]) + 0.025, (tray, seg.extent)
+        picked.append(best)
+    assert picked[0] != picked[1]

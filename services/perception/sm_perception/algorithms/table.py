@@ -73,6 +73,11 @@ class TabletopParams:
     grow_lightness_weight: float = 0.3
     grow_colour_ratio: float = 0.8
     grow_min_contrast: float = 30.0
+    # Touching receptacles of different colours (``_by_colour``): each keeps the walls that show its colour, when every
+    # two receptacles' colours (the median of their points within ``split_colour_ring_m`` of their seeds) lie at least
+    # ``split_colour_contrast`` apart (Lab)
+    split_colour_contrast: float = 40.0
+    split_colour_ring_m: float = 0.02  # m
 
 
 @dataclass
@@ -173,8 +178,11 @@ def segment_tabletop(
         if np.linalg.norm(np.median(pts[members, :2], axis=0)) < p.robot_base_radius:  # the arm's mount
             continue
         groups.append(members)
+    lab = cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB).astype(np.float32) if rgb is not None else None
+    point_lab = lab[pix[:, 0], pix[:, 1]] if lab is not None else None  # every cloud point's colour
     groups = [part for i, g in enumerate(groups)
-              for part in _split_wide(g, pts, p, occluders=[m for j, m in enumerate(groups) if j != i])]
+              for part in _split_wide(g, pts, p, occluders=[m for j, m in enumerate(groups) if j != i],
+                                      colours=point_lab)]
 
     def describe(members: np.ndarray, holds: bool = True, held: bool = False) -> Segment:
         mask = np.zeros((h, w), dtype=bool)
@@ -183,8 +191,6 @@ def segment_tabletop(
             mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
         return _describe(mask, pts[members], height[members], table_z, p, holds, held)
 
-    lab = cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB).astype(np.float32) if rgb is not None else None
-    point_lab = lab[pix[:, 0], pix[:, 1]] if lab is not None else None  # every cloud point's colour
     segments: list[Segment] = []
     for members in groups:
         things, inside = [members], False
@@ -364,7 +370,7 @@ def rim_around(xy: np.ndarray, hgt: np.ndarray, centre: np.ndarray, extent: np.n
 
 
 def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: float = 0.005,
-                occluders: list[np.ndarray] | None = None) -> list[np.ndarray]:
+                occluders: list[np.ndarray] | None = None, colours: np.ndarray | None = None) -> list[np.ndarray]:
     """Split a cluster wider than ``max_footprint`` into touching receptacles (``_split_by_holes``). A split that
     leaves a part still wider than that, or parts that overlap (``_side_by_side``), has not separated them. That
     happens when what stands in a tray covers most of its floor: the tray's seed is the little floor left uncovered,
@@ -373,7 +379,11 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
     holding a cube and a cylinder). The split is then tried again with what stands higher than the rims (by
     ``contents_height``) taken for occluders: it stands on a floor, so the cells under it belong to the hole it stands
     in. Each thing standing there then goes whole to the part most of its points lie nearest. The second split
-    stands only when its parts lie side by side and none is wider than ``max_footprint``."""
+    stands only when its parts lie side by side and none is wider than ``max_footprint``. In that second split, with
+    ``colours`` (every cloud point's Lab), receptacles of different colours keep their own walls (``_by_colour``);
+    not in the first, where the things standing in the trays are still among the points, and a cube's colour may lie
+    nearer another tray's than its own (irregular_traversal 2, segmentation bench: an orange cube in the cyan tray went
+    to the pink one)."""
     parts = _split_by_holes(members, pts, p, cell, occluders)
 
     def separated(qs: list[np.ndarray]) -> bool:
@@ -392,7 +402,7 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
     standing = pts[members, 2] > rim + p.contents_height
     if standing.sum() < p.min_points or (~standing).sum() < p.min_points:
         return parts
-    rims = _split_by_holes(members[~standing], pts, p, cell, [*(occluders or []), members[standing]])
+    rims = _split_by_holes(members[~standing], pts, p, cell, [*(occluders or []), members[standing]], colours)
     if len(rims) < 2 or not separated(rims):
         return parts
     # each thing standing there goes whole to the part most of its points lie nearest (a thing by the wall two trays
@@ -408,7 +418,7 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
 
 
 def _split_by_holes(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: float = 0.005,
-                    occluders: list[np.ndarray] | None = None) -> list[np.ndarray]:
+                    occluders: list[np.ndarray] | None = None, colours: np.ndarray | None = None) -> list[np.ndarray]:
     """Split a cluster wider than ``max_footprint`` into touching receptacles. Rasterise its footprint on the table at
     ``cell`` metres and find one seed per receptacle: the holes a bin, bowl or tray leaves in it (its floor sits below
     ``min_height``), at least 4 x 4 cm each, closing gaps in the rims up to 4 cm first; or, for flat plates, which leave no hole, the cores that eroding the
@@ -464,7 +474,7 @@ def _split_by_holes(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cel
         found = [h for h in (holes_at(occupied, radius_m) for radius_m in radii) if len(h[2]) >= 2]
         if found:
             best = max(found, key=lambda h: h[3])
-            parts = _parts_of(best[1], best[2], members, ij, raw, p)
+            parts = _parts_of(best[1], best[2], members, ij, raw, p, colours, cell)
             if _side_by_side([xy[np.isin(members, part)] for part in parts], p.split_max_overlap):
                 return parts
     if len(big) < 2:
@@ -478,26 +488,74 @@ def _split_by_holes(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cel
                 break
         if len(big) < 2:
             return [members]
-    return _parts_of(seed_lab, big, members, ij, raw, p)
+    return _parts_of(seed_lab, big, members, ij, raw, p, colours, cell)
 
 
 def _parts_of(seed_lab: np.ndarray, big: list[int], members: np.ndarray, ij: np.ndarray, footprint: np.ndarray,
-              p: TabletopParams) -> list[np.ndarray]:
+              p: TabletopParams, colours: np.ndarray | None = None, cell: float = 0.005) -> list[np.ndarray]:
     """Each point of ``members`` (raster cells ``ij``) goes to its nearest seed (the ``big`` labels of ``seed_lab``),
     and then each part keeps only the cells joined to its seed through its own cells of the ``footprint`` (the
     occupied cells, unclosed): a piece cut off from it by a gap with no points in it goes to the part it touches
     (``_reattach``). Two trays a centimetre apart, which the clustering radius bridges, each keep their own walls,
     though the neighbour's floor may lie nearer where a thing standing in a tray hides its own (irregular_traversal
-    2313: the black tray's far wall, behind a cube in it, went to the white tray beside it and widened it by 5 cm)."""
+    2313: the black tray's far wall, behind a cube in it, went to the white tray beside it and widened it by 5 cm).
+
+    With ``colours`` (every cloud point's Lab), receptacles of clearly different colours (``_by_colour``) keep their
+    own walls whichever floor lies nearer."""
     seeds = np.isin(seed_lab, big)
     _, nearest = cv2.distanceTransformWithLabels((~seeds).astype(np.uint8), cv2.DIST_L2, 5,
                                                  labelType=cv2.DIST_LABEL_PIXEL)
     seed_of = np.zeros(nearest.max() + 1, int)
     vs, us = np.nonzero(seeds)
     seed_of[nearest[vs, us]] = seed_lab[vs, us]
-    cell_part = _reattach(np.where(footprint > 0, seed_of[nearest], 0), seed_lab, big)
+    cell_part = np.where(footprint > 0, seed_of[nearest], 0)
+    if colours is not None:
+        cell_part = _by_colour(cell_part, seed_lab, big, members, ij, colours, p, cell)
+    cell_part = _reattach(cell_part, seed_lab, big)
     part = cell_part[ij[:, 1], ij[:, 0]]
     return [members[part == k] for k in big if np.sum(part == k) >= p.min_points]
+
+
+def _by_colour(cell_part: np.ndarray, seed_lab: np.ndarray, big: list[int], members: np.ndarray, ij: np.ndarray,
+               colours: np.ndarray, p: TabletopParams, cell: float) -> np.ndarray:
+    """``cell_part`` (each occupied cell's nearest seed) with each cell given instead to the seed whose receptacle's
+    colour it shows, when every two receptacles' colours lie ``split_colour_contrast`` apart. A receptacle's colour is
+    the median of its points within ``split_colour_ring_m`` of its seed (the walls round its floor); a cell's, the
+    median of its points; plain Lab distance (a white and a black tray differ in lightness alone). A cell goes only to a seed within ``max_footprint`` of it (raster cells of ``cell`` m). A tray whose floor the things in it
+    cover leaves a small seed off its centre, and the empty tray beside it was the nearer seed for most of its walls:
+    the two came out as one receptacle (irregular_traversal 3209, held out: the white tray with the green cylinder and
+    the blue cube in it, and the black tray, one 'plate' 33 cm wide; no black container was left for step 6)."""
+    col = colours[members]
+    cell_of = ij[:, 1] * cell_part.shape[1] + ij[:, 0]
+    ring = max(1, round(p.split_colour_ring_m / cell))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring + 1, 2 * ring + 1))
+    reach = max(1, round(p.max_footprint / cell))
+    seed_colour, seed_dist = [], []
+    for k in big:
+        seed = (seed_lab == k).astype(np.uint8)
+        near = cv2.dilate(seed, disc).ravel()[cell_of].astype(bool)
+        if near.sum() < p.min_points:
+            return cell_part
+        seed_colour.append(np.median(col[near], axis=0))
+        seed_dist.append(cv2.distanceTransform(1 - seed, cv2.DIST_L2, 5))
+    if min(float(np.linalg.norm(a - b)) for i, a in enumerate(seed_colour) for b in seed_colour[i + 1:]) < \
+            p.split_colour_contrast:
+        return cell_part
+    occupied = np.flatnonzero(cell_part.ravel() > 0)
+    order = np.argsort(cell_of)
+    starts = np.searchsorted(cell_of[order], occupied)
+    ends = np.searchsorted(cell_of[order], occupied, side="right")
+    out = cell_part.copy().ravel()
+    dists = np.stack([d.ravel()[occupied] for d in seed_dist], axis=1)
+    for n, (a, b) in enumerate(zip(starts, ends)):
+        if b <= a:
+            continue
+        c = np.median(col[order[a:b]], axis=0)
+        diff = np.array([float(np.linalg.norm(c - sc)) for sc in seed_colour])
+        diff[dists[n] > reach] = np.inf
+        if np.isfinite(diff).any():
+            out[occupied[n]] = big[int(np.argmin(diff))]
+    return out.reshape(cell_part.shape)
 
 
 def _reattach(cell_part: np.ndarray, seed_lab: np.ndarray, big: list[int]) -> np.ndarray:
