@@ -380,8 +380,9 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
     ``contents_height``) taken for occluders: it stands on a floor, so the cells under it belong to the hole it stands
     in. Each thing standing there then goes whole to the part most of its points lie nearest. The second split
     stands only when its parts lie side by side and none is wider than ``max_footprint``. In that second split, with
-    ``colours`` (every cloud point's Lab), receptacles of different colours keep their own walls (``_by_colour``);
-    not in the first, where the things standing in the trays are still among the points, and a cube's colour may lie
+    ``colours`` (every cloud point's Lab), receptacles of different colours keep their own walls (``_by_colour``),
+    and where that split does not stand it is tried by the nearest seed alone (a tray's seed, its ring stained by
+    the cubes in it, took the colour of neither tray: irregular_traversal 2, segmentation bench); not in the first, where the things standing in the trays are still among the points, and a cube's colour may lie
     nearer another tray's than its own (irregular_traversal 2, segmentation bench: an orange cube in the cyan tray went
     to the pink one)."""
     parts = _split_by_holes(members, pts, p, cell, occluders)
@@ -402,8 +403,12 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
     standing = pts[members, 2] > rim + p.contents_height
     if standing.sum() < p.min_points or (~standing).sum() < p.min_points:
         return parts
-    rims = _split_by_holes(members[~standing], pts, p, cell, [*(occluders or []), members[standing]], colours)
-    if len(rims) < 2 or not separated(rims):
+    hidden = [*(occluders or []), members[standing]]
+    for by_colour in ([colours, None] if colours is not None else [None]):
+        rims = _split_by_holes(members[~standing], pts, p, cell, hidden, by_colour)
+        if len(rims) >= 2 and separated(rims):
+            break
+    else:
         return parts
     # each thing standing there goes whole to the part most of its points lie nearest (a thing by the wall two trays
     # share is not cut in two)
