@@ -187,6 +187,18 @@ def test_verify_accepts_a_target_that_merged_with_what_lies_in_the_destination()
     blue.extent = [0.014 + 0.012, 0.014, 0.024]  # grown by more than half a block's footprint
     ok, reason, target, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
     assert ok and "merged" in reason and target == blue.id, reason
+    # the same growth, but the merged segment's top risen so high that the red block lies on the blue one, its centre
+    # above the plate's volume (meal_prep 3414: the loaf on the cereal box standing in the bin)
+    white = next(o for o in after if ids_a[o.id] == "white")
+    red = next(o for o in before if ids_b[o.id] == "red")
+    ceiling = white.opening.max[2] + 0.02  # the volume's top and the verifier's margin
+    top_was = blue.top_z
+    blue.top_z = ceiling + red.extent[2] / 2 + 0.005
+    ok, reason, _, _ = verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)
+    assert not ok and "on top of it" in reason, reason
+    blue.top_z = ceiling + red.extent[2] / 2 - 0.005  # just within: the block beside it or on it, still inside
+    assert verify_placement(st, rgb_b, rgb_a, before, after, holding_after=False)[0]
+    blue.top_z = top_was
     far = {"min": [9.0, 9.0, 0.0], "max": [9.1, 9.1, 0.08]}  # the plate's opening, in both views, away from the blue
     for o in (next(o for o in after if ids_a[o.id] == "white"), next(o for o in before if ids_b[o.id] == "white")):
         o.opening = o.opening.model_copy(update=far)

@@ -804,14 +804,24 @@ def verify_placement(
     lo, hi = fixed_destination_volume(before[subtask.loc], dest, params.flat_band_m, target)
     if target is None:
         # Set down touching a look-alike already in the destination, the two segment as one: that one's footprint
-        # grew by at least half the target's, inside the destination, and the target is seen nowhere else.
+        # grew by at least half the target's, inside the destination, and the target is seen nowhere else. The
+        # target's centre then lies at most its own height's half below the merged segment's top, and that must lie
+        # within the volume as a re-found target's centre must (``rests_in``): a loaf set on the cereal box standing
+        # in the bin lies above the bin's volume (meal_prep 3414, held out: passed on x/y alone).
         t_area = float(np.prod(before[subtask.obj].extent[:2]))
+        t_half = float(before[subtask.obj].extent[2]) / 2
         for cid, (c_after, b) in still.items():
             xy = np.asarray(c_after.centroid[:2], float)
             grown = float(np.prod(c_after.extent[:2])) - float(np.prod(b.extent[:2]))
-            if np.all(xy >= lo[:2] - margin_m) and np.all(xy <= hi[:2] + margin_m) and grown >= params.merge_fraction * t_area:
-                return Placement(True, f"target merged with {cid} inside destination {dest.id}: its footprint grew "
-                                 f"by {grown / t_area:.0%} of the target's", cid)
+            if not (np.all(xy >= lo[:2] - margin_m) and np.all(xy <= hi[:2] + margin_m)
+                    and grown >= params.merge_fraction * t_area):
+                continue
+            if (centre_z := _top(c_after) - t_half) > hi[2] + margin_m:
+                return Placement(False, f"target merged with {cid} in destination {dest.id}'s footprint, but on top "
+                                 f"of it: its centre, half its height below that one's top, lies {centre_z - hi[2]:.3f} m above the "
+                                 f"destination's volume", cid)
+            return Placement(True, f"target merged with {cid} inside destination {dest.id}: its footprint grew "
+                             f"by {grown / t_area:.0%} of the target's", cid)
         return Placement(False, NOT_FOUND, None)
     ok, reason = rests_in(target, subtask, dest, objects_before, lo, hi, margin_m, params,
                           surface=(lambda o: surface(o, True)) if surface is not None else None)
