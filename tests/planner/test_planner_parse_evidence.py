@@ -288,3 +288,38 @@ def test_a_landing_the_before_state_saw_only_a_sliver_of_is_grown_over_the_unsee
     grown = _grown_into_unseen(sliver, after, change, unseen, P)
     assert (grown & block).sum() == block.sum() and not (grown & ~block).any()
     assert (_grown_into_unseen(sliver, after, change, np.zeros((h, w), bool), P) == sliver).all()
+
+
+def test_a_thing_picked_beside_a_landing_the_hand_hid_is_not_that_landing_moved_again():
+    """The hand sets a red block on the spot and lingers over it until it grasps the red can standing right in front
+    of it: the before state of the can's grasp takes the block's pixels from before the block came (the empty spot),
+    so the block "appears" there in the same change as the can vanishes. That change, taken whole as the can's source,
+    covered the block's landing, and the can was read as the block moved again; the block's own second move then
+    became a new object (plates_and_loaf 8411, with MediaPipe wrists: wrong, and not flagged). The earlier landing
+    seen again is cut out of the source candidates: three steps, the block twice."""
+    from scenes import FAR, FLOOR, centre, demo, path, rect
+    from sm_planner.abstraction import find_events
+
+    g1, r1, g2, r2, g3, r3 = 15, 35, 55, 75, 90, 108
+    spot = rect(100, 160, 150, 220)
+    block_src, block_spot, block_end = rect(40, 60, 40, 60), rect(110, 130, 175, 195), rect(195, 215, 40, 60)
+    can_src, can_end = rect(130, 170, 173, 197), rect(60, 100, 262, 290)
+    red, can_red = (200, 30, 30), (185, 35, 45)
+
+    def draw(t: int) -> np.ndarray:
+        img = np.full((240, 320, 3), FLOOR, np.uint8)
+        img[spot] = (240, 240, 240)
+        img[block_src if t < g1 else block_spot if r1 <= t < g3 else block_end if t >= r3 else np.zeros_like(spot)] = red
+        img[can_src if t < g2 else can_end if t >= r2 else np.zeros_like(spot)] = can_red
+        return img
+
+    stops = [(0, FAR), (5, FAR), (g1, centre(block_src)), (r1, centre(block_spot)), (g2 - 4, centre(block_spot)),
+             (g2, centre(can_src)), (r2, centre(can_end)), (g3, centre(block_spot)), (r3, centre(block_end)),
+             (119, FAR)]
+    lingers = rect(100, 132, 165, 205)  # the hand over the block, from its release until it drops to the can
+    frames = demo(draw, lambda t: path(t, stops), lambda t: lingers if r1 <= t <= g2 else None)
+    events = find_events(frames, [g1, r1, g2, r2, g3, r3])
+    assert [(e.grasp, e.release) for e in events] == [(g1, r1), (g2, r2), (g3, r3)]
+    refs = [s.object.ref for s in baseline_plan(events).steps]
+    assert refs[0] == refs[2] != refs[1], refs
+    assert not (events[1].source_mask & block_spot).any()  # the can's source: the can, not the block

@@ -615,6 +615,14 @@ def _without_reseen(appeared: list[np.ndarray], cut: np.ndarray | None, after: n
     return out
 
 
+def _without_landings(comp: np.ndarray, cut: np.ndarray | None, min_area: int) -> list[np.ndarray]:
+    """``comp`` less ``cut`` (``_reseen``'s earlier landings seen again): the parts of at least ``min_area`` pixels
+    left, or ``comp`` itself where it does not meet the cut."""
+    if cut is None or not (comp & cut).any():
+        return [comp]
+    return _components(comp & ~cut, min_area=min_area)
+
+
 def _connected_to(seed: np.ndarray, region: np.ndarray) -> np.ndarray:
     """The pixels of ``region`` 8-connected to ``seed`` (a part of it)."""
     import cv2
@@ -785,8 +793,12 @@ def detect_event(
     obj_desc = describe_region(after, dest_mask)
     # the source: near the grasp, a thing in the before state that looks like the object (unmasked bits of the arm
     # also "vanish", but do not look like it)
-    alike = [c for c in comps if c is not dest_mask
-             and similarity(describe_region(before, c), obj_desc) >= p.min_same_object]
+    # An earlier landing the hand hid in the before state (its pixels there taken from before it was set down) is
+    # seen again after: that change is the earlier object, no source. A thing picked from beside it changes in the
+    # same component (a can in front of the spot where the hand had just set a block: plates_and_loaf 8411), so
+    # the landing is cut out of the candidates, as out of what appeared (``_without_reseen``).
+    alike = [part for c in comps if c is not dest_mask for part in _without_landings(c, reseen, min_area)
+             if similarity(describe_region(before, part), obj_desc) >= p.min_same_object]
     rest = [c for c in alike if _stands_out(before, c, known_b, p)]
     src = _nearest(rest, g_pt, radius=radius)
     if src is None and carried is None:
