@@ -529,3 +529,40 @@ def test_a_destination_seen_before_is_never_another_receptacle(baseline, demo):
 
     assert loc_of_step({}) == other  # by look alone: the look-alike
     assert loc_of_step({refs[dest]: list(by_name[dest].centroid)}) in (dest, None)  # seen before: there, or not now
+
+
+def test_two_things_of_one_colour_are_told_apart_by_their_size_relative_to_the_others():
+    """meal_prep 3503 (held out): the demo's red cereal box looked a little more like the brown loaf in the robot's
+    scene than like the box, and the loaf a little more like the box; by colour alone the two were swapped, and the
+    robot went for the loaf. Each side's areas, relative to its own median, say which is the big one."""
+    from dataclasses import replace
+
+    from sm_planner.planning import MATCH, match_scene
+    from supermimic.codec import mask_to_rle
+    from supermimic.contracts import AppearanceDescriptor, BaselinePlan, ObjectDescriptor, PlanStep, SceneObject
+
+    def look(rgb, area):
+        return AppearanceDescriptor(hist=[1.0] + [0.0] * 47, mean_rgb=list(rgb), area_px=area, aspect=1.0)
+
+    def obj(i, rgb, area, xy, receptacle=False):
+        return SceneObject(id=f"obj_{i}", mask=mask_to_rle(np.ones((4, 4), bool)), box=[0, 0, 4, 4],
+                           centroid=[xy[0], xy[1], 0.02], extent=[0.05, 0.05, 0.05], appearance=look(rgb, area),
+                           is_receptacle=receptacle,
+                           opening={"min": [xy[0] - 0.08, xy[1] - 0.08, 0], "max": [xy[0] + 0.08, xy[1] + 0.08, 0.1]}
+                           if receptacle else None)
+
+    def step(rgb, area, ref):
+        return PlanStep(object=ObjectDescriptor(text="x", appearance=look(rgb, area), is_receptacle=False, ref=ref),
+                        destination=ObjectDescriptor(text="bin", appearance=look((20, 48, 151), 9000),
+                                                     is_receptacle=True, ref="d1"))
+
+    # the demo: a yellow and a green thing of the usual size, a red box 2.3 times their median, a brown loaf
+    plan = BaselinePlan(source="reference", steps=[step((169, 137, 58), 777, "o1"), step((124, 32, 24), 2341, "o3"),
+                                                   step((46, 147, 46), 1022, "o4"), step((92, 43, 32), 958, "o5")])
+    objects = [obj(0, (177, 138, 47), 467, (0.3, 0.1)), obj(1, (105, 55, 34), 4243, (0.4, -0.05)),  # the box
+               obj(2, (103, 41, 13), 1093, (0.6, 0.0)), obj(3, (35, 150, 34), 840, (0.5, 0.1)),  # the loaf
+               obj(4, (20, 48, 151), 9000, (0.47, -0.27), receptacle=True)]
+    got = match_scene(plan, None, objects).objects
+    assert got["o3"][0] == "obj_1" and got["o5"][0] == "obj_2", got
+    by_colour = match_scene(plan, None, objects, params=replace(MATCH, size_weight=0.0)).objects
+    assert by_colour["o3"][0] == "obj_2"  # colour alone swaps them: the size is what decides
