@@ -166,3 +166,31 @@ def test_a_small_plate_holding_a_cube_takes_the_next_one_beside_it_not_on_it() -
     assert r[2] == -0.091 + orange.extent[2] / 2 + 0.03  # at the plate's height, not on the red cube
     lo, hi = np.asarray(plate.opening.min[:2]), np.asarray(plate.opening.max[:2])
     assert np.all(r[:2] >= lo) and np.all(r[:2] <= hi)  # its centre over the plate
+
+
+def test_where_the_open_hand_finds_no_room_the_object_still_goes_beside_the_occupant_not_onto_it() -> None:
+    """irregular_traversal 3503 (held out; the segments perception gave, base frame): a 13 cm opening holds a green
+    cylinder, and no spot keeps the open fingers (6 cm either side of the cube along the closing line) off it. The
+    search then took the spot overlapping the cylinder least, which still overlapped it by 2 mm, and released the cube
+    over the cylinder's top: it fell onto the cylinder's edge and ended on the tray's wall. The hand's footprint gives
+    way to the cube's own first: the cube goes beside the cylinder, at the rim's height."""
+    from supermimic.contracts import Box3D, SceneObject
+
+    def seg(name, centre, extent, top, opening=None):
+        return SceneObject(id=name, mask={"size": [4, 4], "counts": [16]}, box=[0, 0, 1, 1], centroid=list(centre),
+                           extent=list(extent), appearance=_appearance(), is_receptacle=opening is not None,
+                           top_z=top, opening=opening)
+
+    tray = seg("white_plate", [0.384, 0.298, -0.101], [0.166, 0.166, 0.021], -0.091,
+               Box3D(min=[0.3174, 0.2317, -0.112], max=[0.4500, 0.3645, 0.009]))
+    cylinder = seg("green_cylinder", [0.381, 0.318, -0.079], [0.046, 0.048, 0.067], -0.045)
+    cube = seg("blue_cube", [0.532, 0.224, -0.085], [0.048, 0.048, 0.054], -0.058)
+    hand = [(np.array([0.0219, 0.0613]), 0.0220), (np.array([0.0219, 0.0963]), -0.0280),
+            (np.array([0.0509, 0.0613]), -0.0360)]  # the open fingers, the knuckles, the palm (``hand_parts``)
+    r = release_point(tray, cube, 0.04, aim=np.array([0.283, 0.344, -0.193]), occupants=[cylinder], hand=hand)
+    gap = np.abs(r[:2] - np.asarray(cylinder.centroid[:2])) - (np.asarray(cylinder.extent[:2]) + cube.extent[:2]) / 2
+    assert np.max(gap) >= -1e-9  # the cube's footprint clears the cylinder's
+    assert r[2] == -0.091 + cube.extent[2] / 2 + 0.04  # at the rim's height, not over the cylinder's top
+    lo, hi = np.asarray(tray.opening.min[:2]), np.asarray(tray.opening.max[:2])
+    half = np.asarray(cube.extent[:2]) / 2
+    assert np.all(r[:2] - half >= lo - 1e-9) and np.all(r[:2] + half <= hi + 1e-9)  # all of it over the opening

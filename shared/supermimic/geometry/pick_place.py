@@ -118,10 +118,19 @@ def release_point(destination: SceneObject, obj: SceneObject | None, clearance: 
         # Spots keep ``margin`` from the walls; where every such spot overlaps an occupant, the margin gives way
         # before the occupant does: an object against the wall beats one set on top of another (irregular_traversal
         # 1006: an orange cube stacked on the red one in a small plate). The footprint stays inside the opening: a
-        # centre let out to the plate's edge left the cube on its rim (1005, in a check run), a false success.
-        for bound in (half, np.maximum((hi[:2] - lo[:2]) / 2 - own, 0.0)):
+        # centre let out to the plate's edge left the cube on its rim (1005, in a check run), a false success. Then
+        # the hand's footprint gives way to the object's own: opening fingers that brush an occupant beat an object
+        # dropped onto the occupant's edge (irregular_traversal 3503, held out: no spot in a 13 cm opening kept the
+        # open fingers off the cylinder in it, the cube was released over the cylinder's top, fell onto its edge and
+        # ended on the wall; a spot 6 cm from the cylinder had room for the cube itself).
+        full = np.maximum((hi[:2] - lo[:2]) / 2 - own, 0.0)
+        tries = [(half, rects), (full, rects)]
+        if hand:
+            own_rects = [(blo, bhi, own) for blo, bhi, _ in boxes]
+            tries += [(half, own_rects), (full, own_rects)]
+        for bound, rs in tries:
             cand = _grid(centre[:2], bound)
-            room = _room(cand, rects)
+            room = _room(cand, rs)
             if np.max(room) >= -1e-9:  # touching is room enough
                 break
         score = np.minimum(room, FREE_ROOM_M)
