@@ -147,6 +147,24 @@ def test_an_orange_block_beside_a_tanned_hand_is_not_the_hand():
     assert kept[block].mean() > 0.5
 
 
+def test_a_block_inside_the_landmarks_hull_between_the_fingers_is_not_the_hand():
+    """The landmarks' hull spans the gap between the thumb and the fingers, and the hand rested to the demo's end
+    with its thumb by the orange cube it had set down, the cube inside that hull in every frame: the last step was
+    lost (irregular_traversal 7411 and 7208, held out). Within a bare hand's core, blobs far from the palm's
+    chromaticity (``core_unlike_chroma``) are what lies between the fingers; the skin around them stays masked."""
+    from dataclasses import replace
+
+    img, hand, _ = _arm_scene(SKIN)
+    cube = rect(118, 136, 150, 170)  # seen between the fingers, inside the hull
+    img[cube] = (200, 112, 20)
+    trimmed = hand_mask((H, W), hand, image=img)
+    assert trimmed[rect(121, 133, 153, 167)].mean() < 0.1  # the cube's inside shows
+    skin = rect(140, 165, 145, 178)
+    assert trimmed[skin].all() and trimmed[rect(180, H, 148, 174)].all()  # the palm below it and the arm do not
+    whole = hand_mask((H, W), hand, image=img, p=replace(DEFAULT, core_unlike_chroma=1.0))
+    assert whole[cube].all()  # without the rule the hull hides it
+
+
 def test_a_sleeve_keeps_the_whole_mask():
     img, hand, block = _arm_scene(np.array([30, 40, 120], np.uint8))  # a blue sleeve: nothing looks like the palm
     assert np.array_equal(hand_mask((H, W), hand, image=img), hand_mask((H, W), hand))

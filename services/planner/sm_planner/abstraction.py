@@ -66,6 +66,13 @@ class AbstractionParams:
     skin_chroma: float = 0.03  # distance in (r, g) chromaticity (each channel over R+G+B) from the palm's median
     #                            within which a pixel beyond the mask looks like the palm (a grey-green table: 0.08)
     skin_min_light: float = 0.6  # of the palm's R+G+B: ... and at least this bright (a finger's shaded side: 0.63)
+    core_unlike_chroma: float = 0.10  # within a bare hand's core (the landmarks' hull grown by ``hand_core``), pixels
+    #   this far or farther from the palm's (r, g) chromaticity, in blobs that outlast an opening by
+    #   ``core_unlike_open_px``, are what lies between or under the fingers, not the hand: the hull of the landmarks
+    #   spans the gap between the thumb and the index finger (irregular_traversal 7411, 7208, held out: the hand
+    #   rested to the demo's end with its thumb by the orange cube it had set down, the cube inside that hull in every
+    #   frame, and the last step was lost). Skin's own chromaticity keeps within 0.034 in 90 % of the palm's pixels
+    core_unlike_open_px: int = 2  # px: half the opening's square, so blended edge pixels stay masked
     palm_chroma: float = 0.05  # inside the mask, a pixel within ``forearm_skin_diff`` of the palm looks like it only
     #   within this (r, g) chromaticity distance too: shade changes skin's brightness, not its chromaticity (the palm's
     #   own pixels: 90 % within 0.028-0.034, five demos), while an orange cube's faces lay within ``forearm_skin_diff``
@@ -324,7 +331,12 @@ def _trim_to_skin(image: np.ndarray, palm: np.ndarray, dist: np.ndarray, mask: n
     grown = cv2.dilate((like & inside).astype(np.uint8), disc).astype(bool) & inside
     if beyond.any():
         grown |= cv2.dilate(beyond.astype(np.uint8), disc).astype(bool) & reach
-    return ((dist <= p.hand_core * size) & inside) | grown
+    core = (dist <= p.hand_core * size) & inside
+    unlike = np.zeros_like(core)
+    unlike[core] = chroma(image[core])[0] >= p.core_unlike_chroma
+    k = 2 * p.core_unlike_open_px + 1
+    unlike = cv2.morphologyEx(unlike.astype(np.uint8), cv2.MORPH_OPEN, np.ones((k, k), np.uint8)).astype(bool)
+    return (core & ~unlike) | (grown & ~unlike)
 
 
 def _mask_of(f: DemoImage, p: AbstractionParams = DEFAULT) -> np.ndarray:

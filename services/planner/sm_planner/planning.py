@@ -56,12 +56,16 @@ class MatchParams:
     claim_m: float = 0.04  # m: a scene object this close to where a finished demo object was last seen ...
     claim_margin: float = 0.1  # ... and looking within this as much like it as like the one sought, is that object
     forbid_cost: float = 10.0  # cost added to a forbidden pairing, above any real cost (1 - similarity + priors <= 2)
-    size_weight: float = 0.05  # cost per unit of |log| between a demo object's image area and a scene object's, each
-    #   relative to the median of its own side's objects: the demo and robot cameras differ in distance, but a cereal
+    size_weight: float = 0.05  # cost per unit of |log| (beyond ``size_tolerance``) between a demo object's image area
+    #   and a scene object's, each relative to the median of its own side's objects: the demo and robot cameras differ
+    #   in distance, but a cereal
     #   box stays the largest thing in both views. A tie-breaker between things of one colour (meal_prep 3503, held
     #   out: the demo's red cereal box looked 0.90 like the brown loaf and 0.78 like the box, the loaf 0.88 and 0.79,
     #   and the two were swapped; the box's area was 2.3 times the demo objects' median, 4.7 times the scene's)
-    size_cap: float = 1.4  # |log| of the area ratio beyond which the size says no more (occlusion, a thing half in a bin)
+    size_tolerance: float = 0.5  # |log| of that ratio within which two things are of one size: perspective and
+    #   occlusion move a thing's area that much (stack_and_sort 8400: without it the sizes of two look-alike cups of
+    #   one size decided between them, wrongly, where their colours had been right)
+    size_cap: float = 1.4  # |log| beyond the tolerance at which the size says no more (a thing half in a bin)
     inside_rim_m: float = 0.02  # m: a thing whose bottom is below a receptacle's rim by at least this, over its
     #                             opening, lies in that receptacle (a thing set on it is put in the receptacle)
     receptacle_stays_m: float = 0.08  # m: a destination seen before is only ever the receptacle within this of
@@ -184,9 +188,10 @@ def _assign(refs: dict[str, AppearanceDescriptor], pool: list[str], looks: dict[
 
 
 def _size_penalty(refs: dict[str, AppearanceDescriptor], pool: list[str], looks: dict[str, AppearanceDescriptor],
-                  weight: float, cap: float) -> np.ndarray:
-    """refs x pool: ``weight`` times |log| of (a ref's image area over the median of the refs') over (a scene thing's
-    area over the median of the pool's), at most ``cap``; zero where an area is unknown."""
+                  weight: float, tolerance: float, cap: float) -> np.ndarray:
+    """refs x pool: ``weight`` times how far |log| of (a ref's image area over the median of the refs') over (a scene
+    thing's area over the median of the pool's) exceeds ``tolerance``, at most ``cap``; zero where an area is
+    unknown."""
     def rel(areas: list[float]) -> np.ndarray:
         a = np.asarray(areas, float)
         known = a > 0
@@ -197,7 +202,7 @@ def _size_penalty(refs: dict[str, AppearanceDescriptor], pool: list[str], looks:
     demo = rel([refs[r].area_px for r in refs])
     scene = rel([looks[p].area_px for p in pool])
     gap = np.abs(demo[:, None] - scene[None, :])
-    return weight * np.where(np.isnan(gap), 0.0, np.minimum(gap, cap))
+    return weight * np.where(np.isnan(gap), 0.0, np.clip(gap - tolerance, 0.0, cap))
 
 
 def _memory_penalty(refs: list[str], pool: list[str], by_id: dict[str, SceneObject],
@@ -273,7 +278,8 @@ def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[Sc
     by_id, memory = {o.id: o for o in objects}, memory or {}
     pen_o = _memory_penalty(list(obj_refs), movables, by_id, memory,
                             params.memory_weight * params.memory_weight_object, params.memory_radius_m)
-    pen_o = pen_o + _size_penalty(obj_refs, movables, looks, params.size_weight, params.size_cap)
+    pen_o = pen_o + _size_penalty(obj_refs, movables, looks, params.size_weight, params.size_tolerance,
+                                  params.size_cap)
     pen_d = _memory_penalty(list(dst_refs), receptacles, by_id, memory, params.memory_weight, params.memory_radius_m)
     moved = np.array([[r in memory and float(np.linalg.norm(np.subtract(by_id[p].centroid[:2], memory[r][:2])))
                        > params.receptacle_stays_m for p in receptacles] for r in dst_refs], bool).reshape(
