@@ -566,3 +566,40 @@ def test_two_things_of_one_colour_are_told_apart_by_their_size_relative_to_the_o
     assert got["o3"][0] == "obj_1" and got["o5"][0] == "obj_2", got
     by_colour = match_scene(plan, None, objects, params=replace(MATCH, size_weight=0.0)).objects
     assert by_colour["o3"][0] == "obj_2"  # colour alone swaps them: the size is what decides
+
+
+def test_a_hidden_thing_does_not_take_another_demo_things_scene_object():
+    """meal_prep 3517 (held out): the red ball lay hidden behind the cereal box, and its demo ref shared the loaf's
+    scene object (0.76 like it, within ``share_margin`` of the loaf's own 0.90). The loaf went into the fruit bowl as
+    the ball and the job ended `succeeded` with two steps not done. Two demo refs share a scene thing only when they
+    look alike in the demo itself (one thing seen twice); else the ball is out of view for now."""
+    from dataclasses import replace
+
+    from sm_planner.planning import MATCH, match_scene
+    from supermimic.appearance import similarity
+    from supermimic.codec import mask_to_rle
+    from supermimic.contracts import AppearanceDescriptor, BaselinePlan, ObjectDescriptor, PlanStep, SceneObject
+
+    def look(rgb, red_share=0.5):
+        h = np.zeros(48)
+        h[0], h[1] = red_share, 1.0 - red_share  # two neighbouring hue bins: red, and red-brown
+        return AppearanceDescriptor(hist=h.tolist(), mean_rgb=list(rgb), area_px=1000, aspect=1.0)
+
+    def step(rgb, share, ref):
+        return PlanStep(object=ObjectDescriptor(text="x", appearance=look(rgb, share), is_receptacle=False, ref=ref),
+                        destination=ObjectDescriptor(text="bowl", appearance=look((186, 186, 186)),
+                                                     is_receptacle=True, ref="d1"))
+
+    plan = BaselinePlan(source="reference", steps=[step((152, 26, 27), 0.8, "o2"), step((91, 40, 13), 0.2, "o5")])
+    objects = [SceneObject(id="loaf", mask=mask_to_rle(np.ones((4, 4), bool)), box=[0, 0, 4, 4],
+                           centroid=[0.33, -0.06, -0.09], extent=[0.05, 0.06, 0.05], appearance=look((120, 33, 20), 0.45),
+                           is_receptacle=False),
+               SceneObject(id="bowl", mask=mask_to_rle(np.ones((4, 4), bool)), box=[0, 0, 4, 4],
+                           centroid=[0.5, 0.3, -0.09], extent=[0.2, 0.2, 0.05], appearance=look((186, 186, 186)),
+                           is_receptacle=True, opening={"min": [0.42, 0.22, -0.1], "max": [0.58, 0.38, 0.0]})]
+    ball, loaf = (s.object.appearance for s in plan.steps)
+    assert similarity(ball, loaf) < MATCH.share_demo_similarity
+    got = match_scene(plan, None, objects).objects
+    assert got["o5"][0] == "loaf" and "o2" not in got, got
+    loose = match_scene(plan, None, objects, params=replace(MATCH, share_demo_similarity=0.0)).objects
+    assert loose["o2"][0] == "loaf"  # the share margin alone let the ball take the loaf

@@ -53,6 +53,11 @@ class MatchParams:
     memory_weight_object: float = 0.5  # share of memory_weight a movable object pays (objects move, receptacles not)
     share_margin: float = 0.15  # a left-over demo object shares a scene object only if its similarity to it is within
     #                             this of the owner's; otherwise it is out of view for now
+    share_demo_similarity: float = 0.85  # ... and only if the two demo objects look this much alike in the demo
+    #   itself: one thing the parse saw twice looks like itself, two things do not. meal_prep 3517 (held out): the red
+    #   ball, hidden behind the cereal box, took the loaf it looked 0.76 like (the loaf's own ref: 0.90; the two demo
+    #   refs: 0.70); the loaf was put in the fruit bowl as the ball, the ball in the bin as the loaf, and the job
+    #   ended `succeeded` with both steps not done
     claim_m: float = 0.04  # m: a scene object this close to where a finished demo object was last seen ...
     claim_margin: float = 0.1  # ... and looking within this as much like it as like the one sought, is that object
     forbid_cost: float = 10.0  # cost added to a forbidden pairing, above any real cost (1 - similarity + priors <= 2)
@@ -158,13 +163,15 @@ def object_name(o: SceneObject, desc: AppearanceDescriptor) -> str:
 
 def _assign(refs: dict[str, AppearanceDescriptor], pool: list[str], looks: dict[str, AppearanceDescriptor],
             share: bool = False, penalty: np.ndarray | None = None, share_margin: float | None = None,
-            forbid: np.ndarray | None = None, forbid_cost: float = MATCH.forbid_cost) -> dict:
+            forbid: np.ndarray | None = None, forbid_cost: float = MATCH.forbid_cost,
+            share_similarity: float = 0.0) -> dict:
     """Optimal one-to-one assignment of demo refs to scene ids (Hungarian, cost 1 - similarity + ``penalty``). With
     ``share``, refs left over when the pool runs out take their cheapest scene id (two demo refs that are one thing: a
     receptacle whose look changed as it filled, an object moved twice whose second pick was hidden). With
     ``share_margin``, a left-over ref is only given an id that looks like it nearly as well as the ref that owns it
-    (within the margin); otherwise it stays unassigned: the thing is most likely out of view (behind a box), not the
-    same thing twice. A ref is never given an id that ``forbid`` (refs x pool) marks."""
+    (within the margin) and whose own look is at least ``share_similarity`` like that ref's; otherwise it stays
+    unassigned: the thing is most likely out of view (behind a box), not the same thing twice. A ref is never given an
+    id that ``forbid`` (refs x pool) marks."""
     if not refs or not pool:
         return {}
     names = list(refs)
@@ -181,7 +188,9 @@ def _assign(refs: dict[str, AppearanceDescriptor], pool: list[str], looks: dict[
                 if banned[i].all():
                     continue
                 c = int(np.argmin(cost[i]))
-                if share_margin is not None and c in owner and sim[owner[c], c] - sim[i, c] > share_margin:
+                if share_margin is not None and c in owner and (
+                        sim[owner[c], c] - sim[i, c] > share_margin
+                        or similarity(refs[r], refs[names[owner[c]]]) < share_similarity):
                     continue
                 out[r] = (pool[c], float(sim[i, c]))
     return out
@@ -286,7 +295,7 @@ def match_scene(baseline: BaselinePlan, rgb: np.ndarray | None, objects: list[Sc
         len(dst_refs), len(receptacles))
     claimed = _claims(baseline, obj_refs, movables, by_id, looks, memory, done_steps or [], params)
     objs = _assign(obj_refs, movables, looks, share=True, penalty=pen_o, share_margin=params.share_margin,
-                   forbid=claimed, forbid_cost=params.forbid_cost)
+                   forbid=claimed, forbid_cost=params.forbid_cost, share_similarity=params.share_demo_similarity)
     dsts = _assign(dst_refs, receptacles, looks, share=True, penalty=pen_d, forbid=moved,
                    forbid_cost=params.forbid_cost)
     for r in stacked:
