@@ -309,9 +309,10 @@ def _trim_to_skin(image: np.ndarray, palm: np.ndarray, dist: np.ndarray, mask: n
         return np.linalg.norm(px[:, :2] / np.maximum(total, 1.0)[:, None] - skin[:2] / max(float(skin.sum()), 1.0),
                               axis=1), total
 
+    inside_chroma = np.zeros(inside.shape, np.float32)  # the mask's pixels' chromaticity distance, read twice below
+    inside_chroma[inside] = chroma(image[inside])[0]
     like = np.zeros_like(inside)  # only the mask's pixels are read: the trimmed mask lies within it
-    like[inside] = (rgb_distance(image[inside], skin) <= p.forearm_skin_diff) & \
-        (chroma(image[inside])[0] <= p.palm_chroma)
+    like[inside] = (rgb_distance(image[inside], skin) <= p.forearm_skin_diff) & (inside_chroma[inside] <= p.palm_chroma)
     around = inside & (dist > 0) & (dist <= p.forearm_look_len * size)
     near_bands = [b & (dist <= p.forearm_look_len * size) for b in bands or []]
     bare_band = any(b.any() and float(like[b].mean()) >= p.forearm_band_share for b in near_bands)
@@ -332,11 +333,10 @@ def _trim_to_skin(image: np.ndarray, palm: np.ndarray, dist: np.ndarray, mask: n
     if beyond.any():
         grown |= cv2.dilate(beyond.astype(np.uint8), disc).astype(bool) & reach
     core = (dist <= p.hand_core * size) & inside
-    unlike = np.zeros_like(core)
-    unlike[core] = chroma(image[core])[0] >= p.core_unlike_chroma
+    unlike = core & (inside_chroma >= p.core_unlike_chroma)
     k = 2 * p.core_unlike_open_px + 1
     unlike = cv2.morphologyEx(unlike.astype(np.uint8), cv2.MORPH_OPEN, np.ones((k, k), np.uint8)).astype(bool)
-    return (core & ~unlike) | (grown & ~unlike)
+    return (core | grown) & ~unlike
 
 
 def _mask_of(f: DemoImage, p: AbstractionParams = DEFAULT) -> np.ndarray:
@@ -609,7 +609,7 @@ def _without_reseen(appeared: list[np.ndarray], cut: np.ndarray | None, after: n
         if not (c & cut).any():
             out.append(c)
             continue
-        rest = _components(c & ~cut, min_area=min_area)
+        rest = _without_landings(c, cut, min_area)
         part = max(rest, key=lambda r: int(r.sum())) if rest else None
         if colours and unlike is None:
             unlike = np.min([rgb_distance(after, rgb) for rgb in colours], axis=0) > p.reseen_colour_dist

@@ -63,10 +63,10 @@ class MatchParams:
     forbid_cost: float = 10.0  # cost added to a forbidden pairing, above any real cost (1 - similarity + priors <= 2)
     size_weight: float = 0.05  # cost per unit of |log| (beyond ``size_tolerance``) between a demo object's image area
     #   and a scene object's, each relative to the median of its own side's objects: the demo and robot cameras differ
-    #   in distance, but a cereal
-    #   box stays the largest thing in both views. A tie-breaker between things of one colour (meal_prep 3503, held
-    #   out: the demo's red cereal box looked 0.90 like the brown loaf and 0.78 like the box, the loaf 0.88 and 0.79,
-    #   and the two were swapped; the box's area was 2.3 times the demo objects' median, 4.7 times the scene's)
+    #   in distance, but a cereal box stays the largest thing in both views. A tie-breaker between things of one
+    #   colour (meal_prep 3503, held out: the demo's red cereal box looked 0.90 like the brown loaf and 0.78 like the
+    #   box, the loaf 0.88 and 0.79, and the two were swapped; the box's area was 2.3 times the demo objects' median,
+    #   4.7 times the scene's)
     size_tolerance: float = 0.5  # |log| of that ratio within which two things are of one size: perspective and
     #   occlusion move a thing's area that much (stack_and_sort 8400: without it the sizes of two look-alike cups of
     #   one size decided between them, wrongly, where their colours had been right)
@@ -482,10 +482,16 @@ def _top(o: SceneObject) -> float:
     return o.top_z if o.top_z is not None else float(o.centroid[2] + o.extent[2] / 2)
 
 
+def _within(point, lo: np.ndarray, hi: np.ndarray, margin_m: float) -> bool:
+    """Whether ``point`` lies in the box (``lo``, ``hi``, over as many axes as ``point`` has) grown by ``margin_m``."""
+    q = np.asarray(point, float)
+    n = len(q)
+    return bool(np.all(q >= np.asarray(lo)[:n] - margin_m) and np.all(q <= np.asarray(hi)[:n] + margin_m))
+
+
 def _over(lo: np.ndarray, hi: np.ndarray, o: SceneObject, margin_m: float) -> bool:
     """Whether ``o``'s centroid lies over the x/y box (``lo``, ``hi``) grown by ``margin_m``."""
-    xy = np.asarray(o.centroid[:2], float)
-    return bool(np.all(xy >= lo[:2] - margin_m) and np.all(xy <= hi[:2] + margin_m))
+    return _within(o.centroid[:2], lo, hi, margin_m)
 
 
 def contents_top(dest: SceneObject, target_id: str, objects_before: list[SceneObject],
@@ -844,21 +850,20 @@ def verify_placement(
     if target is None:
         # Set down touching a look-alike already in the destination, the two segment as one: that one's footprint
         # grew by at least half the target's, inside the destination, and the target is seen nowhere else. The
-        # target's centre then lies at most its own height's half below the merged segment's top, and that must lie
+        # target's centre then lies at most its own height's half below the merged segment's top, and it must lie
         # within the volume as a re-found target's centre must (``rests_in``): a loaf set on the cereal box standing
         # in the bin lies above the bin's volume (meal_prep 3414, held out: passed on x/y alone).
         t_area = float(np.prod(before[subtask.obj].extent[:2]))
         t_half = float(before[subtask.obj].extent[2]) / 2
         for cid, (c_after, b) in still.items():
-            xy = np.asarray(c_after.centroid[:2], float)
             grown = float(np.prod(c_after.extent[:2])) - float(np.prod(b.extent[:2]))
-            if not (np.all(xy >= lo[:2] - margin_m) and np.all(xy <= hi[:2] + margin_m)
-                    and grown >= params.merge_fraction * t_area):
+            if not (_within(c_after.centroid[:2], lo, hi, margin_m) and grown >= params.merge_fraction * t_area):
                 continue
-            if (centre_z := _top(c_after) - t_half) > hi[2] + margin_m:
+            centre = [*c_after.centroid[:2], _top(c_after) - t_half]
+            if not _within(centre, lo, hi, margin_m):
                 return Placement(False, f"target merged with {cid} in destination {dest.id}'s footprint, but on top "
-                                 f"of it: its centre, half its height below that one's top, lies {centre_z - hi[2]:.3f} m above the "
-                                 f"destination's volume", cid)
+                                 f"of it: its centre, half its height below that one's top, lies "
+                                 f"{centre[2] - hi[2]:.3f} m above the destination's volume", cid)
             return Placement(True, f"target merged with {cid} inside destination {dest.id}: its footprint grew "
                              f"by {grown / t_area:.0%} of the target's", cid)
         return Placement(False, NOT_FOUND, None)
@@ -885,7 +890,7 @@ def rests_in(thing: SceneObject, subtask: Subtask, dest: SceneObject, objects_be
     destination re-found after the motion; ``surface`` gives ``thing``'s own depth points in that view."""
     before = {o.id: o for o in objects_before}
     c = np.asarray(thing.centroid, float)
-    inside = bool(np.all(c >= lo - margin_m) and np.all(c <= hi + margin_m))
+    inside = _within(c, lo, hi, margin_m)
     moved = float(np.linalg.norm(c - np.asarray(before[subtask.obj].centroid)))
     rim = dest.top_z if dest.top_z is not None else float(hi[2])
     base = max(rim, contents_top(before[subtask.loc], subtask.obj, objects_before, params))

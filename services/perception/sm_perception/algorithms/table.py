@@ -382,9 +382,10 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
     stands only when its parts lie side by side and none is wider than ``max_footprint``. In that second split, with
     ``colours`` (every cloud point's Lab), receptacles of different colours keep their own walls (``_by_colour``),
     and where that split does not stand it is tried by the nearest seed alone (a tray's seed, its ring stained by
-    the cubes in it, took the colour of neither tray: irregular_traversal 2, segmentation bench); not in the first, where the things standing in the trays are still among the points, and a cube's colour may lie
-    nearer another tray's than its own (irregular_traversal 2, segmentation bench: an orange cube in the cyan tray went
-    to the pink one)."""
+    the cubes in it, took the colour of neither tray: irregular_traversal 2, segmentation bench). Not in the first,
+    where the things standing in the trays are still among the points, and a cube's colour may lie nearer another
+    tray's than its own (irregular_traversal 2, segmentation bench: an orange cube in the cyan tray went to the pink
+    one)."""
     parts = _split_by_holes(members, pts, p, cell, occluders)
 
     def separated(qs: list[np.ndarray]) -> bool:
@@ -526,8 +527,9 @@ def _by_colour(cell_part: np.ndarray, seed_lab: np.ndarray, big: list[int], memb
     """``cell_part`` (each occupied cell's nearest seed) with each cell given instead to the seed whose receptacle's
     colour it shows, when every two receptacles' colours lie ``split_colour_contrast`` apart. A receptacle's colour is
     the median of its points within ``split_colour_ring_m`` of its seed (the walls round its floor); a cell's, the
-    median of its points; plain Lab distance (a white and a black tray differ in lightness alone). A cell goes only to a seed within ``max_footprint`` of it (raster cells of ``cell`` m). A tray whose floor the things in it
-    cover leaves a small seed off its centre, and the empty tray beside it was the nearer seed for most of its walls:
+    median of its points; plain Lab distance (a white and a black tray differ in lightness alone). A cell goes only
+    to a seed within ``max_footprint`` of it (raster cells of ``cell`` m). A tray whose floor the things in it cover
+    leaves a small seed off its centre, and the empty tray beside it was the nearer seed for most of its walls:
     the two came out as one receptacle (irregular_traversal 3209, held out: the white tray with the green cylinder and
     the blue cube in it, and the black tray, one 'plate' 33 cm wide; no black container was left for step 6)."""
     col = colours[members]
