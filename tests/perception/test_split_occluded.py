@@ -111,3 +111,30 @@ def test_a_tray_whose_floor_what_stands_in_it_mostly_covers_keeps_its_walls():
         assert np.isin(np.arange(n1 + n2, len(pts)), tray_one).all(), name  # the things go with the tray they stand in
         assert np.isin(tray_two, np.arange(n1, n1 + n2)).mean() > 0.85, name
         assert np.ptp(pts[tray_one, :2], axis=0).max() < 0.19 and np.ptp(pts[tray_two, :2], axis=0).max() < 0.19, name
+
+
+def test_trays_of_different_colours_keep_their_own_walls_where_a_split_by_the_nearest_floor_stands():
+    """irregular_traversal 3516 (held out): a box standing in the second tray covers most of its floor, so the first
+    tray's hole was the nearer seed for the second's near walls. That split stands (no part wider than a receptacle,
+    side by side), but the first tray's part took 6 cm of the second tray's walls. With the cloud's colours, a white
+    and a black tray each keep their own walls."""
+    first, second = _rim(0.32, 0.49, 0.19, 0.35), _rim(0.485, 0.655, 0.13, 0.30)
+    box = _square(0.495, 0.62, 0.14, 0.29)
+    pts = np.concatenate([first, second, box])
+    n1, n2 = len(first), len(second)
+    lab = np.zeros((len(pts), 3))
+    lab[:n1], lab[n1:n1 + n2], lab[n1 + n2:] = [95, 0, 0], [12, 0, 0], [40, 20, -60]  # white, black, blue (Lab)
+    members = np.arange(len(pts))
+    p = TabletopParams()
+
+    def first_tray(parts: list[np.ndarray]) -> np.ndarray:
+        return parts[int(np.argmax([np.isin(q, np.arange(n1)).mean() for q in parts]))]
+
+    plain = first_tray(_split_wide(members, pts, p))
+    assert np.ptp(pts[plain, 0]) > 0.2  # by the nearest floor alone it reaches into the second tray
+    parts = _split_wide(members, pts, p, colours=lab)
+    assert len(parts) == 2
+    tray = first_tray(parts)
+    assert np.isin(tray, np.arange(n1)).mean() > 0.97
+    assert np.ptp(pts[tray, 0]) < 0.175  # the white tray is 17 cm wide
+    assert np.array_equal(np.sort(np.concatenate(parts)), members)  # every point in exactly one part

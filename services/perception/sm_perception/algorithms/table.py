@@ -393,7 +393,25 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
             (len(qs) < 2 or _side_by_side([pts[q, :2] for q in qs], p.split_max_overlap))
 
     if separated(parts):
-        return parts
+        # Split, but by the nearest floor alone, each tray may have taken a strip of its neighbour's wall where a thing
+        # standing in the neighbour hides that one's floor (irregular_traversal 3516, held out: 5 cm of the black
+        # tray's wall went to the white tray, and a cube propped on the white tray's front wall, outside it, lay
+        # within its grown volume and passed). Of colours clearly apart, the rims keep their own walls: that split
+        # stands where it parts the cluster into as many receptacles.
+        if colours is None or len(parts) < 2:
+            return parts
+        by_colour = _split_rims(members, pts, p, cell, occluders, [colours], separated)
+        return by_colour if by_colour is not None and len(by_colour) == len(parts) else parts
+    return _split_rims(members, pts, p, cell, occluders, [colours, None] if colours is not None else [None],
+                       separated) or parts
+
+
+def _split_rims(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: float,
+                occluders: list[np.ndarray] | None, colour_options: list[np.ndarray | None],
+                separated) -> list[np.ndarray] | None:
+    """``_split_wide``'s split of the rims alone, with what stands higher than them (by ``contents_height``) taken
+    for occluders, tried with each of ``colour_options`` in turn until one stands (``separated``); each thing standing
+    there then goes whole to the part most of its points lie nearest. None when no split stands."""
     # the rims' height: the lower quarter of the footprint's cells, each at its highest point (rims cover more of a
     # tray cluster's footprint than what stands in the trays; a bin's cells are mostly its walls' tops)
     ij = np.floor((pts[members, :2] - pts[members, :2].min(axis=0)) / cell).astype(int)
@@ -403,14 +421,14 @@ def _split_wide(members: np.ndarray, pts: np.ndarray, p: TabletopParams, cell: f
     rim = float(np.percentile(top[np.isfinite(top)], 25))
     standing = pts[members, 2] > rim + p.contents_height
     if standing.sum() < p.min_points or (~standing).sum() < p.min_points:
-        return parts
+        return None
     hidden = [*(occluders or []), members[standing]]
-    for by_colour in ([colours, None] if colours is not None else [None]):
+    for by_colour in colour_options:
         rims = _split_by_holes(members[~standing], pts, p, cell, hidden, by_colour)
         if len(rims) >= 2 and separated(rims):
             break
     else:
-        return parts
+        return None
     # each thing standing there goes whole to the part most of its points lie nearest (a thing by the wall two trays
     # share is not cut in two)
     up = members[standing]
