@@ -44,6 +44,27 @@ def test_table_two_full_row_uses_the_ablation_seeds() -> None:
     assert (full["TSR"], full["N"]) == (100.0, 2) and (no_fdp["TSR"], no_fdp["N"]) == (50.0, 2)
 
 
+def test_the_tables_name_the_seeds_and_n_their_trials_ran() -> None:
+    """Tables rebuilt with ``--from-trials`` from a run cut short (held-out block V, 19 of 60 trials) were headed
+    "N=20, robot seeds 1000-1019", the defaults' block: the header is read from the trials themselves."""
+    import argparse
+
+    from supermimic.bench.__main__ import build_tables
+    from supermimic.bench.scoring import Trial
+
+    args = argparse.Namespace(quick=False, settings=["video"], ablations=[], vlm=False, n=20, ablation_n=10)
+    cut = [Trial("meal_prep", "video", None, s, [True]) for s in (3600, 3601, 3602)] + \
+        [Trial("tidy_up", "video", None, s, [True]) for s in (3600, 3601)]
+    md, _ = build_tables(cut, ["meal_prep", "tidy_up"], args)
+    assert "N=3 at most, robot seeds 3600–3602" in md.splitlines()[0]
+    assert "Table II: ablations (setting video, N=3 at most, robot seeds 3600–3602)" in md  # its full row's
+    gaps = [Trial("meal_prep", "video", None, s, [True]) for s in (3503, 3509)]
+    md, _ = build_tables(gaps, ["meal_prep"], args)
+    assert "N=2, 2 robot seeds in 3503–3509" in md.splitlines()[0]
+    md, _ = build_tables([], ["meal_prep"], argparse.Namespace(**{**vars(args), "seed_base": 2000}))
+    assert "N=20, robot seeds 2000–2019" in md.splitlines()[0] and "(setting video, N=10)" in md
+
+
 def test_a_bench_started_with_sigint_ignored_still_stops_on_ctrl_c_and_on_sigterm() -> None:
     """A shell without job control starts ``nohup ... &`` with SIGINT ignored; the bench must still stop cleanly (its
     ``KeyboardInterrupt`` path finishes the trials in flight, writes the tables and stops the stacks) on either."""

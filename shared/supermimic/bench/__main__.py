@@ -99,6 +99,23 @@ def write_plots(out: Path, groups: dict[tuple[str, str, str | None], list[Trial]
     plt.close(fig)
 
 
+def _block(groups: dict[tuple[str, str, str | None], list[Trial]], ablations: bool, args: argparse.Namespace) -> str:
+    """The N and robot seeds a table's trials have, read from the trials themselves (a run cut short, a rerun of some
+    trial indices, or tables rebuilt from logs with ``--from-trials`` have other seeds than the arguments say); the
+    arguments' block where no trial ran. Where no ablation ran, Table II's is its full row's: the main video row."""
+    cells = [ts for (_, _, ab), ts in groups.items() if (ab is not None) == ablations]
+    if ablations and not cells:  # no ablation ran: Table II's full row is the main row, on all its seeds
+        cells = [ts for (_, setting, ab), ts in groups.items() if ab is None and setting == "video"]
+    seeds = sorted({t.seed for ts in cells for t in ts})
+    if not seeds:
+        n = args.ablation_n if ablations else args.n
+        return f"N={n}" if ablations else f"N={n}, robot seeds {seed_base(args)}–{seed_base(args) + n - 1}"
+    n = max(len(ts) for ts in cells)
+    span = f"robot seeds {seeds[0]}–{seeds[-1]}" if len(seeds) == seeds[-1] - seeds[0] + 1 else \
+        f"{len(seeds)} robot seeds in {seeds[0]}–{seeds[-1]}"
+    return f"N={n}" + ("" if all(len(ts) == n for ts in cells) else " at most") + f", {span}"
+
+
 def build_tables(trials: list[Trial], tasks: list[str], args: argparse.Namespace) -> tuple[str, dict]:
     groups: dict[tuple[str, str, str | None], list[Trial]] = defaultdict(list)
     for t in trials:
@@ -127,10 +144,11 @@ def build_tables(trials: list[Trial], tasks: list[str], args: argparse.Namespace
             for t in tasks
         }
     md = [
-        markdown_table(f"Table I: settings (simulation, reference backends, N={args.n}, robot seeds "
-                       f"{seed_base(args)}–{seed_base(args) + args.n - 1})", "method", main_rows, tasks),
+        markdown_table(f"Table I: settings (simulation, reference backends, {_block(groups, False, args)})", "method",
+                       main_rows, tasks),
         "",
-        markdown_table(f"Table II: ablations (setting video, N={args.ablation_n})", "variant", ablation_rows, tasks),
+        markdown_table(f"Table II: ablations (setting video, {_block(groups, True, args)})", "variant",
+                       ablation_rows, tasks),
     ]
     js = {"settings": table_json(main_rows, tasks), "ablations": table_json(ablation_rows, tasks)}
     return "\n".join(md), js
