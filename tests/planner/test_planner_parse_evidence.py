@@ -53,17 +53,6 @@ def test_a_landing_beside_or_behind_an_object_is_not_stacked():
         assert _support(landing, [("o2", base)], P) is None
 
 
-def test_a_landing_beside_an_object_on_the_same_floor_is_not_stacked_though_it_overlaps_it():
-    """A cube set beside a cylinder in a plate: in the image its lowest rows overlapped the cylinder's pixels
-    (irregular_traversal 8416: 0.8 of its band, stacked on the cylinder), yet they end level with the cylinder's foot,
-    on the floor they both stand on. A thing set on the cylinder ends above its foot."""
-    base = box(480, 640, 200, 260, 300, 360)
-    level = box(480, 640, 170, 260, 315, 350)  # beside it, its band over the block's columns, its foot level
-    assert _support(level, [("o2", base)], P) is None
-    raised = box(480, 640, 150, 240, 315, 350)  # the same, a third of the block's height up: on its top face
-    assert _support(raised, [("o2", base)], P) == "o2"
-
-
 def test_a_thing_set_where_a_picked_object_stood_does_not_rest_on_the_landing_that_took_its_pixels():
     """A cup set beside a look-alike cup the hand hid: both were seen as the one landing. When the look-alike is
     picked up, the pixels it left are no longer that landing's, so a carton then set where it stood, behind the

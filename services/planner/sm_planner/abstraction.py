@@ -165,10 +165,6 @@ class AbstractionParams:
     #                            set behind it meets it in the image (an occlusion edge, not a contact); vertically
     #                            only: a cube as wide as the block it sits on has its band's ends on the block's
     #                            sides, and an inset from the sides took 25 % of the band (0.99 -> 0.75)
-    stack_min_clearance: float = 0.25  # of an earlier landing's image height: a thing set on it ends, in the image,
-    #   at least this far above that one's lowest row, where it stands on the floor; a thing set beside it on the same
-    #   floor ends level with it (set on a block or a cylinder's top, 6 demos of stack_and_sort and tower_and_basket:
-    #   0.47-0.54; a cube set beside a cylinder in the plate, irregular_traversal 8416: 0.00)
     stack_max_cover: float = 0.8  # of an earlier landing's pixels: a landing covering more of them is not set on it
     #   (a cube on a block hides the block's top face, 0.29-0.45 of its pixels, and leaves its front seen); it merged
     #   with it: a cube set beside a cylinder that the hand hid until it took the cylinder away next, so the after
@@ -1111,10 +1107,8 @@ def _support(landing: np.ndarray, resting: list[tuple[str, np.ndarray]], p: Abst
     least ``p.stack_contact`` of the landing's contact band (its lowest ``p.contact_band`` of rows). An object set
     beside another, in front of it or behind it touches the floor or receptacle there, not the other object; behind
     it, its lowest visible rows meet the other's top outline, so only the band ``p.stack_inset`` below that outline
-    counts (the object's pixels with ``p.stack_inset`` of it above them). A thing set on the other ends above the
-    other's lowest row (``p.stack_min_clearance`` of its height); one set beside it on the same floor ends level with
-    it, and may overlap it in the image. A landing that covers nearly all of the other's pixels
-    (``p.stack_max_cover``) is a change merged with it, not a thing resting on it."""
+    counts (the object's pixels with ``p.stack_inset`` of it above them). A landing that covers nearly all of the
+    other's pixels (``p.stack_max_cover``) is a change merged with it, not a thing resting on it."""
     import cv2
 
     vs, us = np.nonzero(landing)
@@ -1135,9 +1129,6 @@ def _support(landing: np.ndarray, resting: list[tuple[str, np.ndarray]], p: Abst
     for r, m in resting:
         if float((landing & m).sum()) > p.stack_max_cover * float(m.sum()):
             continue  # the landing swallowed that object's pixels: a change merged with it, not a thing set on it
-        rows = np.nonzero(m.any(axis=1))[0]
-        if len(rows) and rows[-1] - bottom < p.stack_min_clearance * (rows[-1] - rows[0] + 1):
-            continue  # it ends level with that object's foot: it stands on the same floor, beside it
         inner = cv2.erode(m.astype(np.uint8), kernel, anchor=(0, inset)) > 0
         best = max(best, (float((band & inner).sum()) / n, r), key=lambda x: x[0])
     return best[1] if best[0] >= p.stack_contact else None
