@@ -45,7 +45,7 @@ def test_table_two_full_row_uses_the_ablation_seeds() -> None:
 
 
 def test_the_tables_name_the_seeds_and_n_their_trials_ran() -> None:
-    """Tables rebuilt with ``--from-trials`` from a run cut short (held-out block V, 19 of 60 trials) were headed
+    """Tables rebuilt with ``--from-trials`` from a run cut short (held-out seeds 3600+, 19 of 60 trials) were headed
     "N=20, robot seeds 1000-1019", the defaults' block: the header is read from the trials themselves."""
     import argparse
 
