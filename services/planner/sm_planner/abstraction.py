@@ -138,6 +138,15 @@ class AbstractionParams:
     unseen_colour_dist: float = 120.0  # summed |ΔRGB| from a landing's mean colour within which a pixel the before
     #                                    state never saw, or that changed too, and touching the landing is the same
     #                                    thing (a block's lit and shaded faces lie within about 70 of its mean)
+    surface_colour_dist: float = 60.0  # summed |ΔRGB|: a landing's pixel this near a colour of the surface round it
+    #   (``surface_min_share``) shows that surface, not the thing set down: the change also holds what was uncovered
+    #   there (a cylinder the hand took next, beside the cube it had just set down, seen gone in the after state,
+    #   which waits for the lingering hand to leave: irregular_traversal 7703, 7705, held out: the cube's landing
+    #   twice its size, its look half the white plate's, the plate described as grey)
+    surface_min_share: float = 0.2  # of the ring round a landing: a colour (within ``surface_colour_dist``) covering
+    #                                 this much of it is a surface
+    surface_min_kept: float = 0.3  # of a landing: the thing, less the surface, keeps at least this; less is a thing
+    #                                coloured like what it stands on, and the landing stays whole
 
     # -- the destination under the landing
     table_rows_from: float = 2 / 3  # of the height: the table's colour is the median of the rows below this
@@ -381,6 +390,15 @@ def scene_state(
     has moved) come first; a pixel with fewer than ``p.composite_min_near`` free samples there takes them from further on, since after a
     release the hand often lingers over the destination until it leaves for the next object. The median removes hand
     pixels no mask covers (e.g. when only the wrist is known) as long as they stay under half the samples."""
+    img, known, _ = _scene_state(frames, anchor, backwards, bound, samples, stride, p)
+    return img, known
+
+
+def _scene_state(frames: list[DemoImage], anchor: int, backwards: bool, bound: int | None, samples: int | None,
+                 stride: int | None, p: AbstractionParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``scene_state``, and the pixels whose samples came from between ``anchor`` and ``bound`` (all it knows when
+    there is no bound). The others are from beyond the neighbouring keyframe: before the previous release, they
+    predate what it set down."""
     samples = p.composite_samples if samples is None else samples
     stride = p.composite_stride if stride is None else stride
     ordered = [f for f in frames if (f.index <= anchor if backwards else f.index >= anchor)]
@@ -389,13 +407,17 @@ def scene_state(
     if not ordered:
         raise ValueError(f"no frames {'before' if backwards else 'after'} {anchor}")
     img, count = _composite(ordered, samples, p)
+    known = count > 0
+    near_known = known
     if bound is not None:
         near = [f for f in ordered if (f.index >= bound if backwards else f.index <= bound)]
+        use = np.zeros_like(known)
         if near:
             img_near, count_near = _composite(near, samples, p)
             use = count_near >= min(p.composite_min_near, samples)
             img = np.where(use[..., None], img_near, img)
-    return img, count > 0
+        near_known = known & use
+    return img, known, near_known
 
 
 def fill_from_carry(frames: list[DemoImage], image: np.ndarray, known: np.ndarray, grasp: int, release: int,
@@ -586,9 +608,14 @@ def _grown_union(hidden: list[tuple[np.ndarray, AppearanceDescriptor]], diag: fl
 
 
 def _hidden(landed: list[tuple[np.ndarray, AppearanceDescriptor]], before: np.ndarray, known_b: np.ndarray,
-            p: AbstractionParams = DEFAULT) -> list[tuple[np.ndarray, AppearanceDescriptor]]:
-    """The earlier landings (pixels, look) that the before state does not show."""
-    return [(m, look) for m, look in landed if m.any() and not _shows(before, m & known_b, look, p)]
+            p: AbstractionParams = DEFAULT, last_known: np.ndarray | None = None
+            ) -> list[tuple[np.ndarray, AppearanceDescriptor]]:
+    """The earlier landings (pixels, look) that the before state does not show. ``last_known``, when given, is what
+    the before state knows of the last of them: pixels sampled before it was set down cannot show it."""
+    last = len(landed) - 1
+    return [(m, look) for k, (m, look) in enumerate(landed)
+            if m.any() and not _shows(before, m & (last_known if k == last and last_known is not None else known_b),
+                                      look, p)]
 
 
 def _without_reseen(appeared: list[np.ndarray], cut: np.ndarray | None, after: np.ndarray, known_a: np.ndarray,
@@ -653,6 +680,46 @@ def _grown_into_unseen(landing: np.ndarray, after: np.ndarray, change: np.ndarra
         return landing
     like = (unseen | change) & (rgb_distance(after, after[landing].mean(axis=0)) <= p.unseen_colour_dist)
     return _connected_to(landing, like)
+
+
+def _surface_colours(image: np.ndarray, ring: np.ndarray, p: AbstractionParams = DEFAULT,
+                     max_px: int = 600) -> list[np.ndarray]:
+    """The colours covering at least ``p.surface_min_share`` of ``ring``'s pixels in ``image``: the densest colour
+    (most ring pixels within ``p.surface_colour_dist``), then the densest of the rest, while one is that large."""
+    px = image[ring].astype(np.float32)
+    px = px[:: max(1, len(px) // max_px)]  # an even subsample (deterministic)
+    near = np.abs(px[:, None, :] - px[None, :, :]).sum(axis=2) <= p.surface_colour_dist
+    left = np.ones(len(px), bool)
+    out = []
+    while left.any():
+        counts = (near & left[None, :]).sum(axis=1) * left
+        k = int(np.argmax(counts))
+        if counts[k] < p.surface_min_share * len(px):
+            break
+        members = near[k] & left
+        out.append(px[members].mean(axis=0))
+        left &= ~members
+    return out
+
+
+def _less_surface(landing: np.ndarray, after: np.ndarray, known: np.ndarray,
+                  p: AbstractionParams = DEFAULT) -> np.ndarray:
+    """``landing`` less its pixels that show, after, the surface round it (``_surface_colours`` of its ring): what
+    the hand uncovered beside the thing it set down, or the floor seen through a gap, is in the change too. The
+    largest connected part left is the thing; where that keeps under ``p.surface_min_kept`` of the landing, the thing
+    is coloured like its surface, and the landing stays whole."""
+    ring = _ring(landing, known, p)
+    if ring.sum() < p.min_ring_px:
+        return landing
+    colours = _surface_colours(after, ring, p)
+    if not colours:
+        return landing
+    unlike = np.min([rgb_distance(after, c) for c in colours], axis=0) > p.surface_colour_dist
+    parts = _components(landing & unlike, min_area=1)
+    thing = max(parts, key=lambda c: int(c.sum())) if parts else None
+    if thing is None or thing.sum() < p.surface_min_kept * landing.sum():
+        return landing
+    return thing
 
 
 def _carried_pair(before: np.ndarray, after: np.ndarray, comps: list[np.ndarray], g_pt: np.ndarray, r_pt: np.ndarray,
@@ -734,11 +801,13 @@ def detect_event(
     placed: np.ndarray | None = None,
     landed: list[tuple[np.ndarray, AppearanceDescriptor]] | None = None,
     p: AbstractionParams = DEFAULT,
+    last_release: int | None = None,
 ) -> PickPlaceEvent | None:
     """A pick-and-place between keyframes ``grasp`` and ``release``, or None when the images show none.
 
     ``lo``/``hi`` are the neighbouring keyframes: the scene states prefer frames between them (see ``scene_state``).
-    ``placed`` covers what earlier events put down (grown), ``landed`` their exact landings and looks."""
+    ``placed`` covers what earlier events put down (grown), ``landed`` their exact landings and looks, the last of
+    them set down at keyframe ``last_release``."""
 
     diff_threshold = p.diff_threshold if diff_threshold is None else diff_threshold
     diag = float(np.hypot(*frames[0].image.shape[:2]))
@@ -753,11 +822,16 @@ def detect_event(
         return None
     if np.linalg.norm(g_pt - r_pt) < p.min_hand_travel * diag:
         return None  # the hand did not travel: a pause, not a pick-and-place
-    before, known_b = scene_state(frames, grasp, backwards=True, bound=lo, p=p)
+    before, known_b, near_b = _scene_state(frames, grasp, True, lo, None, None, p)
     after, known_a = scene_state(frames, release, backwards=False, bound=hi, p=p)
     # pixels the hand hid on one whole side, from the carry (see ``fill_from_carry``); they show neither the object
     # at its source (before) nor at its destination (after), so they are no evidence about either
     before, known_b, carried_b = fill_from_carry(frames, before, known_b, grasp, release, True, p)
+    # The last earlier landing, set down at ``last_release``: where the before state took its pixels from before that
+    # (the hand lingered there until this grasp), it cannot show it (irregular_traversal 7703, held out: the cube
+    # just set beside the cylinder the hand took next counted as seen, so the cube "appeared" with the cylinder's
+    # leaving, and the cylinder's step was lost).
+    last_known = (near_b | carried_b) & known_b if last_release is not None and last_release >= lo else None
     after, known_a, carried_a = fill_from_carry(frames, after, known_a, grasp, release, False, p)
     h, w = before.shape[:2]
     change = changed_pixels(before, after, known_b & known_a, diff_threshold, p)
@@ -771,12 +845,13 @@ def detect_event(
     # hand may hide the object during the whole approach (a hand resting over it at the start).
     radius = p.search_radius * hand_scale
     # earlier landings the hand hid in the before state, seen again after (see ``_reseen``)
-    hidden = _hidden(landed or [], before, known_b, p)
+    hidden = _hidden(landed or [], before, known_b, p, last_known)
     reseen = _grown_union(hidden, diag, p)
     appeared = [c for c in comps if _stands_out(after, c, known_a, p)]
     appeared = _without_reseen(appeared, reseen, after, known_a, min_area, p, [look.mean_rgb for _, look in hidden])
     dst = _nearest(appeared, r_pt, radius=radius, min_share=p.landing_min_share)
     carried = None
+    whole = None  # the change the landing was found in, as found (before ``_less_surface``): no source candidate
     if dst is None:
         # A pale thing on a pale ground (a white carton against the wall behind it) stands out neither where it
         # vanished nor where it appeared. The hand's path says which is which: the hand carried from the grasp to
@@ -792,7 +867,8 @@ def detect_event(
             return None
         dest_mask = carried[1]
     else:
-        dest_mask = _grown_into_unseen(appeared[dst], after, change, known_a & ~known_b, p)
+        whole = _grown_into_unseen(appeared[dst], after, change, known_a & ~known_b, p)
+        dest_mask = _less_surface(whole, after, known_a, p)
     for m, look in landed or []:
         if (m & dest_mask).sum() > p.relanded_iou * (m | dest_mask).sum() and \
                 similarity(describe_region(after, dest_mask), look) >= p.min_same_object and \
@@ -809,7 +885,7 @@ def detect_event(
     # seen again after: that change is the earlier object, no source. A thing picked from beside it changes in the
     # same component (a can in front of the spot where the hand had just set a block: plates_and_loaf 8411), so
     # the landing is cut out of the candidates, as out of what appeared (``_without_reseen``).
-    alike = [part for c in comps if c is not dest_mask for part in _without_landings(c, reseen, min_area)
+    alike = [part for c in comps if c is not dest_mask and c is not whole for part in _without_landings(c, reseen, min_area)
              if similarity(describe_region(before, part), obj_desc) >= p.min_same_object]
     rest = [c for c in alike if _stands_out(before, c, known_b, p)]
     src = _nearest(rest, g_pt, radius=radius)
@@ -825,7 +901,7 @@ def detect_event(
         # The landing may be merged with unmasked bits of the arm lingering over it, whose look then hides the
         # object's: try the things that vanished near the grasp, nearest first, and keep the part of the landing
         # that looks like one of them.
-        vanished = [c for c in comps if c is not dest_mask and _left(before, after, c, known_b & known_a, p)]
+        vanished = [c for c in comps if c is not dest_mask and c is not whole and _left(before, after, c, known_b & known_a, p)]
         for i in _by_distance(vanished, g_pt, radius=p.search_radius * hand_scale):
             part = _part_like(after, dest_mask, before, vanished[i], p)
             if part is not None:
@@ -929,7 +1005,8 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
         for j in ahead:
             lo = ks[i - 1] if i > 0 else first
             hi = ks[j + 1] if j + 1 < len(ks) else last
-            ev = detect_event(frames, ks[i], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p)
+            ev = detect_event(frames, ks[i], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p,
+                              last_release=events[-1].release if events else None)
             if ev is not None:
                 found = (j, ev)
                 break
@@ -943,7 +1020,8 @@ def find_events(frames: list[DemoImage], keyframes: list[int], lookahead: int | 
             # landmarks show the hand did not close there (a pause mid-carry)
             lo = ks[j - 2] if j > 1 else first
             hi = ks[j + 1] if j + 1 < len(ks) else last
-            tighter = detect_event(frames, ks[j - 1], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p)
+            tighter = detect_event(frames, ks[j - 1], ks[j], lo=lo, hi=hi, placed=placed, landed=landed, p=p,
+                                   last_release=events[-1].release if events else None)
             if tighter is not None and similarity(tighter.object_desc, ev.object_desc) >= p.min_same_object:
                 ev = tighter
         events.append(ev)
