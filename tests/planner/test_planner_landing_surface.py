@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 from scenes import FAR, FLOOR, H, W, centre, demo, rect
-from sm_planner.abstraction import DEFAULT, _hidden, _less_surface, describe_region, find_events
+from sm_planner.abstraction import DEFAULT, _hidden, _less_surface, describe_region, find_events, plan_coverage
 
 WHITE, GREEN, BLUE, BLACK = (235, 235, 235), (40, 160, 40), (30, 50, 200), (25, 25, 25)
 G1, R1, G2, R2, G3, R3 = 10, 25, 40, 55, 75, 95
@@ -62,6 +62,10 @@ def test_the_landing_beside_the_next_source_is_the_cube_alone_and_the_next_step_
     assert (landing & cyl).sum() < 0.1 * cyl.sum()  # not the white the cylinder uncovered
     assert np.abs(np.subtract(events[1].object_desc.mean_rgb, BLUE)).sum() < 60
     assert np.abs(np.subtract(events[1].dest_desc.mean_rgb, WHITE)).sum() < 60  # the plate, not grey
+    # what the event explains of the demo's changes is the whole change (plan_coverage): held-out tidy_up 7715
+    # was flagged with an unexplained change when coverage took the trimmed landing
+    assert events[1].landing_change is not None and (events[1].landing_change & cyl).sum() > 0.8 * cyl.sum()
+    assert plan_coverage(frames, [G1, R1, G2, R2, G3, R3], events).complete
 
 
 def test_a_landing_less_its_surface_keeps_a_thing_coloured_like_it_whole():

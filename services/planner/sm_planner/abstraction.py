@@ -205,6 +205,9 @@ class PickPlaceEvent:
     dest_desc: AppearanceDescriptor
     dest_region: np.ndarray | None = None  # the receptacle's pixels around the landing point, before the release
     evidence: dict = field(default_factory=dict)
+    # the change the landing was found in, whole (``dest_mask`` is that less what shows the surface round it,
+    # ``_less_surface``): what the event explains of the demo's changes (``plan_coverage``); None: ``dest_mask``
+    landing_change: np.ndarray | None = None
 
 
 def rgb_distance(pixels: np.ndarray, rgb) -> np.ndarray:
@@ -851,7 +854,7 @@ def detect_event(
     appeared = _without_reseen(appeared, reseen, after, known_a, min_area, p, [look.mean_rgb for _, look in hidden])
     dst = _nearest(appeared, r_pt, radius=radius, min_share=p.landing_min_share)
     carried = None
-    whole = None  # the change the landing was found in, as found (before ``_less_surface``): no source candidate
+    whole = trimmed = None  # the change the landing was found in (no source candidate), and it less its surface
     if dst is None:
         # A pale thing on a pale ground (a white carton against the wall behind it) stands out neither where it
         # vanished nor where it appeared. The hand's path says which is which: the hand carried from the grasp to
@@ -868,7 +871,7 @@ def detect_event(
         dest_mask = carried[1]
     else:
         whole = _grown_into_unseen(appeared[dst], after, change, known_a & ~known_b, p)
-        dest_mask = _less_surface(whole, after, known_a, p)
+        dest_mask = trimmed = _less_surface(whole, after, known_a, p)
     for m, look in landed or []:
         if (m & dest_mask).sum() > p.relanded_iou * (m | dest_mask).sum() and \
                 similarity(describe_region(after, dest_mask), look) >= p.min_same_object and \
@@ -952,6 +955,8 @@ def detect_event(
         dest_desc=dest_desc,
         dest_region=region,
         evidence={"changed_px": int(change.sum()), "components": len(comps), "source_seen": bool(source_mask.any())},
+        # the whole change, where the landing is still the one found in it (no later split took another part)
+        landing_change=whole if whole is not None and dest_mask is trimmed else None,
     )
 
 
@@ -1233,13 +1238,14 @@ def plan_coverage(frames: list[DemoImage], keyframes: list[int], events: list[Pi
     end, known_e = scene_state(frames, last, backwards=True, bound=ks[-1] if ks else None, p=p)
     diag = float(np.hypot(*start.shape[:2]))
     change = changed_pixels(start, end, known_s & known_e, params.diff_threshold, p)
-    landing = float(np.median([ev.dest_mask.sum() for ev in events]))
-    thickness = float(np.median([_thickness(ev.dest_mask) for ev in events]))
+    landings = [ev.dest_mask if ev.landing_change is None else ev.landing_change for ev in events]
+    landing = float(np.median([m.sum() for m in landings]))
+    thickness = float(np.median([_thickness(m) for m in landings]))
     comps = _components(change, min_area=max(p.min_component_px, int(params.min_area_of_step * landing)))
     comps = [c for c in comps if _thickness(c) >= params.min_thickness_of_step * thickness]
     explained = np.zeros_like(change)
-    for ev in events:
-        explained |= ev.source_mask | ev.dest_mask
+    for ev, m in zip(events, landings, strict=True):
+        explained |= ev.source_mask | ev.dest_mask | m
     explained = _grown(explained, px=max(2, int(params.grow_frac * diag)))
     unexplained = []
     for c in comps:
