@@ -397,8 +397,9 @@ def scene_state(
     return img, known
 
 
-def _scene_state(frames: list[DemoImage], anchor: int, backwards: bool, bound: int | None, samples: int | None,
-                 stride: int | None, p: AbstractionParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _scene_state(frames: list[DemoImage], anchor: int, backwards: bool, bound: int | None = None,
+                 samples: int | None = None, stride: int | None = None, p: AbstractionParams = DEFAULT
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``scene_state``, and the pixels whose samples came from between ``anchor`` and ``bound`` (all it knows when
     there is no bound). The others are from beyond the neighbouring keyframe: before the previous release, they
     predate what it set down."""
@@ -825,7 +826,7 @@ def detect_event(
         return None
     if np.linalg.norm(g_pt - r_pt) < p.min_hand_travel * diag:
         return None  # the hand did not travel: a pause, not a pick-and-place
-    before, known_b, near_b = _scene_state(frames, grasp, True, lo, None, None, p)
+    before, known_b, near_b = _scene_state(frames, grasp, backwards=True, bound=lo, p=p)
     after, known_a = scene_state(frames, release, backwards=False, bound=hi, p=p)
     # pixels the hand hid on one whole side, from the carry (see ``fill_from_carry``); they show neither the object
     # at its source (before) nor at its destination (after), so they are no evidence about either
@@ -854,7 +855,10 @@ def detect_event(
     appeared = _without_reseen(appeared, reseen, after, known_a, min_area, p, [look.mean_rgb for _, look in hidden])
     dst = _nearest(appeared, r_pt, radius=radius, min_share=p.landing_min_share)
     carried = None
-    whole = trimmed = None  # the change the landing was found in (no source candidate), and it less its surface
+    # the change the landing was found in: no source candidate; and, where it was found among what appeared, that
+    # change less the surface round it (``_less_surface``)
+    found_in: np.ndarray | None = None
+    trimmed: np.ndarray | None = None
     if dst is None:
         # A pale thing on a pale ground (a white carton against the wall behind it) stands out neither where it
         # vanished nor where it appeared. The hand's path says which is which: the hand carried from the grasp to
@@ -868,10 +872,10 @@ def detect_event(
                             if (pair := _split_merged_move(before, after, comps[i], g_pt, r_pt, min_area, p))), None)
         if carried is None:
             return None
-        dest_mask = carried[1]
+        dest_mask = found_in = carried[1]
     else:
-        whole = _grown_into_unseen(appeared[dst], after, change, known_a & ~known_b, p)
-        dest_mask = trimmed = _less_surface(whole, after, known_a, p)
+        found_in = _grown_into_unseen(appeared[dst], after, change, known_a & ~known_b, p)
+        dest_mask = trimmed = _less_surface(found_in, after, known_a, p)
     for m, look in landed or []:
         if (m & dest_mask).sum() > p.relanded_iou * (m | dest_mask).sum() and \
                 similarity(describe_region(after, dest_mask), look) >= p.min_same_object and \
@@ -888,7 +892,7 @@ def detect_event(
     # seen again after: that change is the earlier object, no source. A thing picked from beside it changes in the
     # same component (a can in front of the spot where the hand had just set a block: plates_and_loaf 8411), so
     # the landing is cut out of the candidates, as out of what appeared (``_without_reseen``).
-    alike = [part for c in comps if c is not dest_mask and c is not whole for part in _without_landings(c, reseen, min_area)
+    alike = [part for c in comps if c is not found_in for part in _without_landings(c, reseen, min_area)
              if similarity(describe_region(before, part), obj_desc) >= p.min_same_object]
     rest = [c for c in alike if _stands_out(before, c, known_b, p)]
     src = _nearest(rest, g_pt, radius=radius)
@@ -904,7 +908,7 @@ def detect_event(
         # The landing may be merged with unmasked bits of the arm lingering over it, whose look then hides the
         # object's: try the things that vanished near the grasp, nearest first, and keep the part of the landing
         # that looks like one of them.
-        vanished = [c for c in comps if c is not dest_mask and c is not whole and _left(before, after, c, known_b & known_a, p)]
+        vanished = [c for c in comps if c is not found_in and _left(before, after, c, known_b & known_a, p)]
         for i in _by_distance(vanished, g_pt, radius=p.search_radius * hand_scale):
             part = _part_like(after, dest_mask, before, vanished[i], p)
             if part is not None:
@@ -956,7 +960,7 @@ def detect_event(
         dest_region=region,
         evidence={"changed_px": int(change.sum()), "components": len(comps), "source_seen": bool(source_mask.any())},
         # the whole change, where the landing is still the one found in it (no later split took another part)
-        landing_change=whole if whole is not None and dest_mask is trimmed else None,
+        landing_change=found_in if dest_mask is trimmed else None,
     )
 
 
@@ -1245,7 +1249,7 @@ def plan_coverage(frames: list[DemoImage], keyframes: list[int], events: list[Pi
     comps = [c for c in comps if _thickness(c) >= params.min_thickness_of_step * thickness]
     explained = np.zeros_like(change)
     for ev, m in zip(events, landings, strict=True):
-        explained |= ev.source_mask | ev.dest_mask | m
+        explained |= ev.source_mask | m
     explained = _grown(explained, px=max(2, int(params.grow_frac * diag)))
     unexplained = []
     for c in comps:
