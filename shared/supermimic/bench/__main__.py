@@ -99,17 +99,14 @@ def write_plots(out: Path, groups: dict[tuple[str, str, str | None], list[Trial]
     plt.close(fig)
 
 
-def _block(groups: dict[tuple[str, str, str | None], list[Trial]], ablations: bool, args: argparse.Namespace) -> str:
-    """The N and robot seeds a table's trials have, read from the trials themselves (a run cut short, a rerun of some
-    trial indices, or tables rebuilt from logs with ``--from-trials`` have other seeds than the arguments say); the
-    arguments' block where no trial ran. Where no ablation ran, Table II's is its full row's: the main video row."""
-    cells = [ts for (_, _, ab), ts in groups.items() if (ab is not None) == ablations]
-    if ablations and not cells:  # no ablation ran: Table II's full row is the main row, on all its seeds
-        cells = [ts for (_, setting, ab), ts in groups.items() if ab is None and setting == "video"]
+def _block(rows: dict[str, dict[str, Cell]], fallback: str) -> str:
+    """The N and robot seeds of a table's trials, read from its cells (a run cut short, a rerun of some trial indices,
+    or tables rebuilt from logs with ``--from-trials`` have other seeds than the arguments say); ``fallback`` (the
+    arguments' block) where no cell holds a trial."""
+    cells = [c.trials for row in rows.values() for c in row.values() if c.trials]
+    if not cells:
+        return fallback
     seeds = sorted({t.seed for ts in cells for t in ts})
-    if not seeds:
-        n = args.ablation_n if ablations else args.n
-        return f"N={n}" if ablations else f"N={n}, robot seeds {seed_base(args)}–{seed_base(args) + n - 1}"
     n = max(len(ts) for ts in cells)
     span = f"robot seeds {seeds[0]}–{seeds[-1]}" if len(seeds) == seeds[-1] - seeds[0] + 1 else \
         f"{len(seeds)} robot seeds in {seeds[0]}–{seeds[-1]}"
@@ -143,12 +140,12 @@ def build_tables(trials: list[Trial], tasks: list[str], args: argparse.Namespace
             else Cell(groups.get((t, "video", ablation), []))
             for t in tasks
         }
+    block_i = _block(main_rows, f"N={args.n}, robot seeds {seed_base(args)}–{seed_base(args) + args.n - 1}")
+    block_ii = _block(ablation_rows, f"N={args.ablation_n}")
     md = [
-        markdown_table(f"Table I: settings (simulation, reference backends, {_block(groups, False, args)})", "method",
-                       main_rows, tasks),
+        markdown_table(f"Table I: settings (simulation, reference backends, {block_i})", "method", main_rows, tasks),
         "",
-        markdown_table(f"Table II: ablations (setting video, {_block(groups, True, args)})", "variant",
-                       ablation_rows, tasks),
+        markdown_table(f"Table II: ablations (setting video, {block_ii})", "variant", ablation_rows, tasks),
     ]
     js = {"settings": table_json(main_rows, tasks), "ablations": table_json(ablation_rows, tasks)}
     return "\n".join(md), js
